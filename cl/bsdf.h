@@ -1,0 +1,44 @@
+/* Scattering at the three materials: diffuse (Lambert), mirror, glass (smooth dielectric). */
+#ifndef PPM_BSDF_H
+#define PPM_BSDF_H
+#include "types.h"
+
+inline float3 reflect_dir(float3 d, float3 n) { return d - 2.0f * dot(d, n) * n; }
+
+/* Unpolarised Fresnel reflectance for a ray with cos_i = |cos| to the normal, relative index
+ * eta = eta_t / eta_i. Returns 1 on total internal reflection; *cos_t gets the refracted cosine. */
+inline float fresnel_dielectric(float cos_i, float eta, float* cos_t) {
+    float sin2_t = (1.0f - cos_i * cos_i) / (eta * eta);
+    if (sin2_t >= 1.0f) { *cos_t = 0.0f; return 1.0f; }
+    float ct = sqrt(1.0f - sin2_t);
+    float rs = (cos_i - eta * ct) / (cos_i + eta * ct);
+    float rp = (eta * cos_i - ct) / (eta * cos_i + ct);
+    *cos_t = ct;
+    return 0.5f * (rs * rs + rp * rp);
+}
+
+/* Refraction of unit d through a surface with unit normal n facing against d (dot(d,n) < 0). */
+inline float3 refract_dir(float3 d, float3 n, float eta, float cos_i, float cos_t) {
+    return normalize(d / eta + (cos_i / eta - cos_t) * n);
+}
+
+/* One glass interaction: picks reflection with probability F (so the weight is unchanged),
+ * else refraction; updates the direction, the oriented normal for the offset and returns
+ * eta_i/eta_t of the crossing (1 on reflection) for radiance scaling. */
+inline float glass_scatter(float3* d, float3 n_geom, float ior, float u, float3* n_off) {
+    float c = dot(*d, n_geom);
+    int entering = c < 0.0f;
+    float3 n = entering ? n_geom : -n_geom;
+    float eta = entering ? ior : 1.0f / ior;
+    float cos_i = fabs(c), cos_t;
+    float F = fresnel_dielectric(cos_i, eta, &cos_t);
+    if (u < F) {
+        *d = reflect_dir(*d, n);
+        *n_off = n;
+        return 1.0f;
+    }
+    *d = refract_dir(*d, n, eta, cos_i, cos_t);
+    *n_off = -n;
+    return 1.0f / eta;
+}
+#endif

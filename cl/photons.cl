@@ -1,0 +1,100 @@
+/* Photon pass: photons leave the lights in proportion to power, bounce through diffuse (cosine,
+ * Russian roulette on the albedo), mirror and glass surfaces, and are stored at every diffuse hit.
+ *
+ * Photon i owns the fixed slots [i*slots, (i+1)*slots): no atomics, so a seed reproduces a pass
+ * exactly. Each slot also gets its hash-grid key (EMPTY_KEY when unused) for the grid build.
+ * Every photon of a pass carries total_power / n_total (for emitters picked by power this is the
+ * unbiased flux); index_offset lets several devices share one pass.
+ */
+#include "types.h"
+#include "rng.h"
+#include "intersect.h"
+#include "bsdf.h"
+#include "sampling.h"
+#include "grid.h"
+
+inline int pick_emitter(__global const float* cdf, int n_emitters, float u) {
+    int lo = 0, hi = n_emitters - 1;
+    while (lo < hi) {
+        int mid = (lo + hi) / 2;
+        if (u < cdf[mid]) hi = mid; else lo = mid + 1;
+    }
+    return lo;
+}
+
+/* Emission: origin, direction and RGB flux of one photon from emitter e. */
+inline void emit(__global const float4* emitters, int e, float total_scalar, float inv_n, Rng* rng,
+                 float eps, float3* o, float3* d, float3* flux)
+{
+    const float4 a = emitters[4 * e], b = emitters[4 * e + 1], c = emitters[4 * e + 2], pw = emitters[4 * e + 3];
+    const int type = (int)a.w;
+    const float u1 = rng_next(rng), u2 = rng_next(rng);
+    *flux = pw.xyz * (total_scalar / pw.w) * inv_n;
+    if (type == EMITTER_POINT) {
+        *o = a.xyz;
+        *d = sample_sphere(u1, u2);
+    } else if (type == EMITTER_SPOT) {
+        *o = a.xyz;
+        *d = to_world(sample_cone_pow_local(u1, u2, b.w, c.w), b.xyz);
+    } else {
+        const float2 bc = sample_triangle(u1, u2);
+        const float3 n = normalize(cross(b.xyz, c.xyz));
+        *o = a.xyz + bc.x * b.xyz + bc.y * c.xyz + eps * n;
+        *d = to_world(sample_cosine_local(rng_next(rng), rng_next(rng)), n);
+    }
+}
+
+__kernel void trace_photons(const int n, SCENE_PARAMS,
+                            __global const Material* mats, __global const int* prim_mat,
+                            __global const float4* emitters, __global const float* cdf, const int n_emitters,
+                            const float total_scalar, const float inv_n_total,
+                            const uint seed, const uint pass, const uint index_offset,
+                            const int max_depth, const int slots, const float eps,
+                            const float4 grid, const uint mask,
+                            __global float4* ph_pos, __global float4* ph_pow, __global float4* ph_dir,
+                            __global uint* ph_key)
+{
+    const int gid = get_global_id(0);
+    if (gid >= n) return;
+    Rng rng = rng_init(seed, pass, STREAM_PHOTON, index_offset + (uint)gid);
+    float3 o, d, flux;
+    const int e = pick_emitter(cdf, n_emitters, rng_next(&rng));
+    emit(emitters, e, total_scalar, inv_n_total, &rng, eps, &o, &d, &flux);
+
+    int stored = 0;
+    const int base = gid * slots;
+    for (int depth = 0; depth < max_depth && stored < slots; ++depth) {
+        Hit hit;
+        if (!trace_closest(SCENE_ARGS, o, d, 0.0f, INFINITY, &hit)) break;
+        const float3 p = o + hit.t * d;
+        const float3 ng = prim_normal(SCENE_ARGS, hit.prim, p);
+        const Material m = mats[prim_mat[hit.prim]];
+        const int kind = (int)m.color.w;
+        const float3 nf = dot(ng, d) < 0.0f ? ng : -ng;
+        if (kind == MAT_DIFFUSE) {
+            const int s = base + stored;
+            ph_pos[s] = (float4)(p, 0.0f);
+            ph_pow[s] = (float4)(flux, 0.0f);
+            ph_dir[s] = (float4)(-d, 0.0f);
+            ph_key[s] = grid_hash(grid_cell(p, grid), mask);
+            stored += 1;
+            const float q = fmin(1.0f, max3(m.color.xyz));
+            if (rng_next(&rng) >= q) break;             /* Russian roulette */
+            flux *= m.color.xyz / q;
+            const float u1 = rng_next(&rng), u2 = rng_next(&rng);
+            d = to_world(sample_cosine_local(u1, u2), nf);
+            o = p + eps * nf;
+        } else if (kind == MAT_MIRROR) {
+            flux *= m.color.xyz;
+            d = reflect_dir(d, nf);
+            o = p + eps * nf;
+        } else {
+            float3 noff;
+            float ratio = glass_scatter(&d, ng, m.emission.w, rng_next(&rng), &noff);
+            if (ratio != 1.0f) flux *= m.color.xyz;    /* flux is not scaled by eta^2 */
+            o = p + eps * noff;
+        }
+        if (max3(flux) <= 0.0f) break;
+    }
+    for (int s = stored; s < slots; ++s) ph_key[base + s] = EMPTY_KEY;
+}

@@ -1,0 +1,33 @@
+/* Batch ray queries over the scene BVH (used by ppm_cl/intersect.py and the benchmarks).
+ *
+ * org[i] = (origin, tmin), dir[i] = (direction, tmax); t is parametric along dir.
+ * intersect_rays: closest hit; t_out = INFINITY and prim_out = -1 on a miss, nrm_out = unit
+ *                 geometric normal (not flipped toward the ray), w = 0; zero on a miss.
+ * occluded_rays:  occ_out = 1 if anything is hit in (tmin, tmax), else 0.
+ */
+#include "intersect.h"
+
+__kernel void intersect_rays(const int n, SCENE_PARAMS,
+                             __global const float4* org, __global const float4* dir,
+                             __global float* t_out, __global int* prim_out, __global float4* nrm_out) {
+    int i = get_global_id(0);
+    if (i >= n) return;
+    float4 o = org[i], d = dir[i];
+    Hit h;
+    float3 nrm = (float3)(0.0f);
+    if (trace_closest(SCENE_ARGS, o.xyz, d.xyz, o.w, d.w, &h)) {
+        nrm = prim_normal(SCENE_ARGS, h.prim, o.xyz + h.t * d.xyz);
+    }
+    t_out[i] = h.t;
+    prim_out[i] = h.prim;
+    nrm_out[i] = (float4)(nrm, 0.0f);
+}
+
+__kernel void occluded_rays(const int n, SCENE_PARAMS,
+                            __global const float4* org, __global const float4* dir,
+                            __global int* occ_out) {
+    int i = get_global_id(0);
+    if (i >= n) return;
+    float4 o = org[i], d = dir[i];
+    occ_out[i] = trace_any(SCENE_ARGS, o.xyz, d.xyz, o.w, d.w);
+}

@@ -1,0 +1,128 @@
+"""The error bound: Laplacian, bias, variance of bias-corrected samples, Student-t interval, and
+the image aggregates that decide termination.
+
+Per pixel after i passes (``docs/error-framework.md`` derives each step):
+
+* Laplacian ``DL_i`` = mean of the per-pass Laplacian estimates (own radius schedule);
+* bias ``B_i = 1/2 k2 DL_i Rbar^2`` with ``Rbar^2`` the radius that matches the estimator
+  (mean of R_j^2 for ``pppm``, the current R^2 for ``ppm``);
+* samples ``X_j = L_j - c R_j^2`` with ``c = 1/2 k2 DL_i``; their sample variance ``V_i`` from
+  the running sums (``sum X = S_L - c S_R2``, ``sum X^2 = S_LL - 2c S_RL + c^2 S_R4``);
+* noise bound ``E_i = t(nu, 1 - beta/2) sqrt(V_i / i)`` with **nu = i - 1** degrees of freedom
+  (the textbook choice for a sample variance; the seed writes nu = i, which is less conservative);
+* error bound ``|B_i| + E_i`` at confidence 1 - beta.
+
+Everything is computed for RGB and for Rec. 709 luminance (channel index 3). The bound is not
+reported (NaN) before 2 passes: a sample variance needs two samples.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+from .progressive import Progressive
+
+METRICS = ("mean", "median", "p95", "max")
+CHANNELS = ("luminance", "rgb")
+
+
+@dataclass
+class ErrorEstimate:
+    passes: int
+    confidence: float
+    t_quantile: float
+    radiance: np.ndarray     # (P, 4)
+    laplacian: np.ndarray    # (P, 4)
+    bias: np.ndarray         # (P, 4), signed
+    noise: np.ndarray        # (P, 4)
+    bound: np.ndarray        # (P, 4) = |bias| + noise
+    bias_spread: np.ndarray  # (P, 4): the confidence half-width of the bias estimate itself
+    covered: np.ndarray      # (P,) bool: pixels with a diffuse hitpoint in some pass
+
+    def per_pixel(self, which: str = "bound", channel: str = "luminance", relative: bool = False,
+                  floor: float | None = None) -> np.ndarray:
+        """One number per pixel: luminance, or the largest RGB channel; optionally relative to
+        the pixel's radiance, with ``floor`` (default 1e-3 of the mean covered luminance) keeping
+        black pixels from dividing by zero."""
+        a = np.abs(getattr(self, which))
+        if channel == "luminance":
+            v, L = a[:, 3], np.abs(self.radiance[:, 3])
+        elif channel == "rgb":
+            k = np.argmax(a[:, :3], axis=1)
+            v = a[np.arange(len(a)), k]
+            L = np.abs(self.radiance[np.arange(len(a)), k])
+        else:
+            raise ValueError(f"channel {channel!r}: choose one of {CHANNELS}")
+        if relative:
+            if floor is None:
+                m = np.abs(self.radiance[self.covered, 3]).mean() if self.covered.any() else 1.0
+                floor = 1e-3 * m
+            v = v / np.maximum(L, floor)
+        return v
+
+    def summary(self, which: str = "bound", channel: str = "luminance", relative: bool = False) -> dict:
+        """mean, median, p95 and max over covered pixels (NaN before the bound exists)."""
+        v = self.per_pixel(which, channel, relative)[self.covered]
+        if v.size == 0 or not np.all(np.isfinite(v)):
+            return {m: float("nan") for m in METRICS}
+        return {"mean": float(v.mean()), "median": float(np.median(v)),
+                "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+
+    def flagged(self) -> np.ndarray:
+        """(P,) pixels where the bound's own assumptions are not met: the bias estimate is so
+        uncertain (its confidence half-width from the spread of the per-pass Laplacians) that it
+        exceeds the whole bound, or the Laplacian was never seen by a photon."""
+        with np.errstate(invalid="ignore"):
+            return self.covered & ~(self.bias_spread[:, 3] <= self.bound[:, 3])
+
+
+SAMPLES = ("paired", "pooled")
+
+
+def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str = "paired") -> ErrorEstimate:
+    """The per-pixel error estimate after ``prog.state.passes`` passes.
+
+    ``samples`` chooses the bias-corrected samples whose spread gives the noise bound:
+
+    * ``paired`` (default): ``X_j = L_j - 1/2 k2 R_j^2 DL_j``, each pass corrected with its own
+      Laplacian estimate. The passes are independent, so the X_j are i.i.d. and their sample
+      variance also carries the noise of the bias estimate itself.
+    * ``pooled`` (the design note's first formulation): ``X_j = L_j - 1/2 k2 R_j^2 DL_i`` with the
+      current mean Laplacian for every pass. It ignores the bias estimate's own noise, which on
+      ``point-plane`` makes the centred interval cover less than its nominal rate (see
+      docs/validation.md).
+    """
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence = {confidence}: must be in (0, 1)")
+    if samples not in SAMPLES:
+        raise ValueError(f"samples = {samples!r}: choose one of {SAMPLES}")
+    s = prog.state
+    i = s.passes
+    L = prog.radiance()
+    nan = np.full_like(L, np.nan)
+    covered = s.n_valid > 0
+    if i < 1:
+        return ErrorEstimate(i, confidence, float("nan"), L, nan, nan, nan, nan, nan, covered)
+    h = 0.5 * k2
+    DL = s.s_d / i
+    if prog.schedule == "pppm" and samples == "paired":
+        bias = h * s.s_q / i
+    else:
+        bias = h * DL * prog.bias_radius_sq()[:, None]
+    if i < 2:
+        return ErrorEstimate(i, confidence, float("nan"), L, DL, bias, nan, nan, nan, covered)
+    if samples == "paired":
+        sx = s.s_l - h * s.s_q
+        sxx = s.s_ll - 2.0 * h * s.s_lq + h * h * s.s_qq
+    else:
+        c = h * DL
+        sx = s.s_l - c * s.s_r2[:, None]
+        sxx = s.s_ll - 2.0 * c * s.s_rl + c * c * s.s_r4[:, None]
+    var = np.maximum(sxx - sx * sx / i, 0.0) / (i - 1)
+    tq = float(stats.t.ppf(1.0 - (1.0 - confidence) / 2.0, i - 1))
+    noise = tq * np.sqrt(var / i)
+    var_d = np.maximum(s.s_dd - s.s_d * s.s_d / i, 0.0) / (i - 1)
+    spread = h * prog.bias_radius_sq()[:, None] * tq * np.sqrt(var_d / i)
+    return ErrorEstimate(i, confidence, tq, L, DL, bias, noise, np.abs(bias) + noise, spread, covered)

@@ -1,0 +1,187 @@
+"""Batch ray queries from Python: closest hit (:func:`intersect`) and occlusion (:func:`occluded`).
+
+Both run ``cl/trace.cl`` over the scene's BVH on an OpenCL device; the scene is uploaded once per
+(device, scene) and cached (:func:`device_scene`), so repeated calls only move rays. Distances are
+parametric along the given directions (the distance itself when they are unit vectors); the
+interval searched is the open ``(tmin, tmax)``; normals are the unit geometric normals of
+``prim_normal`` (triangle winding or sphere outward), not flipped toward the ray.
+
+``scene`` may be a :class:`~ppm_cl.scene.types.Scene`, a :class:`~ppm_cl.scene.buffers.DeviceScene`
+or raw geometry: a (T, 3, 3) triangle array, or a ``(tri_verts, spheres)`` pair (see
+:func:`geometry_scene`).
+"""
+from __future__ import annotations
+
+import os
+import weakref
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from .device import Device, open_device
+from .scene.buffers import DeviceScene
+from .scene.types import Camera, Material, Scene
+
+#: Rays per kernel launch; bigger batches are split.
+CHUNK = 1 << 22
+_SCENE_CACHE_SIZE = 8
+
+
+@dataclass
+class Intersections:
+    """Closest hits of a batch of rays; misses have ``t = inf``, ``prim = material = -1``, normal 0."""
+
+    t: np.ndarray          # (n,) float32
+    prim: np.ndarray       # (n,) int32, global prim id
+    normal: np.ndarray     # (n, 3) float32
+    material: np.ndarray   # (n,) int32
+
+    @property
+    def hit(self) -> np.ndarray:
+        return self.prim >= 0
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+def geometry_scene(tri_verts=None, spheres=None, name: str = "geometry") -> Scene:
+    """A minimal :class:`Scene` around bare geometry: one diffuse material, no lights."""
+    tv = np.zeros((0, 3, 3), np.float32) if tri_verts is None else np.asarray(tri_verts, np.float32).reshape(-1, 3, 3)
+    sp = np.zeros((0, 4), np.float32) if spheres is None else np.asarray(spheres, np.float32).reshape(-1, 4)
+    cam = Camera(np.array([0.0, 0.0, 1.0]), np.zeros(3), np.array([0.0, 1.0, 0.0]), 45.0, 64, 64)
+    return Scene(path="", camera=cam, materials=[Material("default", "diffuse", np.full(3, 0.5))],
+                 tri_verts=tv, tri_mat=np.zeros(len(tv), np.int32), spheres=sp,
+                 sphere_mat=np.zeros(len(sp), np.int32), name=name)
+
+
+# --- device and scene caches ---------------------------------------------------------
+_devices: dict[str, Device] = {}
+_scenes: "OrderedDict[tuple[int, int], tuple[weakref.ref, weakref.ref, DeviceScene]]" = OrderedDict()
+
+
+def get_device(device=None) -> Device:
+    """``None`` (``PPM_CL_DEVICE`` or the default), a spec string, or a :class:`Device`."""
+    if isinstance(device, Device):
+        return device
+    spec = os.environ.get("PPM_CL_DEVICE", "") if device is None else str(device)
+    dev = _devices.get(spec)
+    if dev is None:
+        dev = _devices[spec] = open_device(spec)
+    return dev
+
+
+def device_scene(scene, device=None) -> DeviceScene:
+    """The cached :class:`DeviceScene` of ``scene`` on ``device`` (built on first use).
+
+    The cache holds the scene by identity: changing a scene's arrays in place after the first
+    call is not seen; make a new Scene (or call :func:`clear_cache`).
+    """
+    if isinstance(scene, DeviceScene):
+        return scene
+    dev = get_device(device)
+    key = (id(dev), id(scene))
+    entry = _scenes.get(key)
+    if entry is not None and entry[0]() is dev and entry[1]() is scene:
+        _scenes.move_to_end(key)
+        return entry[2]
+    ds = DeviceScene(dev, scene)
+    _scenes[key] = (weakref.ref(dev), weakref.ref(scene), ds)
+    while len(_scenes) > _SCENE_CACHE_SIZE:
+        _scenes.popitem(last=False)
+    return ds
+
+
+def clear_cache() -> None:
+    _scenes.clear()
+
+
+_raw_scenes: "OrderedDict[tuple, tuple]" = OrderedDict()
+
+
+def _geometry(scene) -> Scene:
+    """A Scene for bare arrays, the same one while the same array objects are passed."""
+    if isinstance(scene, np.ndarray):
+        tv, sp = scene, None
+    elif isinstance(scene, tuple) and len(scene) == 2:
+        tv, sp = scene
+    else:
+        raise TypeError(f"cannot use {type(scene).__name__} as a scene")
+    parts = [x for x in (tv, sp) if x is not None]
+    if not all(isinstance(x, np.ndarray) for x in parts):
+        return geometry_scene(tv, sp)
+    key = (id(tv), id(sp))
+    ent = _raw_scenes.get(key)
+    if ent is not None and all(r() is x for r, x in zip(ent[0], parts)):
+        return ent[1]
+    s = geometry_scene(tv, sp)
+    _raw_scenes[key] = ([weakref.ref(x) for x in parts], s)
+    while len(_raw_scenes) > _SCENE_CACHE_SIZE:
+        _raw_scenes.popitem(last=False)
+    return s
+
+
+def _prepare(scene, device) -> DeviceScene:
+    if not isinstance(scene, (Scene, DeviceScene)):
+        scene = _geometry(scene)
+    return device_scene(scene, device)
+
+
+def _rays(origins, directions, tmin, tmax):
+    o = np.asarray(origins, np.float32).reshape(-1, 3)
+    d = np.asarray(directions, np.float32).reshape(-1, 3)
+    if o.shape != d.shape:
+        raise ValueError(f"origins {o.shape} and directions {d.shape} differ")
+    n = len(o)
+    org = np.empty((n, 4), np.float32)
+    dirs = np.empty((n, 4), np.float32)
+    org[:, :3], dirs[:, :3] = o, d
+    org[:, 3] = np.broadcast_to(np.asarray(tmin, np.float32), (n,))
+    dirs[:, 3] = np.broadcast_to(np.asarray(tmax, np.float32), (n,))
+    return org, dirs
+
+
+def intersect(scene, origins, directions, device=None, tmax=np.inf, tmin=0.0) -> Intersections:
+    """Closest hit of each ray ``origins[i] + t directions[i]``, t in ``(tmin, tmax)``.
+
+    ``tmin``/``tmax`` are scalars or (n,) arrays. Returns :class:`Intersections`.
+    """
+    ds = _prepare(scene, device)
+    dev = ds.device
+    org, dirs = _rays(origins, directions, tmin, tmax)
+    n = len(org)
+    t = np.full(n, np.inf, np.float32)
+    prim = np.full(n, -1, np.int32)
+    nrm = np.zeros((n, 4), np.float32)
+    if n and ds.n_prims:
+        k = dev.kernel("trace.cl", "intersect_rays")
+        for a in range(0, n, CHUNK):
+            b = min(n, a + CHUNK)
+            m = b - a
+            bo, bd = dev.to_device(org[a:b]), dev.to_device(dirs[a:b])
+            bt, bp, bn = dev.empty(4 * m), dev.empty(4 * m), dev.empty(16 * m)
+            dev.launch(k, m, *ds.scene_args, bo, bd, bt, bp, bn)
+            t[a:b] = dev.read(bt, (m,), np.float32)
+            prim[a:b] = dev.read(bp, (m,), np.int32)
+            nrm[a:b] = dev.read(bn, (m, 4), np.float32)
+    mat = np.where(prim >= 0, ds.prim_mat_host[np.maximum(prim, 0)] if ds.n_prims else -1, -1).astype(np.int32)
+    return Intersections(t=t, prim=prim, normal=nrm[:, :3].copy(), material=mat)
+
+
+def occluded(scene, origins, directions, device=None, tmax=np.inf, tmin=0.0) -> np.ndarray:
+    """Whether anything is hit along each ray with t in ``(tmin, tmax)``: (n,) bool."""
+    ds = _prepare(scene, device)
+    dev = ds.device
+    org, dirs = _rays(origins, directions, tmin, tmax)
+    n = len(org)
+    occ = np.zeros(n, np.int32)
+    if n and ds.n_prims:
+        k = dev.kernel("trace.cl", "occluded_rays")
+        for a in range(0, n, CHUNK):
+            b = min(n, a + CHUNK)
+            m = b - a
+            bo, bd = dev.to_device(org[a:b]), dev.to_device(dirs[a:b])
+            bocc = dev.empty(4 * m)
+            dev.launch(k, m, *ds.scene_args, bo, bd, bocc)
+            occ[a:b] = dev.read(bocc, (m,), np.int32)
+    return occ.astype(bool)

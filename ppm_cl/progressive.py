@@ -1,0 +1,166 @@
+"""Progressive statistics on the host, in float64: radius schedules and per-pass sums.
+
+Two radius schedules for the radiance estimate:
+
+* ``ppm`` (Hachisuka, Ogaki, Jensen 2008), per hitpoint and data dependent:
+  ``N' = N + alpha M``, ``R'^2 = R^2 (N + alpha M) / (N + M)``, ``tau' = (tau + Phi_M) R'^2 / R^2``,
+  image ``L = tau / (R^2 N_e,total)`` (the kernel is normalised, so no pi).
+* ``pppm`` (Knaus and Zwicker 2011), a global sequence ``R_j^2 = R_1^2 prod_{k<j} (k + alpha)/(k + 1)``;
+  the image is the plain average of independent per-pass estimates.
+
+The Laplacian of radiance always uses its own global sequence with exponent ``alpha_laplacian``
+(default 4/5): with the density's alpha = 2/3 its variance, which grows like 1/(N R^6), would not
+fall (see docs/error-framework.md). Per pass j and pixel we form
+
+    L_j  = W_j (sum K Phi) / R_j^2 + direct_j         (RGB and luminance)
+    DL_j = W_j (sum dK Phi) / R_lap,j^4
+
+where each photon's flux Phi already carries the 1/N_e,j of its pass (the photon kernel divides
+the lights' power by the photons emitted), so the classic ``tau / (R^2 N_e,total)`` becomes
+``tau / (R^2 i)`` after i passes of equal size.
+
+and keep the running sums the error bound needs (``sum L``, ``sum L^2``, ``sum R^2 L``, ``sum R^2``,
+``sum R^4``, ``sum DL``, ``sum DL^2``, and with ``q_j = R_j^2 DL_j``: ``sum q``, ``sum q^2``,
+``sum L q``). Memory is fixed: nothing grows with the number of passes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+SCHEDULES = ("ppm", "pppm")
+
+
+def with_luminance(rgb: np.ndarray) -> np.ndarray:
+    """(P, 3) -> (P, 4): RGB plus Rec. 709 luminance."""
+    out = np.empty(rgb.shape[:-1] + (4,), np.float64)
+    out[..., :3] = rgb
+    out[..., 3] = rgb @ LUMA
+    return out
+
+
+def schedule_factor(j: int, alpha: float) -> float:
+    """R_j^2 / R_1^2 = prod_{k=1}^{j-1} (k + alpha)/(k + 1) for pass j = 1, 2, ..."""
+    k = np.arange(1, j, dtype=np.float64)
+    return float(np.exp(np.sum(np.log((k + alpha) / (k + 1.0)))))
+
+
+@dataclass
+class ProgressiveState:
+    """Everything needed to continue a render exactly (the checkpoint is this, saved)."""
+
+    passes: int
+    emitted: int                 # photons emitted in all passes so far
+    r1_sq: np.ndarray            # (P,) initial radius^2
+    rl1_sq: np.ndarray           # (P,) initial Laplacian radius^2
+    r_sq: np.ndarray             # (P,) current radiance radius^2 (ppm schedule: per hitpoint)
+    n_acc: np.ndarray            # (P,) ppm: accumulated photon count N
+    tau: np.ndarray              # (P, 3) ppm: accumulated flux
+    direct_sum: np.ndarray       # (P, 3) sum of direct terms
+    s_l: np.ndarray              # (P, 4) sum L_j
+    s_ll: np.ndarray             # (P, 4) sum L_j^2
+    s_rl: np.ndarray             # (P, 4) sum R_j^2 L_j
+    s_r2: np.ndarray             # (P,) sum R_j^2
+    s_r4: np.ndarray             # (P,) sum R_j^4
+    s_d: np.ndarray              # (P, 4) sum DL_j
+    s_dd: np.ndarray             # (P, 4) sum DL_j^2
+    s_q: np.ndarray              # (P, 4) sum q_j, q_j = R_j^2 DL_j (the per-pass bias / (k2/2))
+    s_qq: np.ndarray             # (P, 4) sum q_j^2
+    s_lq: np.ndarray             # (P, 4) sum L_j q_j
+    s_count: np.ndarray          # (P,) photons within R, summed over passes
+    n_valid: np.ndarray          # (P,) passes in which the pixel had a diffuse hitpoint
+
+    @classmethod
+    def new(cls, r1_sq: np.ndarray, rl1_sq: np.ndarray) -> "ProgressiveState":
+        P = len(r1_sq)
+        z = lambda *s: np.zeros((P, *s))  # noqa: E731
+        return cls(0, 0, np.asarray(r1_sq, float).copy(), np.asarray(rl1_sq, float).copy(),
+                   np.asarray(r1_sq, float).copy(), z(), z(3), z(3), z(4), z(4), z(4), z(), z(), z(4), z(4), z(4), z(4), z(4), z(), z())
+
+    def arrays(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_arrays(cls, d: dict) -> "ProgressiveState":
+        kw = {}
+        for f in fields(cls):
+            v = d[f.name]
+            kw[f.name] = int(v) if f.name in ("passes", "emitted") else np.array(v, np.float64)
+        return cls(**kw)
+
+
+class Progressive:
+    """Applies the radius schedules and accumulates the per-pass statistics."""
+
+    def __init__(self, state: ProgressiveState, schedule: str = "pppm", alpha: float = 2 / 3,
+                 alpha_laplacian: float = 0.8):
+        if schedule not in SCHEDULES:
+            raise ValueError(f"radius schedule {schedule!r}: choose one of {SCHEDULES}")
+        if not 0.0 < alpha < 1.0:
+            raise ValueError(f"alpha = {alpha}: must be in (0, 1)")
+        if not 0.0 < alpha_laplacian <= 1.0:
+            raise ValueError(f"alpha_laplacian = {alpha_laplacian}: must be in (0, 1]")
+        self.state, self.schedule, self.alpha, self.alpha_laplacian = state, schedule, alpha, alpha_laplacian
+
+    # radii for the next pass j = passes + 1
+    def radii(self) -> tuple[np.ndarray, np.ndarray]:
+        s = self.state
+        j = s.passes + 1
+        if self.schedule == "pppm":
+            r2 = s.r1_sq * schedule_factor(j, self.alpha)
+        else:
+            r2 = s.r_sq
+        return r2, s.rl1_sq * schedule_factor(j, self.alpha_laplacian)
+
+    def update(self, weight, valid, direct, flux, count, lap, n_emitted: int):
+        """Fold one pass into the state. ``weight``/``direct``/``flux``/``lap`` are (P, 3) and
+        ``count`` (P,), as returned by the eye pass and the gather for this pass's radii."""
+        s = self.state
+        r2, rl2 = self.radii()
+        w = np.asarray(weight, np.float64)
+        phi = w * np.asarray(flux, np.float64)                       # sum K f Phi W
+        L = with_luminance(phi / r2[:, None] + direct)
+        DL = with_luminance(w * np.asarray(lap, np.float64) / (rl2 * rl2)[:, None])
+        s.s_l += L
+        s.s_ll += L * L
+        s.s_rl += r2[:, None] * L
+        s.s_r2 += r2
+        s.s_r4 += r2 * r2
+        s.s_d += DL
+        s.s_dd += DL * DL
+        q = r2[:, None] * DL
+        s.s_q += q
+        s.s_qq += q * q
+        s.s_lq += L * q
+        s.s_count += count
+        s.n_valid += valid
+        s.direct_sum += direct
+        if self.schedule == "ppm":
+            M = np.asarray(count, np.float64)
+            n_new = s.n_acc + self.alpha * M
+            ratio = np.where(s.n_acc + M > 0, n_new / np.maximum(s.n_acc + M, 1e-300), 1.0)
+            s.tau = (s.tau + phi) * ratio[:, None]
+            s.r_sq = s.r_sq * ratio
+            s.n_acc = n_new
+        else:
+            s.r_sq = r2
+        s.passes += 1
+        s.emitted += int(n_emitted)
+
+    # estimates -----------------------------------------------------------------------
+    def radiance(self) -> np.ndarray:
+        """(P, 4) current radiance estimate (RGB + luminance)."""
+        s = self.state
+        i = max(s.passes, 1)
+        if self.schedule == "pppm":
+            return s.s_l / i
+        rgb = s.tau / (s.r_sq[:, None] * i) + s.direct_sum / i
+        return with_luminance(rgb)
+
+    def bias_radius_sq(self) -> np.ndarray:
+        """The R^2 in B = 1/2 R^2 k2 DL that matches the estimator: the mean of the per-pass R_j^2
+        for the averaged pppm estimate, the current radius for classic ppm."""
+        s = self.state
+        return s.s_r2 / max(s.passes, 1) if self.schedule == "pppm" else s.r_sq

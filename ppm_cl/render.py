@@ -1,0 +1,325 @@
+"""The render loop: passes -> statistics -> bound -> stop, with checkpoints.
+
+:class:`Renderer` drives one pass at a time (host scripts can call :meth:`Renderer.step`
+themselves); :meth:`Renderer.run` loops until a cap (passes, time) or the error target is met,
+or a SIGINT/SIGTERM arrives, and :func:`render` is the one-call API. A checkpoint holds the full
+progressive state, so a resumed render continues bit-identically on the same device.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__, smoothing
+from .device import Device, open_device
+from .estimate import CHANNELS, METRICS, ErrorEstimate, estimate
+from .passes import PassKernels
+from .progressive import Progressive, ProgressiveState, schedule_factor
+from .scene.format import load_scene
+from .scene.types import Scene
+
+MODES = ("ppm", "sppm")
+
+
+@dataclass
+class RenderOptions:
+    passes: int = 64                    # cap on passes
+    photons_per_pass: int = 200_000
+    max_time: float | None = None       # seconds, cap
+    resolution: tuple[int, int] | None = None   # overrides the scene's camera
+    mode: str = "sppm"                  # ppm: fixed hitpoints; sppm: new jittered eye ray each pass
+    radius_schedule: str = "pppm"       # pppm (global, independent passes) | ppm (Hachisuka 2008)
+    alpha: float = 2.0 / 3.0
+    alpha_laplacian: float = 0.8
+    kernel: str = "biweight"            # radiance kernel
+    laplacian_kernel: str = "biweight"  # must be smooth at the rim
+    radius: float | None = None         # initial radius, scene units; default radius_fraction * diagonal
+    radius_fraction: float = 0.01
+    laplacian_radius_scale: float = 3.0 # initial Laplacian radius / initial radius
+    seed: int = 1
+    confidence: float = 0.9
+    error: float | None = None          # target; None: no automatic termination
+    relative: bool = False
+    metric: str = "mean"
+    channel: str = "luminance"
+    min_passes: int = 4                 # no termination before this many passes
+    photon_slots: int = 6
+    eye_depth: int = 16
+    photon_depth: int = 12
+    probes: list | None = None          # [(x, y), ...] pixels logged every pass
+
+    def validate(self):
+        def bad(name, why):
+            raise ValueError(f"render option {name} = {getattr(self, name)!r}: {why}")
+        if self.passes < 1:
+            bad("passes", "must be >= 1")
+        if self.photons_per_pass < 1:
+            bad("photons_per_pass", "must be >= 1")
+        if self.mode not in MODES:
+            bad("mode", f"choose one of {MODES}")
+        if self.metric not in METRICS:
+            bad("metric", f"choose one of {METRICS}")
+        if self.channel not in CHANNELS:
+            bad("channel", f"choose one of {CHANNELS}")
+        if self.error is not None and not (self.error > 0 and math.isfinite(self.error)):
+            bad("error", "must be a finite number > 0")
+        if self.radius is not None and not (self.radius > 0 and math.isfinite(self.radius)):
+            bad("radius", "must be a finite number > 0")
+        if not 0 < self.confidence < 1:
+            bad("confidence", "must be in (0, 1)")
+        if self.max_time is not None and not self.max_time > 0:
+            bad("max_time", "must be > 0 seconds")
+        smoothing.get_kernel(self.kernel)
+        smoothing.get_kernel(self.laplacian_kernel, for_laplacian=True)
+        return self
+
+
+@dataclass
+class RenderResult:
+    image: np.ndarray            # (H, W, 3) linear RGB
+    estimate: ErrorEstimate
+    log: list
+    stop_reason: str
+    passes: int
+    photons: int
+    seconds: float
+    info: dict = field(default_factory=dict)
+
+
+class Renderer:
+    def __init__(self, scene: Scene | str | os.PathLike, options: RenderOptions | None = None,
+                 device: Device | str | None = None, state: ProgressiveState | None = None, **kw):
+        self.options = (options or RenderOptions())
+        for k, v in kw.items():
+            if not hasattr(self.options, k):
+                raise TypeError(f"unknown render option {k!r}")
+            setattr(self.options, k, v)
+        o = self.options.validate()
+        self.scene = scene if isinstance(scene, Scene) else load_scene(scene, resolution=o.resolution)
+        if o.resolution is not None and isinstance(scene, Scene):
+            self.scene.camera.width, self.scene.camera.height = o.resolution
+        self.width, self.height = self.scene.camera.width, self.scene.camera.height
+        self.device = device if isinstance(device, Device) else open_device(device)
+        self.kernel = smoothing.get_kernel(o.kernel)
+        self.laplacian_kernel = smoothing.get_kernel(o.laplacian_kernel, for_laplacian=True)
+        self.passes = PassKernels(self.device, self.scene, self.width, self.height, o.photons_per_pass,
+                                  self.kernel, self.laplacian_kernel, o.photon_slots, o.eye_depth, o.photon_depth)
+        P = self.width * self.height
+        if state is None:
+            r1 = o.radius if o.radius is not None else o.radius_fraction * self.scene_diagonal()
+            r1_sq = np.full(P, r1 * r1)
+            state = ProgressiveState.new(r1_sq, r1_sq * o.laplacian_radius_scale ** 2)
+        self.progressive = Progressive(state, o.radius_schedule, o.alpha, o.alpha_laplacian)
+        self.elapsed = 0.0
+        self._eye = None
+        self.log: list[dict] = []
+
+    def scene_diagonal(self) -> float:
+        lo, hi = self.scene.bounds()
+        return float(np.linalg.norm(hi - lo))
+
+    @property
+    def state(self) -> ProgressiveState:
+        return self.progressive.state
+
+    # one pass ---------------------------------------------------------------------------
+    def step(self) -> dict:
+        """Run one pass (eye, photons, grid, gather, statistics) and return its log record."""
+        o, k, st = self.options, self.passes, self.state
+        t0 = time.perf_counter()
+        j = st.passes + 1
+        if o.mode == "sppm" or self._eye is None:
+            # ppm: the fixed hitpoints come from pass 0's random numbers, so a resume recomputes them
+            self._eye = k.eye(o.seed, j if o.mode == "sppm" else 0, jitter=(o.mode == "sppm"))
+        eye = self._eye
+        r2, rl2 = self.progressive.radii()
+        k.set_grid(np.sqrt(np.maximum(r2, rl2)), eye.valid)
+        k.photons(o.seed, j)
+        g = k.gather(r2, rl2)
+        t1 = time.perf_counter()
+        self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap, o.photons_per_pass)
+        est = self.estimate()
+        t2 = time.perf_counter()
+        self.elapsed += t2 - t0
+        rec = self._record(est, r2, rl2, host=t2 - t1)
+        self.log.append(rec)
+        return rec
+
+    def estimate(self) -> ErrorEstimate:
+        return estimate(self.progressive, self.kernel.k2, self.options.confidence)
+
+    def current_error(self, est: ErrorEstimate) -> float:
+        o = self.options
+        return est.summary("bound", o.channel, o.relative)[o.metric]
+
+    def _record(self, est: ErrorEstimate, r2, rl2, host: float) -> dict:
+        o, st = self.options, self.state
+        valid = est.covered
+        summ = lambda w: est.summary(w, o.channel, o.relative)  # noqa: E731
+        err = summ("bound")
+        err.update(target=o.error, metric=o.metric, relative=o.relative, channel=o.channel)
+        rec = {
+            "pass": st.passes, "photons": st.emitted, "time": self.elapsed,
+            "mean_radius": float(np.sqrt(r2[valid]).mean()) if valid.any() else None,
+            "laplacian_radius": float(np.sqrt(rl2[valid]).mean()) if valid.any() else None,
+            "stored_photons": int(self.passes.times.stored),
+            "error": err, "bias": summ("bias"), "noise": summ("noise"),
+            "flagged": float(est.flagged()[valid].mean()) if valid.any() else 0.0,
+            "stage_seconds": {**self.passes.times.as_dict(), "host": host},
+            "probes": self._probes(est),
+        }
+        if getattr(self, "reference", None) is not None:
+            rec["actual"] = self.actual_error(est)
+        return rec
+
+    def _probes(self, est: ErrorEstimate) -> list:
+        pts = self.options.probes
+        if pts is None:
+            W, H = self.width, self.height
+            pts = [(W // 2, H // 2), (W // 4, 3 * H // 4), (3 * W // 4, H // 4)]
+        out = []
+        for x, y in pts:
+            i = int(y) * self.width + int(x)
+            out.append({"x": int(x), "y": int(y), "L": est.radiance[i, :3].tolist(),
+                        "bound": est.bound[i, :3].tolist(), "bias": est.bias[i, :3].tolist(),
+                        "noise": est.noise[i, :3].tolist()})
+        return out
+
+    def actual_error(self, est: ErrorEstimate) -> dict:
+        ref = self.reference.reshape(-1, 3) @ np.array([0.2126, 0.7152, 0.0722])
+        d = (est.radiance[:, 3] - ref)[est.covered]
+        return {"mean": float(np.abs(d).mean()), "rmse": float(np.sqrt((d * d).mean())),
+                "relative_mean": float((np.abs(d) / np.maximum(np.abs(ref[est.covered]), 1e-3 * np.abs(ref).mean())).mean())}
+
+    # outputs ------------------------------------------------------------------------------
+    def image(self, est: ErrorEstimate | None = None) -> np.ndarray:
+        est = est or self.estimate()
+        return est.radiance[:, :3].reshape(self.height, self.width, 3).astype(np.float32)
+
+    def layers(self, est: ErrorEstimate | None = None) -> dict:
+        est = est or self.estimate()
+        H, W = self.height, self.width
+        img = lambda a: np.asarray(a, np.float32).reshape(H, W, -1).squeeze(-1) if np.ndim(a) == 1 \
+            else np.asarray(a, np.float32).reshape(H, W, -1)  # noqa: E731
+        st = self.state
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = est.noise[:, 3] / np.abs(est.bias[:, 3])
+        return {
+            "rgb": img(est.radiance[:, :3]), "bias": img(est.bias[:, :3]), "noise": img(est.noise[:, :3]),
+            "error": img(est.bound[:, :3]), "error_Y": img(est.bound[:, 3]), "bias_Y": img(est.bias[:, 3]),
+            "noise_Y": img(est.noise[:, 3]), "noise_bias_ratio": img(ratio),
+            "laplacian": img(est.laplacian[:, :3]), "radius": img(np.sqrt(self.progressive.bias_radius_sq())),
+            "laplacian_radius": img(np.sqrt(self.progressive.radii()[1])),
+            "photons": img(st.s_count), "flagged": img(est.flagged().astype(np.float32)),
+        }
+
+    def metadata(self) -> dict:
+        o = self.options
+        return {"ppm_cl_version": __version__, "scene": str(self.scene.path), "device": self.device.info,
+                "options": json.loads(json.dumps(asdict(o), default=list)),
+                "passes": self.state.passes, "photons": self.state.emitted, "seconds": self.elapsed,
+                "k2": self.kernel.k2, "nu": "passes - 1"}
+
+    # checkpoints ----------------------------------------------------------------------------
+    def save_checkpoint(self, path: str | os.PathLike):
+        """Atomically: written to a temporary file next to ``path``, then renamed over it."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        meta = {"scene": str(Path(self.scene.path).resolve()), "options": asdict(self.options),
+                "elapsed": self.elapsed, "version": __version__}
+        with open(tmp, "wb") as f:
+            np.savez(f, __meta__=np.array(json.dumps(meta, default=list)), **self.state.arrays())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+
+    @classmethod
+    def resume(cls, path: str | os.PathLike, device: Device | str | None = None, **overrides) -> "Renderer":
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["__meta__"]))
+                arrays = {k: z[k] for k in z.files if k != "__meta__"}
+        except (OSError, KeyError, ValueError) as err:
+            raise ValueError(f"checkpoint {path}: cannot be read ({err})") from None
+        opts = meta["options"]
+        if opts.get("resolution") is not None:
+            opts["resolution"] = tuple(opts["resolution"])
+        if opts.get("probes") is not None:
+            opts["probes"] = [tuple(p) for p in opts["probes"]]
+        opts.update(overrides)
+        names = {f.name for f in fields(RenderOptions)}
+        r = cls(meta["scene"], RenderOptions(**{k: v for k, v in opts.items() if k in names}), device,
+                state=ProgressiveState.from_arrays(arrays))
+        r.elapsed = float(meta["elapsed"])
+        return r
+
+    # the loop ------------------------------------------------------------------------------
+    def run(self, on_pass=None, checkpoint: str | os.PathLike | None = None, checkpoint_every: int = 0,
+            handle_signals: bool = False) -> str:
+        """Passes until a cap or the target; returns the stop reason. ``on_pass(renderer, rec)``
+        is called after every pass. With ``handle_signals`` SIGINT/SIGTERM end the loop after
+        the pass in flight (reason ``'interrupted:SIGINT'``)."""
+        o = self.options
+        stop = {"signal": None}
+        old = {}
+        if handle_signals:
+            def handler(signum, frame):
+                stop["signal"] = signal.Signals(signum).name
+            for s in (signal.SIGINT, signal.SIGTERM):
+                old[s] = signal.signal(s, handler)
+        try:
+            while True:
+                if self.state.passes >= o.passes:
+                    return "passes"
+                if o.max_time is not None and self.elapsed >= o.max_time:
+                    return "max_time"
+                rec = self.step()
+                if on_pass:
+                    on_pass(self, rec)
+                if checkpoint and checkpoint_every and self.state.passes % checkpoint_every == 0:
+                    self.save_checkpoint(checkpoint)
+                if stop["signal"]:
+                    return f"interrupted:{stop['signal']}"
+                err = rec["error"][o.metric]
+                if o.error is not None and self.state.passes >= max(o.min_passes, 2) and err <= o.error:
+                    return "error"
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+
+    def predicted_seconds(self, target: float) -> float | None:
+        """Time to reach ``target`` from a least-squares fit of log(error) against log(photons)
+        over the second half of the passes so far (None while there are too few, or no decrease)."""
+        m = self.options.metric
+        pts = [(r["photons"], r["error"][m], r["time"]) for r in self.log if r["error"][m] and np.isfinite(r["error"][m])]
+        if len(pts) < 4:
+            return None
+        pts = pts[len(pts) // 2:]
+        x, y, t = (np.log([p[0] for p in pts]), np.log([p[1] for p in pts]), [p[2] for p in pts])
+        if len(x) < 2 or np.ptp(x) == 0:
+            return None
+        slope, icept = np.polyfit(x, y, 1)
+        if slope >= 0:
+            return None
+        need = math.exp((math.log(target) - icept) / slope)
+        rate = pts[-1][0] / max(t[-1], 1e-9)
+        return max(0.0, (need - pts[-1][0]) / rate)
+
+
+def render(scene, device=None, **options) -> RenderResult:
+    """Render ``scene`` (a path or a :class:`Scene`) and return the image and its error estimate."""
+    r = Renderer(scene, RenderOptions(), device, **options)
+    reason = r.run()
+    est = r.estimate()
+    return RenderResult(r.image(est), est, r.log, reason, r.state.passes, r.state.emitted, r.elapsed,
+                        r.metadata())
+
+
+__all__ = ["RenderOptions", "Renderer", "RenderResult", "render", "schedule_factor"]

@@ -1,0 +1,72 @@
+"""Device copies of a scene: BVH, geometry, materials and emitters as OpenCL buffers.
+
+:class:`DeviceScene` is what every pass binds: ``scene_args`` is the argument tuple in the order
+of ``SCENE_PARAMS`` in ``cl/intersect.h`` (``n_tris, bvh_nodes, bvh_prims, tri_verts, spheres``);
+the material and emitter tables ride along as attributes. Layouts:
+
+* ``bvh_nodes``: ``BVH.nodes`` (N, 2, 4) float32, see :mod:`ppm_cl.scene.bvh`;
+* ``bvh_prims``: ``BVH.prims`` int32;
+* ``tri_verts``: (T, 3, 4) float32, v0 v1 v2 with w = 0;
+* ``spheres``: (S, 4) float32 centre, radius;
+* ``materials`` (M, 2, 4) float32 (``Scene.material_table``), ``prim_mat`` (P,) int32,
+  ``emitters`` (E, 4, 4) float32 and ``emitter_cdf`` (E,) float32 (``Scene.emitters``).
+
+Empty arrays become 4-byte placeholder buffers (OpenCL has no zero-size buffers).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .bvh import BVH, build_bvh
+
+
+def tri_buffer(tri_verts) -> np.ndarray:
+    """(T, 3, 4) float32 with w = 0: the device layout of triangles."""
+    tv = np.asarray(tri_verts, np.float32).reshape(-1, 3, 3)
+    out = np.zeros((len(tv), 3, 4), np.float32)
+    out[:, :, :3] = tv
+    return out
+
+
+class DeviceScene:
+    """A scene uploaded to one device: ``DeviceScene(device, scene, bvh=None)``."""
+
+    def __init__(self, device, scene, bvh: BVH | None = None, **build_options):
+        self.device = device
+        self.scene = scene
+        tv = np.asarray(scene.tri_verts, np.float32).reshape(-1, 3, 3)
+        sp = np.asarray(scene.spheres, np.float32).reshape(-1, 4)
+        if bvh is None:
+            bvh = build_bvh(tv, sp, **build_options)
+        if bvh.n_tris != len(tv) or bvh.n_spheres != len(sp):
+            raise ValueError(f"BVH is over {bvh.n_tris} triangles and {bvh.n_spheres} spheres, "
+                             f"the scene has {len(tv)} and {len(sp)}")
+        self.bvh = bvh
+        self.build_time = bvh.build_time
+        self.n_tris = len(tv)
+        self.n_spheres = len(sp)
+        self.n_prims = self.n_tris + self.n_spheres
+
+        up = device.to_device
+        self.bvh_nodes = up(bvh.nodes)
+        self.bvh_prims = up(bvh.prims)
+        self.tri_verts = up(tri_buffer(tv))
+        self.spheres = up(sp)
+
+        self.materials = up(np.asarray(scene.material_table(), np.float32))
+        self.prim_mat_host = np.asarray(scene.prim_material(), np.int32)
+        self.prim_mat = up(self.prim_mat_host)
+        table, cdf, total = scene.emitters()
+        self.n_emitters = int(len(table))
+        self.emitters = up(np.asarray(table, np.float32))
+        self.emitter_cdf = up(np.asarray(cdf, np.float32))
+        self.total_power = np.asarray(total, np.float64)
+
+    @property
+    def scene_args(self) -> tuple:
+        """Kernel arguments in ``SCENE_PARAMS`` order."""
+        return (np.int32(self.n_tris), self.bvh_nodes, self.bvh_prims, self.tri_verts, self.spheres)
+
+    def __repr__(self) -> str:
+        return (f"DeviceScene({self.n_tris} triangles, {self.n_spheres} spheres, "
+                f"{self.bvh.n_nodes} nodes, built in {self.build_time:.3f} s)")

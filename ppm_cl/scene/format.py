@@ -1,0 +1,530 @@
+"""The TOML scene format: :func:`load_scene` reads a scene file, validates every field and builds a
+:class:`~ppm_cl.scene.types.Scene`.
+
+The format is documented in ``docs/scene-format.md``. In short::
+
+    name = "..."                       # optional
+    [camera]                           # position, look_at, up, fov (vertical, degrees), resolution
+    [materials.NAME]                   # type = "diffuse" | "mirror" | "glass"
+    [[shapes]]                         # type = "quad" | "box" | "sphere" | "mesh", material = NAME
+    [[lights]]                         # type = "point" | "spot" | "area"
+
+Every problem raises :class:`SceneError` whose message names the file, the table, the field and
+the offending value, e.g.
+``scenes/x.toml: [materials.glass] field 'ior' = -1.0: must be a finite number > 0``.
+Mesh triangles that are degenerate are dropped with a :class:`SceneWarning` that counts them.
+"""
+from __future__ import annotations
+
+import difflib
+import json
+import math
+import tomllib
+import warnings
+from pathlib import Path
+from typing import Any, NoReturn
+
+import numpy as np
+
+from . import geometry
+from .types import AreaLight, Camera, Material, PointLight, Scene, SpotLight
+
+# --- the schema --------------------------------------------------------------------------------
+
+TOP_LEVEL = ("name", "camera", "materials", "shapes", "lights")
+CAMERA_FIELDS = ("position", "look_at", "up", "fov", "resolution")
+MATERIAL_FIELDS = {
+    "diffuse": ("type", "albedo"),
+    "mirror": ("type", "reflectance"),
+    "glass": ("type", "ior", "tint"),
+}
+TRANSFORM_FIELDS = ("translate", "scale", "rotate", "matrix")
+QUAD_FIELDS = ("corner", "u", "v")
+MESH_FIELDS = ("file", *TRANSFORM_FIELDS)
+SHAPE_FIELDS = {
+    "quad": ("type", "material", *QUAD_FIELDS),
+    "box": ("type", "material", "min", "max"),
+    "sphere": ("type", "material", "center", "radius"),
+    "mesh": ("type", "material", *MESH_FIELDS),
+}
+LIGHT_FIELDS = {
+    "point": ("type", "position", "intensity"),
+    "spot": ("type", "position", "direction", "look_at", "intensity", "cone_angle", "falloff"),
+    "area": ("type", "radiance", "shape", "material"),          # + the fields of its shape
+}
+AREA_SHAPE_FIELDS = {"quad": QUAD_FIELDS, "mesh": MESH_FIELDS}
+
+DEFAULT_RESOLUTION = (512, 384)
+MAX_RESOLUTION = 16384               # per side
+MAX_PIXELS = 1 << 26                 # 64 Mpixel in all
+MAX_ABS = 1e20                       # any number: beyond this float32 arithmetic is meaningless
+LIGHT_MATERIAL_PREFIX = "__light_"
+
+_REQUIRED = object()
+
+
+# --- errors ------------------------------------------------------------------------------------
+
+class SceneError(ValueError):
+    """A scene file that cannot be loaded. ``file``, ``table``, ``field`` and ``value`` locate the
+    problem (``None`` where they do not apply; a missing field has no value)."""
+
+    def __init__(self, file, table: str | None, field: str | None, value: Any, reason: str):
+        self.file, self.table, self.field, self.value, self.reason = str(file), table, field, value, reason
+        where = [self.file + ":"]
+        if table is not None:
+            where.append(f"[{table}]")
+        if field is not None:
+            where.append(f"field '{field}'")
+        if value is not None:
+            where.append(f"= {format_value(value)}")
+        where[-1] += "" if len(where) == 1 else ":"
+        super().__init__(" ".join(where) + " " + reason)
+
+
+class SceneWarning(UserWarning):
+    """Something in a scene file that was repaired rather than refused (degenerate triangles)."""
+
+
+def format_value(value: Any, limit: int = 80) -> str:
+    """A value as it would be written in TOML, cut to ``limit`` characters."""
+    def fmt(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v, ensure_ascii=False)
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(fmt(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{" + ", ".join(f"{k} = {fmt(x)}" for k, x in v.items()) + "}"
+        return str(v)                                           # TOML dates and times
+    text = fmt(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _type_name(v: Any) -> str:
+    for t, name in ((bool, "a boolean"), (int, "an integer"), (float, "a float"), (str, "a string"),
+                    (list, "an array"), (dict, "a table")):
+        if isinstance(v, t):
+            return name
+    return "a date/time"
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _suggest(word: str, choices, what: str) -> str:
+    close = difflib.get_close_matches(word, sorted(choices), n=3, cutoff=0.6)
+    known = ", ".join(sorted(choices))
+    if close:
+        return f"did you mean {' or '.join(repr(c) for c in close)}? ({what}: {known})"
+    return f"{what}: {known}"
+
+
+# --- reading one table -------------------------------------------------------------------------
+
+class _Table:
+    """One TOML table of the scene with typed, validated accessors for its fields.
+
+    Every accessor raises :class:`SceneError` naming this table and the field.
+    """
+
+    def __init__(self, file: str, name: str | None, data: dict):
+        self.file, self.name, self.data = file, name, data
+
+    def fail(self, field: str | None, reason: str, value: Any = None) -> NoReturn:
+        raise SceneError(self.file, self.name, field, value, reason)
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def allow(self, fields, what: str, family: dict[str, tuple] | None = None) -> None:
+        """Refuse any key not in ``fields``, suggesting close names (typos) and, from ``family``
+        (label -> fields of the sibling types), which other type the key belongs to."""
+        for key, value in self.data.items():
+            if key not in fields:
+                owners = [label for label, f in (family or {}).items() if key in f]
+                hint = f"'{key}' is a field of {' and '.join(owners)}; " if owners else ""
+                self.fail(key, f"unknown field for {what}; {hint}" + _suggest(key, fields, "its fields are"), value)
+
+    def raw(self, key: str, default: Any = _REQUIRED) -> Any:
+        if key in self.data:
+            return self.data[key]
+        if default is _REQUIRED:
+            self.fail(key, "required field is missing")
+        return default
+
+    def string(self, key: str, default: Any = _REQUIRED) -> str | None:
+        v = self.raw(key, default)
+        if v is None and default is None:                   # absent and optional
+            return None
+        if not isinstance(v, str):
+            self.fail(key, f"must be a string, not {_type_name(v)}", v)
+        return v
+
+    def choice(self, key: str, choices, what: str, default: Any = _REQUIRED) -> str:
+        v = self.string(key, default)
+        if v not in choices:
+            self.fail(key, f"unknown {what}; " + _suggest(v, choices, "known"), v)
+        return v
+
+    def _real(self, key: str, v: Any, whole: Any, must: str, index: int | None = None) -> float:
+        """``v`` as a finite float of sane size, else fail with ``must`` (and the component)."""
+        subject = "it is" if index is None else f"component {index} is"
+        if not _is_number(v):
+            problem = f"{subject} {_type_name(v)}"
+        elif isinstance(v, float) and not math.isfinite(v):
+            problem = f"{subject} {v!r}"
+        elif abs(v) > MAX_ABS:
+            problem = f"{subject} too large (|x| > {MAX_ABS:g})"
+        else:
+            return float(v)
+        self.fail(key, f"{must}; {problem}", whole)
+
+    def number(self, key: str, default: Any = _REQUIRED, *, gt=None, ge=None, lt=None, le=None) -> float:
+        v = self.raw(key, default)
+        bounds = [f"{op} {b:g}" for op, b in ((">", gt), (">=", ge), ("<", lt), ("<=", le)) if b is not None]
+        must = "must be a finite number" + (" " + " and ".join(bounds) if bounds else "")
+        x = self._real(key, v, v, must)
+        x32 = float(np.float32(x))                  # compare as the device will see it
+        if ((gt is not None and not x32 > gt) or (ge is not None and not x32 >= ge)
+                or (lt is not None and not x32 < lt) or (le is not None and not x32 <= le)):
+            self.fail(key, must, v)
+        return x
+
+    def vector(self, key: str, n: int, default: Any = _REQUIRED, what: str = "a 3-vector [x, y, z]") -> np.ndarray:
+        v = self.raw(key, default)
+        must = f"must be {what} of finite numbers"
+        if not isinstance(v, list):
+            self.fail(key, f"{must}, not {_type_name(v)}", v)
+        if len(v) != n:
+            self.fail(key, f"{must}; it has {len(v)} component{'s' * (len(v) != 1)}", v)
+        return np.array([self._real(key, x, v, must, i) for i, x in enumerate(v)])
+
+    def vec3(self, key: str, default: Any = _REQUIRED, nonzero: bool = False) -> np.ndarray:
+        x = self.vector(key, 3, default)
+        if nonzero and not np.any(np.float32(x)):
+            self.fail(key, "must not be the zero vector", self.data.get(key))
+        return x
+
+    def rgb(self, key: str, default: Any = _REQUIRED, *, reflectance: bool = False) -> np.ndarray:
+        """An RGB triple given as ``[r, g, b]`` or one number for all three channels.
+
+        Every channel must be >= 0; a reflectance must also be <= 1 (more would create energy).
+        """
+        v = self.raw(key, default)
+        must = ("must be a colour: a number or [r, g, b], each in [0, 1]" if reflectance
+                else "must be a number or [r, g, b], each finite and >= 0")
+        if _is_number(v):
+            c = np.full(3, self._real(key, v, v, must))
+        elif isinstance(v, list):
+            if len(v) != 3:
+                self.fail(key, f"{must}; it has {len(v)} component{'s' * (len(v) != 1)}", v)
+            c = np.array([self._real(key, x, v, must, i) for i, x in enumerate(v)])
+        else:
+            self.fail(key, f"{must}, not {_type_name(v)}", v)
+        for i, x in enumerate(c):
+            if x < 0:
+                self.fail(key, f"{must}; component {i} is negative", v)
+            if reflectance and x > 1:
+                self.fail(key, f"{must}; component {i} is above 1: the surface would reflect more "
+                               "light than it receives (energy gain)", v)
+        return c
+
+    def emission(self, key: str) -> np.ndarray:
+        """A non-negative RGB emission that is not zero in every channel."""
+        c = self.rgb(key)
+        if not np.any(np.float32(c) > 0):
+            self.fail(key, "a light that emits nothing: at least one channel must be > 0", self.data[key])
+        return c
+
+    def resolution(self, key: str, value: Any, suffix: str = "") -> tuple[int, int]:
+        must = f"must be [width, height]: two integers in [1, {MAX_RESOLUTION}], at most {MAX_PIXELS} pixels"
+        if isinstance(value, tuple):
+            value = list(value)
+        ok = (isinstance(value, list) and len(value) == 2
+              and all(isinstance(x, (int, np.integer)) and not isinstance(x, bool) for x in value))
+        if ok:
+            w, h = (int(x) for x in value)
+            ok = 1 <= w <= MAX_RESOLUTION and 1 <= h <= MAX_RESOLUTION and w * h <= MAX_PIXELS
+        if not ok:
+            self.fail(key, must + suffix, value)
+        return w, h
+
+    def sub_table(self, key: str, name: str) -> "_Table":
+        v = self.raw(key)
+        if not isinstance(v, dict):
+            self.fail(key, f"must be a table [{name}], not {_type_name(v)}", v)
+        return _Table(self.file, name, v)
+
+
+# --- the parts of a scene ----------------------------------------------------------------------
+
+def _camera(t: _Table, resolution) -> Camera:
+    t.allow(CAMERA_FIELDS, "the camera")
+    position = t.vec3("position")
+    look_at = t.vec3("look_at")
+    up = t.vec3("up", [0.0, 1.0, 0.0], nonzero=True)
+    fov = t.number("fov", gt=0, lt=180)
+    if resolution is None:
+        w, h = t.resolution("resolution", t.raw("resolution", list(DEFAULT_RESOLUTION)))
+    else:
+        w, h = t.resolution("resolution", resolution, " (the resolution argument)")
+    view = look_at - position
+    if not np.linalg.norm(view) > 1e-6 * max(1.0, np.linalg.norm(position)):
+        t.fail("look_at", f"equals the camera position {format_value(t.data['position'])}: no view direction",
+               t.data["look_at"])
+    f, u = view / np.linalg.norm(view), up / np.linalg.norm(up)
+    if np.linalg.norm(np.cross(f, u)) < 1e-6:
+        t.fail("up", "is parallel to the view direction (look_at - position): the image has no "
+                     "defined orientation", t.data.get("up", [0.0, 1.0, 0.0]))
+    return Camera(position=position, look_at=look_at, up=up, fov_y=fov, width=w, height=h)
+
+
+def _material(t: _Table, name: str) -> Material:
+    if name.startswith("__"):
+        t.fail(None, "material names starting with '__' are reserved for the loader")
+    kind = t.choice("type", MATERIAL_FIELDS, "material type")
+    t.allow(MATERIAL_FIELDS[kind], f"a {kind} material", {f"{k} materials": f for k, f in MATERIAL_FIELDS.items()})
+    if kind == "diffuse":
+        return Material(name, kind, t.rgb("albedo", reflectance=True))
+    if kind == "mirror":
+        return Material(name, kind, t.rgb("reflectance", 1.0, reflectance=True))
+    return Material(name, kind, t.rgb("tint", 1.0, reflectance=True), ior=t.number("ior", 1.5, gt=0))
+
+
+class _Builder:
+    """Collects the scene's flat arrays while the tables are read, in file order."""
+
+    def __init__(self, file: str, base: Path):
+        self.file, self.base = file, base
+        self.materials: list[Material] = []
+        self.index: dict[str, int] = {}
+        self.tris: list[np.ndarray] = []
+        self.tri_mat: list[np.ndarray] = []
+        self.spheres: list[list[float]] = []
+        self.sphere_mat: list[int] = []
+        self.lights: list = []
+        self.warnings: list[str] = []             # issued by load_scene, once the scene is valid
+        self._meshes: dict[Path, np.ndarray] = {}
+
+    def add_material(self, m: Material) -> int:
+        self.index[m.name] = len(self.materials)
+        self.materials.append(m)
+        return self.index[m.name]
+
+    def material_ref(self, t: _Table, key: str = "material", default: Any = _REQUIRED) -> int | None:
+        """Index of the material that field ``key`` names (``None`` when absent and optional)."""
+        name = t.string(key, default)
+        if name is None:
+            return None
+        if name not in self.index or name.startswith("__"):
+            user = [n for n in self.index if not n.startswith("__")]
+            t.fail(key, "unknown material; " + (_suggest(name, user, "defined materials") if user
+                                                 else "the scene defines no [materials.NAME] table"), name)
+        return self.index[name]
+
+    def add_triangles(self, tris: np.ndarray, material: int) -> None:
+        self.tris.append(tris)
+        self.tri_mat.append(np.full(len(tris), material, np.int32))
+
+    # -- geometry with validation --------------------------------------------------------------
+
+    def quad(self, t: _Table, what: str) -> np.ndarray:
+        corner, u, v = t.vec3("corner"), t.vec3("u"), t.vec3("v")
+        tris, dropped = geometry.clean_triangles(geometry.quad(corner, u, v))
+        if dropped:
+            t.fail("v", f"{what} has zero area: u = {format_value(t.data['u'])} and v are parallel, "
+                        "zero or too short", t.data["v"])
+        return tris
+
+    def box(self, t: _Table) -> np.ndarray:
+        lo, hi = t.vec3("min"), t.vec3("max")
+        tris, dropped = geometry.clean_triangles(geometry.box(lo, hi))
+        if not np.all(hi > lo) or dropped:
+            t.fail("max", f"must be greater than min = {format_value(t.data['min'])} in every component "
+                          "(the box would be flat or inside out)", t.data["max"])
+        return tris
+
+    def transform(self, t: _Table) -> np.ndarray:
+        if t.has("matrix"):
+            others = [k for k in ("translate", "scale", "rotate") if t.has(k)]
+            if others:
+                t.fail("matrix", f"cannot be combined with {', '.join(others)}: put the whole transform "
+                                 "in the matrix", t.data["matrix"])
+            return self.matrix(t)
+        translate = t.vec3("translate", [0.0, 0.0, 0.0])
+        scale = t.raw("scale", 1.0)
+        if isinstance(scale, list):
+            s = t.vector("scale", 3)
+        else:
+            s = t.number("scale", 1.0)
+        if not np.all(np.float32(s) != 0):
+            t.fail("scale", "must be a non-zero number or a 3-vector of non-zero numbers (negative mirrors)",
+                   scale)
+        rotate = None
+        if t.has("rotate"):
+            rotate = t.vector("rotate", 4, what="[axis x, axis y, axis z, angle in degrees]")
+            if not np.linalg.norm(rotate[:3]) > 0:
+                t.fail("rotate", "the rotation axis (the first three numbers) must not be zero", t.data["rotate"])
+        return geometry.transform_matrix(translate, s, rotate)
+
+    def matrix(self, t: _Table) -> np.ndarray:
+        v = t.data["matrix"]
+        must = "must be a 4x4 affine matrix: 4 rows of 4 finite numbers, last row [0, 0, 0, 1]"
+        if not (isinstance(v, list) and len(v) == 4 and all(isinstance(r, list) and len(r) == 4 for r in v)):
+            t.fail("matrix", must, v)
+        m = np.array([[t._real("matrix", x, v, must) for x in row] for row in v])
+        if not np.array_equal(m[3], [0, 0, 0, 1]):
+            t.fail("matrix", must + "; the last row is not [0, 0, 0, 1]", v)
+        scale = np.abs(m[:3, :3]).max()
+        if not abs(np.linalg.det(m[:3, :3])) > 1e-12 * scale ** 3:
+            t.fail("matrix", must + "; it is singular (it flattens the mesh)", v)
+        return m
+
+    def mesh(self, t: _Table) -> np.ndarray:
+        name = t.string("file")
+        path = (self.base / name).resolve()
+        if not path.is_file():
+            t.fail("file", f"mesh file not found: {path} (paths are relative to the scene file)", name)
+        if path not in self._meshes:
+            try:
+                self._meshes[path] = geometry.load_mesh(path)
+            except Exception as e:   # trimesh raises anything from a broken file
+                t.fail("file", f"could not load the mesh: {type(e).__name__}: {e}", name)
+        matrix = self.transform(t)
+        with np.errstate(over="ignore", invalid="ignore"):
+            tris = geometry.apply_transform(self._meshes[path], matrix)
+        kept, dropped = geometry.clean_triangles(tris)
+        if not len(kept):
+            t.fail("file", f"no usable triangle: all {dropped} are degenerate, zero-area or not finite", name)
+        if dropped:
+            self.warnings.append(f"{self.file}: [{t.name}] mesh {name!r}: dropped {dropped} of "
+                                 f"{dropped + len(kept)} triangles (degenerate, zero-area or not finite)")
+        return kept
+
+    # -- tables --------------------------------------------------------------------------------
+
+    def shape(self, t: _Table) -> None:
+        kind = t.choice("type", SHAPE_FIELDS, "shape type")
+        t.allow(SHAPE_FIELDS[kind], f"a {kind} shape", {f"{k} shapes": f for k, f in SHAPE_FIELDS.items()})
+        material = self.material_ref(t)
+        if kind == "sphere":
+            center, radius = t.vec3("center"), t.number("radius", gt=0)
+            self.spheres.append([*center, radius])
+            self.sphere_mat.append(material)
+            return
+        tris = {"quad": lambda: self.quad(t, "the quad"), "box": lambda: self.box(t),
+                "mesh": lambda: self.mesh(t)}[kind]()
+        self.add_triangles(tris, material)
+
+    def light(self, t: _Table, i: int):
+        kind = t.choice("type", LIGHT_FIELDS, "light type")
+        family = {"point lights": LIGHT_FIELDS["point"], "spot lights": LIGHT_FIELDS["spot"],
+                  **{f"{s} area lights": LIGHT_FIELDS["area"] + f for s, f in AREA_SHAPE_FIELDS.items()}}
+        if kind == "point":
+            t.allow(LIGHT_FIELDS[kind], "a point light", family)
+            return PointLight(position=t.vec3("position"), intensity=t.emission("intensity"))
+        if kind == "spot":
+            t.allow(LIGHT_FIELDS[kind], "a spot light", family)
+            return self.spot(t)
+        shape = t.choice("shape", AREA_SHAPE_FIELDS, "area light shape", default="quad")
+        t.allow(LIGHT_FIELDS["area"] + AREA_SHAPE_FIELDS[shape], f"a {shape} area light", family)
+        radiance = t.emission("radiance")
+        ref = self.material_ref(t, default=None)
+        surface = None if ref is None else self.materials[ref]
+        if surface is not None and surface.kind != "diffuse":
+            t.fail("material", f"must name a diffuse material (an emitter's surface is diffuse); "
+                               f"this one is {surface.kind}", t.data["material"])
+        tris = self.quad(t, "the light") if shape == "quad" else self.mesh(t)
+        color = surface.color.copy() if surface is not None else np.zeros(3)
+        index = self.add_material(Material(f"{LIGHT_MATERIAL_PREFIX}{i}", "diffuse", color, emission=radiance))
+        self.add_triangles(tris, index)
+        return AreaLight(triangles=tris.copy(), radiance=radiance)
+
+    def spot(self, t: _Table) -> SpotLight:
+        position = t.vec3("position")
+        if t.has("direction") == t.has("look_at"):
+            t.fail("direction", "give exactly one of 'direction' and 'look_at'" +
+                   (" (both are given)" if t.has("direction") else ""), t.data.get("direction"))
+        if t.has("direction"):
+            direction = t.vec3("direction", nonzero=True)
+        else:
+            direction = t.vec3("look_at") - position
+            if not np.linalg.norm(direction) > 1e-6 * max(1.0, np.linalg.norm(position)):
+                t.fail("look_at", "equals the light's position: no direction", t.data["look_at"])
+        return SpotLight(position=position, direction=direction / np.linalg.norm(direction),
+                         intensity=t.emission("intensity"), cone_angle=t.number("cone_angle", gt=0, le=90),
+                         falloff=t.number("falloff", 0.0, ge=0))
+
+    def scene(self, path: str, camera: Camera, name: str) -> Scene:
+        tris = np.concatenate(self.tris).astype(np.float32) if self.tris else np.zeros((0, 3, 3), np.float32)
+        tri_mat = np.concatenate(self.tri_mat).astype(np.int32) if self.tri_mat else np.zeros(0, np.int32)
+        spheres = np.array(self.spheres, np.float32).reshape(-1, 4)
+        return Scene(path=path, camera=camera, materials=self.materials, tri_verts=tris, tri_mat=tri_mat,
+                     spheres=spheres, sphere_mat=np.array(self.sphere_mat, np.int32), lights=self.lights,
+                     name=name)
+
+
+def _array_of_tables(top: _Table, key: str) -> list[_Table]:
+    v = top.raw(key, [])
+    if isinstance(v, dict):
+        top.fail(key, f"must be an array of tables: write [[{key}]], not [{key}]", None)
+    if not isinstance(v, list):
+        top.fail(key, f"must be an array of tables [[{key}]], not {_type_name(v)}", v)
+    out = []
+    for i, item in enumerate(v):
+        if not isinstance(item, dict):
+            raise SceneError(top.file, f"{key}[{i}]", None, item, f"must be a table, not {_type_name(item)}")
+        out.append(_Table(top.file, f"{key}[{i}]", item))
+    return out
+
+
+# --- the entry point ---------------------------------------------------------------------------
+
+def load_scene(path, resolution=None) -> Scene:
+    """Read and validate the TOML scene at ``path``; ``resolution`` ``(w, h)`` overrides the camera's.
+
+    Raises :class:`SceneError` for every problem; warns (:class:`SceneWarning`) when degenerate
+    mesh triangles are dropped.
+    """
+    file = str(path)
+    try:
+        data = tomllib.loads(Path(path).read_bytes().decode("utf-8"))
+    except OSError as e:
+        raise SceneError(file, None, None, None, f"cannot read the scene file: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise SceneError(file, None, None, None, f"not UTF-8 text (byte {e.start})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SceneError(file, None, None, None, f"TOML syntax error: {e}") from None
+
+    top = _Table(file, None, data)
+    for key, value in data.items():
+        if key not in TOP_LEVEL:
+            hint = _suggest(key, TOP_LEVEL, "top-level keys are")
+            if isinstance(value, dict) or (isinstance(value, list) and value and isinstance(value[0], dict)):
+                raise SceneError(file, key, None, None, f"unknown top-level table; {hint}")
+            top.fail(key, f"unknown top-level key; {hint}", value)
+
+    name = top.string("name", Path(path).stem)
+    if not top.has("camera"):
+        raise SceneError(file, "camera", None, None, "the scene has no [camera] table")
+    camera = _camera(top.sub_table("camera", "camera"), resolution)
+
+    b = _Builder(file, Path(path).parent)
+    if top.has("materials"):
+        materials = top.sub_table("materials", "materials")
+        for mname in materials.data:
+            b.add_material(_material(materials.sub_table(mname, f"materials.{mname}"), mname))
+    for t in _array_of_tables(top, "shapes"):
+        b.shape(t)
+    for i, t in enumerate(_array_of_tables(top, "lights")):
+        b.lights.append(b.light(t, i))
+    if not b.lights:
+        raise SceneError(file, "lights", None, None, "the scene has no light: add at least one [[lights]] table")
+    for message in b.warnings:
+        warnings.warn(message, SceneWarning, stacklevel=2)
+    return b.scene(file, camera, name)

@@ -1,0 +1,166 @@
+"""The in-memory scene: what the loader produces and the device buffers are made from.
+
+Units: lengths in scene units (metres by convention), point and spot intensity in W/sr (RGB),
+area-light radiance in W/(m^2 sr) (RGB), emitted power in W (RGB). Colours are linear RGB.
+
+Geometry is flat: ``tri_verts`` (T, 3, 3) triangles and ``spheres`` (S, 4) centre + radius, each
+with a material index. The global primitive id space is triangles ``[0, T)`` then spheres
+``[T, T+S)``; the BVH, ``intersect`` and the kernels all use it. Area lights are emissive
+triangles: they are part of ``tri_verts`` (with a material whose ``emission`` is their radiance)
+and also listed in :class:`AreaLight` for photon emission.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MATERIAL_KINDS = {"diffuse": 0, "mirror": 1, "glass": 2}
+EMITTER_POINT, EMITTER_SPOT, EMITTER_AREA = 0, 1, 2
+
+
+@dataclass
+class Material:
+    name: str
+    kind: str                      # diffuse | mirror | glass
+    color: np.ndarray              # diffuse albedo, mirror reflectance or glass transmittance tint, RGB in [0, 1]
+    ior: float = 1.5               # glass only
+    emission: np.ndarray = field(default_factory=lambda: np.zeros(3))  # W/(m^2 sr), area lights only
+
+
+@dataclass
+class Camera:
+    position: np.ndarray
+    look_at: np.ndarray
+    up: np.ndarray
+    fov_y: float                   # vertical field of view, degrees
+    width: int
+    height: int
+
+    def frame(self):
+        """(forward, right, up) unit vectors; right points to the image's +x."""
+        f = np.asarray(self.look_at, float) - np.asarray(self.position, float)
+        f /= np.linalg.norm(f)
+        r = np.cross(f, np.asarray(self.up, float))
+        r /= np.linalg.norm(r)
+        u = np.cross(r, f)
+        return f, r, u
+
+
+@dataclass
+class PointLight:
+    position: np.ndarray
+    intensity: np.ndarray          # W/sr, RGB
+
+    def power(self) -> np.ndarray:
+        return 4.0 * np.pi * np.asarray(self.intensity, float)
+
+
+@dataclass
+class SpotLight:
+    position: np.ndarray
+    direction: np.ndarray          # unit vector
+    intensity: np.ndarray          # W/sr on the axis, RGB
+    cone_angle: float              # half angle, degrees; no light outside it
+    falloff: float = 0.0           # I(theta) = intensity * cos(theta)^falloff inside the cone
+
+    def power(self) -> np.ndarray:
+        c = np.cos(np.radians(self.cone_angle))
+        n = self.falloff
+        return 2.0 * np.pi * np.asarray(self.intensity, float) * (1.0 - c ** (n + 1.0)) / (n + 1.0)
+
+
+@dataclass
+class AreaLight:
+    triangles: np.ndarray          # (K, 3, 3); emits on the side of the winding normal (v1-v0) x (v2-v0)
+    radiance: np.ndarray           # W/(m^2 sr), RGB, uniform, one-sided
+
+    def areas(self) -> np.ndarray:
+        t = np.asarray(self.triangles, float)
+        return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+
+    def power(self) -> np.ndarray:
+        return np.pi * self.areas().sum() * np.asarray(self.radiance, float)
+
+
+@dataclass
+class Scene:
+    path: str
+    camera: Camera
+    materials: list[Material]
+    tri_verts: np.ndarray          # (T, 3, 3) float32
+    tri_mat: np.ndarray            # (T,) int32
+    spheres: np.ndarray            # (S, 4) float32: centre xyz, radius
+    sphere_mat: np.ndarray         # (S,) int32
+    lights: list = field(default_factory=list)
+    name: str = ""
+
+    # --- flat arrays for the device -------------------------------------------------
+    @property
+    def n_tris(self) -> int:
+        return int(len(self.tri_verts))
+
+    @property
+    def n_prims(self) -> int:
+        return int(len(self.tri_verts) + len(self.spheres))
+
+    def prim_material(self) -> np.ndarray:
+        return np.concatenate([np.asarray(self.tri_mat, np.int32), np.asarray(self.sphere_mat, np.int32)])
+
+    def material_table(self) -> np.ndarray:
+        """(M, 2, 4) float32: [r, g, b, kind], [emission r, g, b, ior]."""
+        out = np.zeros((max(len(self.materials), 1), 2, 4), np.float32)
+        for i, m in enumerate(self.materials):
+            out[i, 0, :3] = m.color
+            out[i, 0, 3] = MATERIAL_KINDS[m.kind]
+            out[i, 1, :3] = m.emission
+            out[i, 1, 3] = m.ior
+        return out
+
+    def emitters(self):
+        """Every emitter as one row, and the CDF to pick them in proportion to power.
+
+        Returns ``(table, cdf, total_power)``: ``table`` (E, 4, 4) float32 with rows
+        [position or v0, type], [direction or edge1, cos cone], [edge2, falloff], [power RGB, scalar power];
+        ``cdf`` (E,) float32 cumulative scalar power normalised to end at 1; ``total_power`` RGB float64.
+        Scalar power is the mean of the RGB power. Area lights contribute one row per triangle.
+        """
+        rows = []
+        for light in self.lights:
+            if isinstance(light, PointLight):
+                rows.append(([*light.position, EMITTER_POINT], [0, 0, 0, 0], [0, 0, 0, 0], light.power()))
+            elif isinstance(light, SpotLight):
+                d = np.asarray(light.direction, float)
+                d = d / np.linalg.norm(d)
+                rows.append(([*light.position, EMITTER_SPOT], [*d, np.cos(np.radians(light.cone_angle))],
+                             [0, 0, 0, light.falloff], light.power()))
+            elif isinstance(light, AreaLight):
+                t = np.asarray(light.triangles, float)
+                for tri, area in zip(t, light.areas()):
+                    rows.append(([*tri[0], EMITTER_AREA], [*(tri[1] - tri[0]), 0], [*(tri[2] - tri[0]), 0],
+                                 np.pi * area * np.asarray(light.radiance, float)))
+            else:
+                raise TypeError(f"unknown light {light!r}")
+        table = np.zeros((len(rows), 4, 4), np.float32)
+        power = np.zeros((len(rows), 3))
+        for i, (a, b, c, p) in enumerate(rows):
+            table[i, 0], table[i, 1], table[i, 2] = a, b, c
+            table[i, 3, :3] = p
+            table[i, 3, 3] = np.mean(p)
+            power[i] = p
+        scalar = power.mean(axis=1)
+        cdf = np.cumsum(scalar) / max(scalar.sum(), 1e-300)
+        if len(cdf):
+            cdf[-1] = 1.0
+        return table, cdf.astype(np.float32), power.sum(axis=0)
+
+    def total_power(self) -> np.ndarray:
+        return self.emitters()[2]
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        pts = [np.asarray(self.tri_verts, float).reshape(-1, 3)]
+        if len(self.spheres):
+            s = np.asarray(self.spheres, float)
+            pts += [s[:, :3] - s[:, 3:], s[:, :3] + s[:, 3:]]
+        p = np.concatenate(pts) if sum(len(x) for x in pts) else np.zeros((1, 3))
+        return p.min(axis=0), p.max(axis=0)
