@@ -56,10 +56,9 @@ typedef struct {
     float3 inv;     /* 1 / d, zero components replaced by +-1e-30 first */
     int3 neg;       /* -1 where inv < 0: the near plane is bmax there */
     float4 o4;      /* (o, 0) */
-    uint4 perm;     /* (kx, ky, kz, 3): ray space axes, z = the direction's largest component */
+    int kz;         /* the direction's largest component: ray space z */
+    int swapxy;     /* ray space x and y swapped, so that the shear keeps the winding */
     float sx, sy, sz;
-    int swapxy;
-    float3 noi;
 } IsectRay;
 
 static inline IsectRay isect_ray(float3 o, float3 d) {
@@ -72,18 +71,14 @@ static inline IsectRay isect_ray(float3 o, float3 d) {
                          fabs(d.z) < tiny ? copysign(tiny, d.z) : d.z);
     r.inv = 1.0f / dd;
     r.neg = isless(r.inv, (float3)(0.0f));
-    r.noi = -o * r.inv;
     r.o4 = (float4)(o, 0.0f);
+    /* ray space axes (kx, ky, kz): a cyclic permutation with kz the major axis, then x <-> y
+     * if d[kz] < 0 (isect_triangle applies the same permutation to the vertices) */
     float3 a = fabs(d);
-    uint kz = (a.x >= a.y) ? (a.x >= a.z ? 0u : 2u) : (a.y >= a.z ? 1u : 2u);
-    uint kx = kz == 2u ? 0u : kz + 1u;
-    uint ky = kx == 2u ? 0u : kx + 1u;
-    float4 d4 = (float4)(d, 0.0f);
-    float dz = kz == 0u ? d.x : (kz == 1u ? d.y : d.z);
-    r.swapxy = dz < 0.0f;
-    if (dz < 0.0f) { uint s = kx; kx = ky; ky = s; }   /* keep the winding */
-    float4 dp = shuffle(d4, (uint4)(kx, ky, kz, 3u));
-    r.perm = (uint4)(kx, ky, kz, 3u);
+    r.kz = (a.x >= a.y) ? (a.x >= a.z ? 0 : 2) : (a.y >= a.z ? 1 : 2);
+    float3 dp = r.kz == 0 ? d.yzx : (r.kz == 1 ? d.zxy : d);
+    r.swapxy = dp.z < 0.0f;
+    if (r.swapxy) dp = dp.yxz;
     r.sz = 1.0f / dp.z;
     r.sx = dp.x * r.sz;
     r.sy = dp.y * r.sz;
@@ -94,17 +89,8 @@ static inline IsectRay isect_ray(float3 o, float3 d) {
 static inline float isect_box(float4 lo, float4 hi, const IsectRay* r, float tmin, float tmax) {
     float3 pn = select(lo.xyz, hi.xyz, r->neg);
     float3 pf = select(hi.xyz, lo.xyz, r->neg);
-#ifdef VAR_MINMAX
-    float3 ta = (lo.xyz - r->o) * r->inv;
-    float3 tb = (hi.xyz - r->o) * r->inv;
-    float3 tn = fmin(ta, tb), tf = fmax(ta, tb);
-#elif defined(VAR_FMA)
-    float3 tn = fma(pn, r->inv, r->noi);
-    float3 tf = fma(pf, r->inv, r->noi);
-#else
     float3 tn = (pn - r->o) * r->inv;
     float3 tf = (pf - r->o) * r->inv;
-#endif
     float t0 = ISECT_MAX(ISECT_MAX(tn.x, tn.y), ISECT_MAX(tn.z, tmin));
     float t1 = ISECT_MIN(ISECT_MIN(tf.x, tf.y), ISECT_MIN(tf.z, tmax)) * BVH_TFAR_SCALE;
     return t0 <= t1 ? t0 : INFINITY;
@@ -114,18 +100,11 @@ static inline float isect_box(float4 lo, float4 hi, const IsectRay* r, float tmi
 static inline float isect_triangle(__global const float4* tri_verts, int k, const IsectRay* r,
                                    float tmin, float tmax) {
 #pragma OPENCL FP_CONTRACT OFF
-#ifdef VAR_SEL
-    float4 A0 = tri_verts[3 * k + 0] - r->o4, B0 = tri_verts[3 * k + 1] - r->o4, C0 = tri_verts[3 * k + 2] - r->o4;
-    float4 A, B, C;
-    if (r->perm.z == 2u) { A = A0; B = B0; C = C0; }
-    else if (r->perm.z == 0u) { A = A0.yzxw; B = B0.yzxw; C = C0.yzxw; }
-    else { A = A0.zxyw; B = B0.zxyw; C = C0.zxyw; }
+    /* to ray space: translate to the origin, then permute so that z is the major axis */
+    float4 A = tri_verts[3 * k + 0] - r->o4, B = tri_verts[3 * k + 1] - r->o4, C = tri_verts[3 * k + 2] - r->o4;
+    if (r->kz == 0) { A = A.yzxw; B = B.yzxw; C = C.yzxw; }
+    else if (r->kz == 1) { A = A.zxyw; B = B.zxyw; C = C.zxyw; }
     if (r->swapxy) { A = A.yxzw; B = B.yxzw; C = C.yxzw; }
-#else
-    float4 A = shuffle(tri_verts[3 * k + 0] - r->o4, r->perm);
-    float4 B = shuffle(tri_verts[3 * k + 1] - r->o4, r->perm);
-    float4 C = shuffle(tri_verts[3 * k + 2] - r->o4, r->perm);
-#endif
     float ax = A.x - r->sx * A.z, ay = A.y - r->sy * A.z;
     float bx = B.x - r->sx * B.z, by = B.y - r->sy * B.z;
     float cx = C.x - r->sx * C.z, cy = C.y - r->sy * C.z;

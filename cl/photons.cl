@@ -2,7 +2,9 @@
  * Russian roulette on the albedo), mirror and glass surfaces, and are stored at every diffuse hit.
  *
  * Photon i owns the fixed slots [i*slots, (i+1)*slots): no atomics, so a seed reproduces a pass
- * exactly. Each slot also gets its hash-grid key (EMPTY_KEY when unused) for the grid build.
+ * exactly. Each slot also gets its hash-grid keys (EMPTY_KEY when unused) for the two grids: the
+ * radiance grid holds every photon; the Laplacian grid only the photons of every lap_every-th
+ * path (a deterministic subset; the gather scales their flux by lap_every).
  * Every photon of a pass carries total_power / n_total (for emitters picked by power this is the
  * unbiased flux); index_offset lets several devices share one pass.
  */
@@ -50,9 +52,9 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
                             const float total_scalar, const float inv_n_total,
                             const uint seed, const uint pass, const uint index_offset,
                             const int max_depth, const int slots, const float eps,
-                            const float4 grid, const uint mask,
+                            const float4 grid, const float4 lgrid, const uint mask, const int lap_every,
                             __global float4* ph_pos, __global float4* ph_pow, __global float4* ph_dir,
-                            __global uint* ph_key)
+                            __global uint* ph_key, __global uint* ph_lkey)
 {
     const int gid = get_global_id(0);
     if (gid >= n) return;
@@ -63,6 +65,7 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
 
     int stored = 0;
     const int base = gid * slots;
+    const int in_lap = ((index_offset + (uint)gid) % (uint)lap_every) == 0u;
     for (int depth = 0; depth < max_depth && stored < slots; ++depth) {
         Hit hit;
         if (!trace_closest(SCENE_ARGS, o, d, 0.0f, INFINITY, &hit)) break;
@@ -77,6 +80,7 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
             ph_pow[s] = (float4)(flux, 0.0f);
             ph_dir[s] = (float4)(-d, 0.0f);
             ph_key[s] = grid_hash(grid_cell(p, grid), mask);
+            ph_lkey[s] = in_lap ? grid_hash(grid_cell(p, lgrid), mask) : EMPTY_KEY;
             stored += 1;
             const float q = fmin(1.0f, max3(m.color.xyz));
             if (rng_next(&rng) >= q) break;             /* Russian roulette */
@@ -96,5 +100,5 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
         }
         if (max3(flux) <= 0.0f) break;
     }
-    for (int s = stored; s < slots; ++s) ph_key[base + s] = EMPTY_KEY;
+    for (int s = stored; s < slots; ++s) { ph_key[base + s] = EMPTY_KEY; ph_lkey[base + s] = EMPTY_KEY; }
 }

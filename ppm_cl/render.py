@@ -40,9 +40,11 @@ class RenderOptions:
     alpha_laplacian: float = 0.8
     kernel: str = "biweight"            # radiance kernel
     laplacian_kernel: str = "biweight"  # must be smooth at the rim
-    radius: float | None = None         # initial radius, scene units; default radius_fraction * diagonal
-    radius_fraction: float = 0.01
+    radius: float | None = None         # initial radius, scene units; default from radius_photons
+    radius_photons: float = 32.0        # default radius: this many photons per disc per pass on average
     laplacian_radius_scale: float = 3.0 # initial Laplacian radius / initial radius
+    laplacian_every: int = 8            # the Laplacian uses the photons of one path in this many
+    estimate_error: bool = True         # False: plain PPM, no Laplacian and no bound (a baseline)
     seed: int = 1
     confidence: float = 0.9
     error: float | None = None          # target; None: no automatic termination
@@ -70,6 +72,8 @@ class RenderOptions:
             bad("channel", f"choose one of {CHANNELS}")
         if self.error is not None and not (self.error > 0 and math.isfinite(self.error)):
             bad("error", "must be a finite number > 0")
+        if self.error is not None and not self.estimate_error:
+            bad("error", "a target needs the error estimate (estimate_error = True)")
         if self.radius is not None and not (self.radius > 0 and math.isfinite(self.radius)):
             bad("radius", "must be a finite number > 0")
         if not 0 < self.confidence < 1:
@@ -110,10 +114,11 @@ class Renderer:
         self.kernel = smoothing.get_kernel(o.kernel)
         self.laplacian_kernel = smoothing.get_kernel(o.laplacian_kernel, for_laplacian=True)
         self.passes = PassKernels(self.device, self.scene, self.width, self.height, o.photons_per_pass,
-                                  self.kernel, self.laplacian_kernel, o.photon_slots, o.eye_depth, o.photon_depth)
+                                  self.kernel, self.laplacian_kernel, o.photon_slots, o.eye_depth, o.photon_depth,
+                                  o.laplacian_every, o.estimate_error)
         P = self.width * self.height
         if state is None:
-            r1 = o.radius if o.radius is not None else o.radius_fraction * self.scene_diagonal()
+            r1 = o.radius if o.radius is not None else self.default_radius()
             r1_sq = np.full(P, r1 * r1)
             state = ProgressiveState.new(r1_sq, r1_sq * o.laplacian_radius_scale ** 2)
         self.progressive = Progressive(state, o.radius_schedule, o.alpha, o.alpha_laplacian)
@@ -121,9 +126,18 @@ class Renderer:
         self._eye = None
         self.log: list[dict] = []
 
-    def scene_diagonal(self) -> float:
-        lo, hi = self.scene.bounds()
-        return float(np.linalg.norm(hi - lo))
+    def default_radius(self) -> float:
+        """The radius at which a disc holds ``radius_photons`` photons of one pass on average:
+        R^2 = k A / (pi n), with A the diffuse surface area and n the photons one pass stores,
+        counted by a pilot photon pass (pass index 0, which no render pass uses). It follows
+        the photon count and the scene's scale, so one default fits every scene."""
+        o = self.options
+        stored = self.passes.photons(o.seed, 0)
+        area = self.scene.diffuse_area()
+        if stored == 0 or area <= 0:
+            lo, hi = self.scene.bounds()
+            return 0.01 * float(np.linalg.norm(hi - lo)) or 1.0
+        return float(np.sqrt(o.radius_photons * area / (np.pi * stored)))
 
     @property
     def state(self) -> ProgressiveState:
@@ -140,12 +154,12 @@ class Renderer:
             self._eye = k.eye(o.seed, j if o.mode == "sppm" else 0, jitter=(o.mode == "sppm"))
         eye = self._eye
         r2, rl2 = self.progressive.radii()
-        k.set_grid(np.sqrt(np.maximum(r2, rl2)), eye.valid)
+        k.set_grid(r2, rl2, eye.valid)
         k.photons(o.seed, j)
         g = k.gather(r2, rl2)
         t1 = time.perf_counter()
         self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap, o.photons_per_pass)
-        est = self.estimate()
+        est = self.estimate() if o.estimate_error else None
         t2 = time.perf_counter()
         self.elapsed += t2 - t0
         rec = self._record(est, r2, rl2, host=t2 - t1)
@@ -159,20 +173,23 @@ class Renderer:
         o = self.options
         return est.summary("bound", o.channel, o.relative)[o.metric]
 
-    def _record(self, est: ErrorEstimate, r2, rl2, host: float) -> dict:
+    def _record(self, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
         o, st = self.options, self.state
-        valid = est.covered
+        valid = st.n_valid > 0
+        base = {"pass": st.passes, "photons": st.emitted, "time": self.elapsed,
+                "stage_seconds": {**self.passes.times.as_dict(), "host": host}}
+        if est is None:
+            return base
         summ = lambda w: est.summary(w, o.channel, o.relative)  # noqa: E731
         err = summ("bound")
         err.update(target=o.error, metric=o.metric, relative=o.relative, channel=o.channel)
         rec = {
-            "pass": st.passes, "photons": st.emitted, "time": self.elapsed,
+            **base,
             "mean_radius": float(np.sqrt(r2[valid]).mean()) if valid.any() else None,
             "laplacian_radius": float(np.sqrt(rl2[valid]).mean()) if valid.any() else None,
             "stored_photons": int(self.passes.times.stored),
             "error": err, "bias": summ("bias"), "noise": summ("noise"),
             "flagged": float(est.flagged()[valid].mean()) if valid.any() else 0.0,
-            "stage_seconds": {**self.passes.times.as_dict(), "host": host},
             "probes": self._probes(est),
         }
         if getattr(self, "reference", None) is not None:
@@ -287,7 +304,7 @@ class Renderer:
                     self.save_checkpoint(checkpoint)
                 if stop["signal"]:
                     return f"interrupted:{stop['signal']}"
-                err = rec["error"][o.metric]
+                err = rec["error"][o.metric] if "error" in rec else float("nan")
                 if o.error is not None and self.state.passes >= max(o.min_passes, 2) and err <= o.error:
                     return "error"
         finally:

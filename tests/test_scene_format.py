@@ -437,6 +437,20 @@ def test_unreadable_and_non_utf8_files(tmp_path):
         load_scene(p)
 
 
+def test_documented_example_loads(tmp_path):
+    doc = (ROOT / "docs/scene-format.md").read_text()
+    example = doc.split("```toml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "meshes").mkdir()
+    shutil.copy(SCENES / "meshes/ring.obj", tmp_path / "meshes/ring.obj")
+    (tmp_path / "example.toml").write_text(example)
+    s = load_scene(tmp_path / "example.toml")
+    assert [type(x) for x in s.lights] == [AreaLight, SpotLight, PointLight] and s.n_tris == 2 + 12 + 256 + 2
+
+
+def test_documented_error_table_is_current():
+    assert _doc_table() in (ROOT / "docs/scene-format.md").read_text()
+
+
 # --- geometry ----------------------------------------------------------------------------------
 
 def test_quad_area_and_winding():

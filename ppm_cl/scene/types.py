@@ -157,6 +157,17 @@ class Scene:
     def total_power(self) -> np.ndarray:
         return self.emitters()[2]
 
+    def diffuse_area(self) -> float:
+        """Total area of the diffuse surfaces with a non-zero albedo (where photons are stored)."""
+        kinds = np.array([m.kind == "diffuse" and float(np.max(m.color)) > 0 for m in self.materials] or [False])
+        t = np.asarray(self.tri_verts, float).reshape(-1, 3, 3)
+        a = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+        area = float(a[kinds[np.asarray(self.tri_mat, int)]].sum()) if len(t) else 0.0
+        if len(self.spheres):
+            s = np.asarray(self.spheres, float)
+            area += float((4 * np.pi * s[:, 3] ** 2)[kinds[np.asarray(self.sphere_mat, int)]].sum())
+        return area
+
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         pts = [np.asarray(self.tri_verts, float).reshape(-1, 3)]
         if len(self.spheres):
