@@ -16,6 +16,7 @@ import argparse
 import time
 
 import numpy as np
+import pyopencl as cl
 import trimesh
 
 from ppm_cl.device import open_device
@@ -65,13 +66,21 @@ class OurTracer:
         self.kernel = dev.kernel("trace.cl", "intersect_rays")
 
     def run(self, org4, dir4):
+        """Upload the rays, trace, read t/prim/normal back (buffers allocated once per size)."""
         dev, n = self.dev, len(org4)
-        bo, bd = dev.to_device(org4), dev.to_device(dir4)
-        bt, bp, bn = dev.empty(4 * n), dev.empty(4 * n), dev.empty(16 * n)
+        if getattr(self, "_n", None) != n:
+            self._n = n
+            self._bufs = [dev.empty(16 * n), dev.empty(16 * n), dev.empty(4 * n), dev.empty(4 * n), dev.empty(16 * n)]
+            self._out = (np.empty(n, np.float32), np.empty(n, np.int32), np.empty((n, 4), np.float32))
+        bo, bd, bt, bp, bn = self._bufs
+        t, p, nrm = self._out
+        q = dev.queue
+        cl.enqueue_copy(q, bo, org4, is_blocking=False)
+        cl.enqueue_copy(q, bd, dir4, is_blocking=False)
         dev.launch(self.kernel, n, *self.ds.scene_args, bo, bd, bt, bp, bn)
-        t = dev.read(bt, (n,), np.float32)
-        p = dev.read(bp, (n,), np.int32)
-        dev.read(bn, (n, 4), np.float32)
+        cl.enqueue_copy(q, t, bt, is_blocking=False)
+        cl.enqueue_copy(q, p, bp, is_blocking=False)
+        cl.enqueue_copy(q, nrm, bn, is_blocking=True)
         return t, p
 
 

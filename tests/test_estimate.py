@@ -25,7 +25,7 @@ import pytest
 from scipy import stats
 
 from ppm_cl.estimate import CHANNELS, METRICS, SAMPLES, estimate
-from ppm_cl.progressive import Progressive, ProgressiveState, with_luminance
+from ppm_cl.progressive import Progressive, ProgressiveState, schedule_factor, with_luminance
 from ppm_cl.smoothing import KERNELS
 
 K2 = KERNELS["biweight"].k2
@@ -125,7 +125,6 @@ def test_bias_and_laplacian_values(coverage_runs):
         assert np.abs(z).max() < 6.0
         if i == max(CHECK_AT):
             rbar = sy.state.s_r2 / i
-            from ppm_cl.progressive import schedule_factor
             want = R1_SQ * np.mean([schedule_factor(j, 2 / 3) for j in range(1, i + 1)])
             np.testing.assert_allclose(rbar, want, rtol=1e-12)
             np.testing.assert_allclose(e.bias, H * e.laplacian * rbar[:, None], rtol=1e-12)
@@ -316,3 +315,18 @@ def test_ppm_schedule_estimate():
         e = estimate(sy.prog, K2, 0.9, samples)
         np.testing.assert_allclose(e.bias, H * e.laplacian * sy.state.r_sq[:, None], rtol=1e-12)
         assert np.all(np.isfinite(e.bound)) and np.all(e.bound >= np.abs(e.bias))
+
+
+@pytest.mark.xfail(strict=True, reason="estimate.py: with the default samples='paired' the noise term already "
+                   "contains the bias estimate's noise, so flagged() (bias_spread > bound) almost never fires: "
+                   "1-5 % of pure-noise Laplacian pixels instead of ~85 % with 'pooled' (see the report)")
+def test_flagged_paired_marks_noisy_laplacians():
+    """The flag's purpose (estimate.py docstring): mark pixels whose bias estimate is too uncertain.
+    Pixels whose Laplacian samples are pure noise (DeltaL = 0, sigma_D = 1e5) should mostly be
+    flagged under the default sample formulation too, as they are under 'pooled'."""
+    sy = Synthetic(77, P=4000, sigma_l=1e-6, sigma_d=1e5)
+    sy.D[:] = 0.0
+    for _ in range(8):
+        sy.step()
+    assert estimate(sy.prog, K2, 0.9, "pooled").flagged().mean() > 0.5
+    assert estimate(sy.prog, K2, 0.9).flagged().mean() > 0.5

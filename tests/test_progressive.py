@@ -6,6 +6,8 @@ pass, so L_j = W sum K Phi / R_j^2 + direct, DL_j = W sum dK Phi / R_lap,j^4, an
 ppm image tau / (R^2 N_e,total) is tau / (R^2 i) after i passes of equal size."""
 from __future__ import annotations
 
+from math import gamma
+
 import numpy as np
 import pytest
 
@@ -29,7 +31,6 @@ def test_schedule_factor(alpha):
         assert schedule_factor(j, alpha) == pytest.approx(product(j, alpha), rel=1e-12)
     assert schedule_factor(1, alpha) == 1.0
     # asymptotics: prod (k + a)/(k + 1) ~ Gamma(2)/Gamma(1 + a) j^(a - 1)
-    from math import gamma
     j = 10**6
     assert schedule_factor(j, alpha) == pytest.approx(j ** (alpha - 1) / gamma(1 + alpha), rel=1e-5)
 

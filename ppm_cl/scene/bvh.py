@@ -170,10 +170,26 @@ def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     return np.arange(total, dtype=np.int64) + np.repeat(starts - offs, counts)
 
 
-def _box_area(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Half surface area of boxes, 0 for empty (inverted) ones; float64."""
-    e = np.maximum(hi.astype(np.float64) - lo, 0.0)
-    return e[..., 0] * e[..., 1] + e[..., 1] * e[..., 2] + e[..., 2] * e[..., 0]
+def _area(ex, ey, ez):
+    """Half surface area from box extents (negative extents, empty boxes, count as 0)."""
+    ex, ey, ez = (np.maximum(e, np.float32(0)) for e in (ex, ey, ez))
+    return ex * (ey + ez) + ey * ez
+
+
+def _sweeps(a, op):
+    """Prefix and suffix ``op``-scans of (3, bins, S) tables along bins: the (3, bins - 1, S)
+    union of bins [0, k] and of bins [k + 1, bins) (one vectorized step per bin; numpy's
+    ``accumulate`` along a middle axis is much slower)."""
+    nb = a.shape[1]
+    pre = np.empty((3, nb - 1) + a.shape[2:], a.dtype)
+    suf = np.empty_like(pre)
+    pre[:, 0] = a[:, 0]
+    for k in range(1, nb - 1):
+        op(pre[:, k - 1], a[:, k], out=pre[:, k])
+    suf[:, nb - 2] = a[:, nb - 1]
+    for k in range(nb - 3, -1, -1):
+        op(suf[:, k + 1], a[:, k + 1], out=suf[:, k])
+    return pre, suf
 
 
 def _sah_split(pc, plo, phi, seg, offs, counts, bins):
@@ -181,46 +197,45 @@ def _sah_split(pc, plo, phi, seg, offs, counts, bins):
 
     ``pc``/``plo``/``phi``: centroids and boxes of the segments' prims, segment after segment;
     ``seg``: segment of each prim; ``offs``/``counts``: where each segment starts and its size.
-    Returns ``left`` (bool per prim) or ``None`` where a segment could not be split (in
-    ``ok``), as ``(left, ok)``.
+    Returns ``(left, ok)``: the side of each prim, and per segment whether a split was found
+    (False where all centroids coincide).
     """
     S = len(counts)
     cmin = np.minimum.reduceat(pc, offs, axis=0)
     cmax = np.maximum.reduceat(pc, offs, axis=0)
-    ext = (cmax - cmin).astype(np.float64)
+    ext = cmax - cmin
     with np.errstate(divide="ignore", invalid="ignore"):
-        scale = np.where(ext > 0, bins / ext, 0.0)
+        scale = np.where(ext > 0, np.float32(bins) / ext, np.float32(0)).astype(np.float32)
     b = ((pc - cmin[seg]) * scale[seg]).astype(np.int32)
     np.clip(b, 0, bins - 1, out=b)
 
-    best_cost = np.full(S, np.inf)
+    best_cost = np.full(S, np.inf, np.float32)
     best_axis = np.zeros(S, np.int64)
     best_bin = np.zeros(S, np.int64)
     nk = S * bins
+    fcounts = counts.astype(np.float32)
     for a in range(3):
-        key = seg * bins + b[:, a]
-        cnt = np.bincount(key, minlength=nk).reshape(S, bins)
-        blo = np.empty((3, nk), np.float32)
-        bhi = np.empty((3, nk), np.float32)
+        key = b[:, a].astype(np.int64) * S + seg        # bin-major: (bins, S) tables
+        cnt = np.bincount(key, minlength=nk).reshape(bins, S)
+        lo = np.full((3, nk), np.inf, np.float32)
+        hi = np.full((3, nk), -np.inf, np.float32)
         for c in range(3):
-            blo[c].fill(np.inf)
-            bhi[c].fill(-np.inf)
-            np.minimum.at(blo[c], key, plo[:, c])
-            np.maximum.at(bhi[c], key, phi[:, c])
-        blo = blo.T.reshape(S, bins, 3)
-        bhi = bhi.T.reshape(S, bins, 3)
-        # left side: bins [0, k], right side: bins [k+1, bins)
-        l_lo = np.minimum.accumulate(blo, axis=1)[:, :-1]
-        l_hi = np.maximum.accumulate(bhi, axis=1)[:, :-1]
-        r_lo = np.minimum.accumulate(blo[:, ::-1], axis=1)[:, ::-1][:, 1:]
-        r_hi = np.maximum.accumulate(bhi[:, ::-1], axis=1)[:, ::-1][:, 1:]
-        l_n = np.cumsum(cnt, axis=1)[:, :-1]
-        r_n = counts[:, None] - l_n
-        cost = l_n * _box_area(l_lo, l_hi) + r_n * _box_area(r_lo, r_hi)
+            np.minimum.at(lo[c], key, plo[:, c])
+            np.maximum.at(hi[c], key, phi[:, c])
+        lo = lo.reshape(3, bins, S)
+        hi = hi.reshape(3, bins, S)
+        # left side of split k: bins [0, k]; right side: bins [k + 1, bins)
+        l_lo, r_lo = _sweeps(lo, np.minimum)
+        l_hi, r_hi = _sweeps(hi, np.maximum)
+        l_n = np.cumsum(cnt, axis=0)[:-1].astype(np.float32)
+        r_n = fcounts - l_n
+        le, re = l_hi - l_lo, r_hi - r_lo
+        with np.errstate(invalid="ignore"):
+            cost = l_n * _area(*le) + r_n * _area(*re)
         cost[(l_n == 0) | (r_n == 0)] = np.inf
-        cost[ext[:, a] <= 0] = np.inf
-        k = np.argmin(cost, axis=1)
-        c = cost[np.arange(S), k]
+        cost[:, ext[:, a] <= 0] = np.inf
+        k = np.argmin(cost, axis=0)
+        c = cost[k, np.arange(S)]
         better = c < best_cost
         best_cost[better] = c[better]
         best_axis[better] = a
@@ -293,7 +308,9 @@ def build_bvh(tri_verts, spheres=None, *, bins: int = 16, max_leaf: int = 4,
         seg = np.repeat(np.arange(S), s_counts)
         pc = cen[p]
         if depth < median_depth:
-            left, ok = _sah_split(pc, plo, phi, seg, s_offs, s_counts, bins)
+            # deep levels hold many small nodes: fewer bins there (no more than ~2 per prim)
+            lv_bins = int(min(bins, max(4, 2 * -(-len(seg) // S))))
+            left, ok = _sah_split(pc, plo, phi, seg, s_offs, s_counts, lv_bins)
         else:
             left, ok = np.zeros(len(seg), bool), np.zeros(S, bool)
         # segments SAH could not split: median (deep levels) or middle of the range (coincident centroids)

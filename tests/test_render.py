@@ -1,0 +1,203 @@
+"""End-to-end renders against closed forms and conservation laws.
+
+Every render is seeded; tolerances are derived in the comments. Scenes are small (<= 64x64) so
+the file runs in well under a minute on 2 cores.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ppm_cl.render import Renderer
+from ppm_cl.scene.format import load_scene
+
+SCENE = "scenes/point-plane.toml"
+
+
+def point_plane_truth(r: Renderer) -> np.ndarray:
+    """Closed-form radiance at each pixel centre's hit on the plane y = 0 (h = 1, I = 10, rho = 0.5)."""
+    W, H, cam = r.width, r.height, r.scene.camera
+    f, rt, u = cam.frame()
+    ty = np.tan(np.radians(cam.fov_y) / 2)
+    tx = ty * W / H
+    px, py = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    d = f + (2 * px / W - 1)[..., None] * rt * tx + (1 - 2 * py / H)[..., None] * u * ty
+    p = cam.position + (-cam.position[1] / d[..., 1])[..., None] * d
+    r2 = (p[..., 0] ** 2 + p[..., 2] ** 2).ravel()
+    return 0.5 / np.pi * 10.0 / (1.0 + r2) ** 1.5
+
+
+def run(scene=SCENE, passes=16, **kw):
+    kw.setdefault("photons_per_pass", 50_000)
+    kw.setdefault("resolution", (64, 64))
+    r = Renderer(scene, passes=passes, **kw)
+    r.run()
+    return r, r.estimate()
+
+
+@pytest.mark.parametrize("mode", ["ppm", "sppm"])
+@pytest.mark.parametrize("schedule", ["ppm", "pppm"])
+def test_point_plane_radiometry(mode, schedule):
+    r, est = run(mode=mode, radius_schedule=schedule, seed=11)
+    L = point_plane_truth(r)
+    Y = est.radiance[:, 3]
+    assert est.covered.all()
+    # The image mean: its photon noise is ~1/sqrt(stored photons) ~ 1/sqrt(16 * 20k) = 0.2 %, the
+    # kernel bias on this smooth field ~0.1 %; 1 % is about 5 sigma and catches a factor error.
+    assert abs(Y.mean() / L.mean() - 1.0) < 0.01
+    # Per pixel: the errors must be the size the noise estimate says (a mis-scaled estimator or
+    # a wrong kernel normalisation shows up as z-scores far from 1). Correlated pixels make the
+    # z-distribution's spread itself noisy: 0.7..1.4 is a wide but decisive band.
+    z = (Y - L - est.bias[:, 3]) / (est.noise[:, 3] / est.t_quantile)
+    assert 0.7 < np.std(z) < 1.4
+
+
+def test_point_plane_coverage_at_90_percent():
+    """Issue 4: after enough passes the 90 % bound covers at least 85 % of the pixels."""
+    r, est = run(passes=32, seed=3, confidence=0.9)
+    L = point_plane_truth(r)
+    inside = np.abs(est.radiance[:, 3] - L) <= est.bound[:, 3]
+    assert inside.mean() >= 0.85
+
+
+def test_bias_sign_and_magnitude_where_smooth():
+    """A large radius on point-plane: the kernel estimate under the peak is too low (Delta L < 0)
+    and the estimated bias must say so. At R = 0.5 the true bias at the centre is about -3 % of L
+    and the noise of the mean over the central pixels ~0.3 %; we require the right sign and the
+    magnitude within a factor of two (the Laplacian at its own, larger radius smooths the peak)."""
+    r, est = run(passes=64, mode="ppm", radius=0.5, photons_per_pass=100_000, seed=5)
+    L = point_plane_truth(r)
+    W = r.width
+    rr = np.hypot(*(np.indices((W, W)) - W / 2 + 0.5)).ravel() * (2 * 3 * np.tan(np.radians(25)) / W)
+    c = rr < 0.3
+    actual = (est.radiance[c, 3] - L[c]).mean()
+    bias = est.bias[c, 3].mean()
+    assert actual < 0 and bias < 0
+    assert 0.5 < bias / actual < 2.0
+    # and where the radiance is convex (far from the light's foot, Delta L > 0) the sign flips
+    ring = (rr > 1.2) & (rr < 1.35)
+    assert est.bias[ring, 3].mean() > 0
+
+
+def test_same_seed_same_image_and_different_seed_differs():
+    a = run(passes=3, seed=7, resolution=(32, 32), photons_per_pass=20_000)[0].image()
+    b = run(passes=3, seed=7, resolution=(32, 32), photons_per_pass=20_000)[0].image()
+    c = run(passes=3, seed=8, resolution=(32, 32), photons_per_pass=20_000)[0].image()
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_termination_at_target():
+    r = Renderer(SCENE, passes=200, photons_per_pass=20_000, resolution=(32, 32), error=0.08,
+                 relative=True, seed=2)
+    reason = r.run()
+    assert reason == "error"
+    assert r.log[-1]["error"]["mean"] <= 0.08
+    assert r.log[-2]["error"]["mean"] > 0.08 or r.state.passes == r.options.min_passes
+
+
+def _closed_box(tmp_path, inside: str, albedo: float = 0.0) -> str:
+    """A closed black box [-1, 1]^3 (every photon's first diffuse hit is stored, then absorbed)."""
+    walls = []
+    for corner, u, v in [([-1, -1, -1], [0, 0, 2], [2, 0, 0]), ([-1, 1, -1], [2, 0, 0], [0, 0, 2]),
+                         ([-1, -1, -1], [2, 0, 0], [0, 2, 0]), ([-1, -1, 1], [0, 2, 0], [2, 0, 0]),
+                         ([-1, -1, -1], [0, 2, 0], [0, 0, 2]), ([1, -1, -1], [0, 0, 2], [0, 2, 0])]:
+        walls.append(f'[[shapes]]\ntype = "quad"\nmaterial = "black"\ncorner = {corner}\nu = {u}\nv = {v}\n')
+    text = f"""
+[camera]
+position = [0.0, 0.0, 0.9]
+look_at = [0.0, 0.0, 0.0]
+fov = 60.0
+resolution = [16, 16]
+[materials.black]
+type = "diffuse"
+albedo = {albedo}
+[materials.glass]
+type = "glass"
+ior = 1.5
+{''.join(walls)}
+{inside}
+"""
+    p = tmp_path / "box.toml"
+    p.write_text(text)
+    return str(p)
+
+
+def _stored_flux(scene_path, n=50_000):
+    r = Renderer(scene_path, passes=1, photons_per_pass=n, radius=0.1)
+    k = r.passes
+    stored = k.photons(1, 1)
+    pw = k.device.read(k.grid.pow, (k.photons_per_pass * k.photon_slots, 4), np.float32)[:stored, :3]
+    return r.scene.total_power(), pw.astype(np.float64).sum(axis=0), stored
+
+
+def test_energy_bookkeeping_emitted_flux_equals_light_power(tmp_path):
+    """Every photon is stored exactly once at its first (black, absorbing) wall. Each photon
+    carries 1/N of the total scalar (mean RGB) power whichever light emitted it, so the stored
+    scalar flux equals the lights' scalar power up to float32 rounding (1e-4 on 50k summands);
+    per channel the sum also depends on how many photons each light drew (multinomial), so it
+    must match within 4 standard deviations of that draw."""
+    lights = """
+[[lights]]
+type = "point"
+position = [0.2, 0.1, 0.0]
+intensity = [1.0, 2.0, 3.0]
+[[lights]]
+type = "spot"
+position = [0.0, 0.5, 0.0]
+direction = [0.0, -1.0, 0.0]
+intensity = [5.0, 5.0, 5.0]
+cone_angle = 30.0
+falloff = 2.0
+[[lights]]
+type = "area"
+corner = [-0.2, 0.99, -0.2]
+u = [0.4, 0.0, 0.0]
+v = [0.0, 0.0, 0.4]
+radiance = [4.0, 4.0, 1.0]
+"""
+    path = _closed_box(tmp_path, lights)
+    power, flux, stored = _stored_flux(path)
+    assert stored == 50_000
+    assert flux.mean() == pytest.approx(power.mean(), rel=1e-4)
+    table, cdf, total = load_scene(path).emitters()
+    p = np.diff(np.concatenate([[0.0], cdf.astype(float)]))
+    per_photon = table[:, 3, :3].astype(float) / table[:, 3, 3:4] * total.mean()   # flux x N of one photon
+    sd = np.sqrt(50_000 * (p[:, None] * per_photon ** 2).sum(0) - 50_000 * ((p[:, None] * per_photon).sum(0)) ** 2) / 50_000
+    assert np.all(np.abs(flux - power) < 4 * sd)
+
+
+def test_glass_conserves_flux(tmp_path):
+    """A point light inside a glass sphere inside a black box: Fresnel splits but never absorbs,
+    so everything reaches the walls (up to the photon depth cap: at most a few 1e-4)."""
+    inside = """
+[[shapes]]
+type = "sphere"
+material = "glass"
+center = [0.0, 0.0, 0.0]
+radius = 0.5
+[[lights]]
+type = "point"
+position = [0.1, 0.05, 0.0]
+intensity = [1.0, 1.0, 1.0]
+"""
+    power, flux, stored = _stored_flux(_closed_box(tmp_path, inside))
+    np.testing.assert_allclose(flux, power, rtol=2e-3)
+    assert stored >= 49_900
+
+
+def test_default_radius_follows_photon_density():
+    """The default radius holds ~radius_photons photons per pass: quadrupling the photons halves it."""
+    a = Renderer(SCENE, photons_per_pass=20_000, resolution=(16, 16))
+    b = Renderer(SCENE, photons_per_pass=80_000, resolution=(16, 16))
+    ra, rb = np.sqrt(a.state.r1_sq[0]), np.sqrt(b.state.r1_sq[0])
+    assert rb / ra == pytest.approx(0.5, rel=0.03)
+    assert 0.01 < ra < 0.5
+
+
+def test_scene_loads_for_render_smoke():
+    s = load_scene("scenes/cornell-caustics.toml", resolution=(32, 24))
+    r = Renderer(s, passes=2, photons_per_pass=10_000)
+    r.run()
+    img = r.image()
+    assert img.shape == (24, 32, 3) and np.isfinite(img).all() and img.mean() > 0

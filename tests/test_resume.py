@@ -1,0 +1,255 @@
+"""Interruption and resume lose nothing.
+
+(a) ``ppm-cl render`` in a subprocess is interrupted with SIGINT / SIGTERM at a seeded random
+    moment after it has started passing (the .jsonl has >= k data lines, k random, plus a random
+    sub-pass delay). It must exit 130 / 143 and leave the EXR, PNG, JSONL and checkpoint; then
+    ``--resume CKPT -o OUT.exr`` runs to completion, and the EXR's ``rgb`` and error layers (every
+    layer, in fact) must be bit-identical to an uninterrupted run of the same command, and the
+    JSONL must hold passes 1..N exactly once each.
+(b) Checkpoint atomicity: a save that dies mid-write leaves the previous checkpoint intact and
+    loadable.
+(c) A missing, truncated or garbage checkpoint gives a clear error naming the file (from Python
+    and from the CLI, exit status 2, no traceback).
+"""
+from __future__ import annotations
+
+import io
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ppm_cl.film import read_exr, read_jsonl
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = "scenes/point-plane.toml"
+PASSES = 40
+ARGS = [SCENE, "--passes", str(PASSES), "--photons-per-pass", "20000", "--resolution", "64x64",
+        "--seed", "3", "--checkpoint-every", "1", "-q"]
+
+
+def cli(*args, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "ppm_cl.cli", "render", *args], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def run_cli(*args, timeout=120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "ppm_cl.cli", "render", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def outputs(exr: Path):
+    return exr, exr.with_suffix(".png"), exr.with_suffix(".jsonl"), exr.with_suffix(".ckpt.npz")
+
+
+def data_lines(jsonl: Path) -> int:
+    try:
+        text = jsonl.read_text()
+    except FileNotFoundError:
+        return 0
+    return sum(1 for line in text.splitlines()[1:] if line.endswith("}"))
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The uninterrupted run."""
+    exr = tmp_path_factory.mktemp("ref") / "x.exr"
+    p = run_cli(*ARGS, "-o", str(exr))
+    assert p.returncode == 0, p.stderr
+    layers, meta = read_exr(exr)
+    assert meta["passes"] == PASSES
+    return layers
+
+
+@pytest.mark.parametrize("sig, code, seed", [(signal.SIGINT, 130, 11), (signal.SIGTERM, 143, 12)])
+def test_interrupt_then_resume_is_bit_identical(tmp_path, reference, sig, code, seed):
+    rng = random.Random(seed)
+    wait_lines = rng.randint(1, 20)          # leaves >= 20 of the 40 passes to run after the signal
+    delay = rng.uniform(0.0, 0.03)           # lands anywhere inside a pass (a pass takes ~25 ms)
+    exr = tmp_path / "x.exr"
+    exr_, png, jsonl, ckpt = outputs(exr)
+    proc = cli(*ARGS, "-o", str(exr))
+    try:
+        t0 = time.monotonic()
+        while data_lines(jsonl) < wait_lines:
+            assert proc.poll() is None, f"render ended before the signal: {proc.communicate()}"
+            assert time.monotonic() - t0 < 120, "render did not start passing"
+            time.sleep(0.002)
+        time.sleep(delay)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == code, err
+    assert "Traceback" not in err, err
+    assert f"interrupted by {sig.name}" in err and "--resume" in err, err
+    for f in (exr, png, jsonl, ckpt):
+        assert f.is_file() and f.stat().st_size > 0, f
+    assert not ckpt.with_name(ckpt.name + ".tmp").exists()
+    _, meta = read_exr(exr)
+    done = meta["passes"]
+    assert meta["stop_reason"] == f"interrupted:{sig.name}"
+    assert wait_lines <= done < PASSES
+    assert [r["pass"] for r in read_jsonl(jsonl)[1:]] == list(range(1, done + 1))
+
+    p = run_cli("--resume", str(ckpt), "-o", str(exr), "-q")
+    assert p.returncode == 0, p.stderr
+    layers, meta = read_exr(exr)
+    assert meta["passes"] == PASSES and meta["stop_reason"] == "passes"
+    recs = read_jsonl(jsonl)
+    assert "header" in recs[0] and all("header" not in r for r in recs[1:])
+    assert [r["pass"] for r in recs[1:]] == list(range(1, PASSES + 1))       # nothing lost, nothing twice
+    for name in ("rgb", "error", "error_Y", "bias", "noise"):
+        assert np.array_equal(layers[name], reference[name], equal_nan=True), name
+    assert set(layers) == set(reference)
+    for name in layers:                                                      # and every other layer
+        assert np.array_equal(layers[name], reference[name], equal_nan=True), name
+
+
+# --- (b) atomicity -------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def small_renderer():
+    from ppm_cl.render import Renderer
+    return Renderer(ROOT / SCENE, resolution=(16, 16), photons_per_pass=2000, passes=6, seed=4)
+
+
+def test_checkpoint_crash_mid_write_keeps_previous(tmp_path, small_renderer, monkeypatch):
+    from ppm_cl.render import Renderer
+    r = small_renderer
+    ck = tmp_path / "c.ckpt.npz"
+    r.step(), r.step()
+    r.save_checkpoint(ck)
+    good = ck.read_bytes()
+    saved = {k: np.copy(v) for k, v in r.state.arrays().items()}
+    r.step()
+
+    real = np.savez
+
+    def dying_savez(f, *a, **kw):        # writes a real partial archive, then "crashes"
+        buf = io.BytesIO()
+        real(buf, *a, **kw)
+        f.write(buf.getvalue()[: len(buf.getvalue()) // 2])
+        raise OSError(28, "No space left on device (simulated)")
+
+    monkeypatch.setattr(np, "savez", dying_savez)
+    with pytest.raises(OSError, match="simulated"):
+        r.save_checkpoint(ck)
+    monkeypatch.undo()
+    assert ck.read_bytes() == good                       # the previous checkpoint is untouched
+    back = Renderer.resume(ck, device=r.device)
+    assert back.state.passes == 2
+    for k, v in saved.items():
+        assert np.array_equal(back.state.arrays()[k], v), k
+    # the half-written temporary is left behind (harmless: the next save overwrites it) and the
+    # next successful save replaces the checkpoint
+    r.save_checkpoint(ck)
+    assert Renderer.resume(ck, device=r.device).state.passes == 3
+
+
+def test_checkpoint_killed_mid_write_keeps_previous(tmp_path):
+    """A process killed (SIGKILL) inside np.savez: the real thing, not a monkeypatch."""
+    ck = tmp_path / "c.ckpt.npz"
+    script = f"""
+import os, signal, numpy as np
+from ppm_cl.render import Renderer
+r = Renderer({str(ROOT / SCENE)!r}, resolution=(16, 16), photons_per_pass=2000, seed=4)
+r.step()
+r.save_checkpoint({str(ck)!r})
+real = np.savez
+def savez(f, *a, **kw):
+    f.write(b"PK\\x03\\x04 partial")
+    f.flush()
+    os.kill(os.getpid(), signal.SIGKILL)
+np.savez = savez
+r.step()
+r.save_checkpoint({str(ck)!r})
+"""
+    p = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == -signal.SIGKILL, p.stderr
+    from ppm_cl.render import Renderer
+    assert Renderer.resume(ck).state.passes == 1
+
+
+# --- (c) bad checkpoints -------------------------------------------------------------------
+
+def _corrupt(tmp_path, good: Path) -> dict[str, Path]:
+    data = good.read_bytes()
+    cases = {"missing": tmp_path / "missing.ckpt.npz"}
+    (cases.setdefault("truncated", tmp_path / "truncated.ckpt.npz")).write_bytes(data[: len(data) // 3])
+    (cases.setdefault("garbage", tmp_path / "garbage.ckpt.npz")).write_bytes(b"this is not a checkpoint\n" * 10)
+    (cases.setdefault("empty", tmp_path / "empty.ckpt.npz")).write_bytes(b"")
+    (cases.setdefault("directory", tmp_path / "directory.ckpt.npz")).mkdir()
+    with zipfile.ZipFile(good) as zin:                            # a valid archive with an array missing
+        with zipfile.ZipFile(cases.setdefault("no_state", tmp_path / "no_state.ckpt.npz"), "w") as zout:
+            for n in zin.namelist():
+                if n != "s_ll.npy":
+                    zout.writestr(n, zin.read(n))
+    with zipfile.ZipFile(good) as zin:                            # meta that is not JSON
+        with zipfile.ZipFile(cases.setdefault("bad_meta", tmp_path / "bad_meta.ckpt.npz"), "w") as zout:
+            for n in zin.namelist():
+                if n == "__meta__.npy":
+                    buf = io.BytesIO()
+                    np.save(buf, np.array("{not json"))
+                    zout.writestr(n, buf.getvalue())
+                else:
+                    zout.writestr(n, zin.read(n))
+    plain = tmp_path / "plain.npz"                                # an npz that is no checkpoint at all
+    np.savez(plain, a=np.zeros(3))
+    cases["not_a_checkpoint"] = plain
+    return cases
+
+
+@pytest.fixture(scope="module")
+def bad_checkpoints(tmp_path_factory, small_renderer):
+    d = tmp_path_factory.mktemp("bad")
+    good = d / "good.ckpt.npz"
+    small_renderer.save_checkpoint(good)
+    return _corrupt(d, good)
+
+
+CASES = ["missing", "truncated", "garbage", "empty", "directory", "no_state", "bad_meta", "not_a_checkpoint"]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_bad_checkpoint_python_error_names_file(bad_checkpoints, small_renderer, case):
+    from ppm_cl.render import Renderer
+    path = bad_checkpoints[case]
+    with pytest.raises(ValueError) as e:
+        Renderer.resume(path, device=small_renderer.device)
+    assert str(path) in str(e.value)
+
+
+def test_bad_checkpoint_cli(bad_checkpoints, tmp_path):
+    """Exit status 2 and one line naming the file, for every bad checkpoint (one process: fast)."""
+    script = f"""
+import json, sys, contextlib, io
+from ppm_cl.cli import main
+res = {{}}
+for case, path in json.loads(sys.argv[1]).items():
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        try:
+            rc = main(["render", "--resume", path, "-o", {str(tmp_path / 'o.exr')!r}, "-q"])
+        except BaseException as e:
+            rc = "raised " + type(e).__name__ + ": " + str(e)
+    res[case] = [rc, err.getvalue()]
+print(json.dumps(res))
+"""
+    cases = {c: str(bad_checkpoints[c]) for c in CASES}
+    p = subprocess.run([sys.executable, "-c", script, json.dumps(cases)], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout.splitlines()[-1])
+    for case, (rc, err) in res.items():
+        assert rc == 2, (case, rc, err)
+        assert err.startswith("ppm-cl: ") and cases[case] in err and "Traceback" not in err, (case, err)
