@@ -12,7 +12,8 @@ Per pixel after i passes (``docs/error-framework.md`` derives each step):
   (the textbook choice for a sample variance; the seed writes nu = i, which is less conservative);
 * error bound ``|B_i| + E_i`` at confidence 1 - beta.
 
-Everything is computed for RGB and for Rec. 709 luminance (channel index 3). The bound is not
+Everything is computed for RGB and for Rec. 709 luminance (the last channel, index 3; a
+luminance-only view of the statistics gives (P, 1) arrays holding just that channel). The bound is not
 reported (NaN) before 2 passes: a sample variance needs two samples.
 """
 from __future__ import annotations
@@ -48,7 +49,7 @@ class ErrorEstimate:
         black pixels from dividing by zero."""
         a = np.abs(getattr(self, which))
         if channel == "luminance":
-            v, L = a[:, 3], np.abs(self.radiance[:, 3])
+            v, L = a[:, -1], np.abs(self.radiance[:, -1])
         elif channel == "rgb":
             k = np.argmax(a[:, :3], axis=1)
             v = a[np.arange(len(a)), k]
@@ -57,7 +58,7 @@ class ErrorEstimate:
             raise ValueError(f"channel {channel!r}: choose one of {CHANNELS}")
         if relative:
             if floor is None:
-                m = np.abs(self.radiance[self.covered, 3]).mean() if self.covered.any() else 1.0
+                m = np.abs(self.radiance[self.covered, -1]).mean() if self.covered.any() else 1.0
                 floor = 1e-3 * m
             v = v / np.maximum(L, floor)
         return v
@@ -75,7 +76,7 @@ class ErrorEstimate:
         uncertain (its confidence half-width from the spread of the per-pass Laplacians) that it
         exceeds the whole bound, or the Laplacian was never seen by a photon."""
         with np.errstate(invalid="ignore"):
-            return self.covered & ~(self.bias_spread[:, 3] <= self.bound[:, 3])
+            return self.covered & ~(self.bias_spread[:, -1] <= self.bound[:, -1])
 
 
 SAMPLES = ("paired", "pooled")

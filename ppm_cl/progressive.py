@@ -103,6 +103,22 @@ class Progressive:
         if not 0.0 < alpha_laplacian <= 1.0:
             raise ValueError(f"alpha_laplacian = {alpha_laplacian}: must be in (0, 1]")
         self.state, self.schedule, self.alpha, self.alpha_laplacian = state, schedule, alpha, alpha_laplacian
+        self.luminance_only = False
+
+    def view(self, pixels=None, luminance_only: bool = False) -> "Progressive":
+        """The same statistics restricted to some pixels and/or to the luminance channel (the
+        (P, 4) sums become (P, 1)), for cheap per-pass summaries and probe pixels."""
+        sel = slice(None) if pixels is None else np.asarray(pixels)
+        kw = {}
+        for name, a in self.state.arrays().items():
+            if isinstance(a, np.ndarray):
+                a = a[sel]
+                if luminance_only and a.ndim == 2 and a.shape[1] == 4:
+                    a = a[:, 3:]
+            kw[name] = a
+        out = Progressive(ProgressiveState(**kw), self.schedule, self.alpha, self.alpha_laplacian)
+        out.luminance_only = luminance_only
+        return out
 
     # radii for the next pass j = passes + 1
     def radii(self) -> tuple[np.ndarray, np.ndarray]:
@@ -151,13 +167,13 @@ class Progressive:
 
     # estimates -----------------------------------------------------------------------
     def radiance(self) -> np.ndarray:
-        """(P, 4) current radiance estimate (RGB + luminance)."""
+        """(P, 4) current radiance estimate (RGB + luminance; (P, 1) luminance in a luminance view)."""
         s = self.state
         i = max(s.passes, 1)
         if self.schedule == "pppm":
             return s.s_l / i
         rgb = s.tau / (s.r_sq[:, None] * i) + s.direct_sum / i
-        return with_luminance(rgb)
+        return (rgb @ LUMA)[:, None] if self.luminance_only else with_luminance(rgb)
 
     def bias_radius_sq(self) -> np.ndarray:
         """The R^2 in B = 1/2 R^2 k2 DL that matches the estimator: the mean of the per-pass R_j^2

@@ -12,15 +12,17 @@ import math
 import os
 import signal
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__, smoothing
-from .device import Device, open_device
-from .estimate import CHANNELS, METRICS, ErrorEstimate, estimate
-from .passes import PassKernels
+from .device import Device, open_devices
+from .estimate import CHANNELS, METRICS, SAMPLES, ErrorEstimate, estimate
+from .passes import GatherResult, PassKernels
+from .scene.buffers import DeviceScene
 from .progressive import Progressive, ProgressiveState, schedule_factor
 from .scene.format import load_scene
 from .scene.types import Scene
@@ -45,6 +47,7 @@ class RenderOptions:
     laplacian_radius_scale: float = 2.0 # initial Laplacian radius / initial radius
     laplacian_every: int = 8            # the Laplacian uses the photons of one path in this many
     estimate_error: bool = True         # False: plain PPM, no Laplacian and no bound (a baseline)
+    samples: str = "paired"             # bias-corrected samples for the variance: paired | pooled
     seed: int = 1
     confidence: float = 0.9
     error: float | None = None          # target; None: no automatic termination
@@ -68,6 +71,8 @@ class RenderOptions:
             bad("mode", f"choose one of {MODES}")
         if self.metric not in METRICS:
             bad("metric", f"choose one of {METRICS}")
+        if self.samples not in SAMPLES:
+            bad("samples", f"choose one of {SAMPLES}")
         if self.channel not in CHANNELS:
             bad("channel", f"choose one of {CHANNELS}")
         if self.error is not None and not (self.error > 0 and math.isfinite(self.error)):
@@ -110,12 +115,24 @@ class Renderer:
         if o.resolution is not None and isinstance(scene, Scene):
             self.scene.camera.width, self.scene.camera.height = o.resolution
         self.width, self.height = self.scene.camera.width, self.scene.camera.height
-        self.device = device if isinstance(device, Device) else open_device(device)
+        if isinstance(device, Device):
+            self.devices = [device]
+        elif isinstance(device, (list, tuple)):
+            self.devices = list(device)
+        else:
+            self.devices = open_devices(device)
+        self.device = self.devices[0]
         self.kernel = smoothing.get_kernel(o.kernel)
         self.laplacian_kernel = smoothing.get_kernel(o.laplacian_kernel, for_laplacian=True)
-        self.passes = PassKernels(self.device, self.scene, self.width, self.height, o.photons_per_pass,
-                                  self.kernel, self.laplacian_kernel, o.photon_slots, o.eye_depth, o.photon_depth,
-                                  o.laplacian_every, o.estimate_error)
+        self.shares = photon_shares(o.photons_per_pass, len(self.devices))
+        self.kernels: list[PassKernels] = []
+        for dev, share in zip(self.devices, self.shares):
+            ds = DeviceScene(dev, self.scene, bvh=self.kernels[0].dscene.bvh if self.kernels else None)
+            self.kernels.append(PassKernels(dev, self.scene, self.width, self.height, share, self.kernel,
+                                            self.laplacian_kernel, o.photon_slots, o.eye_depth, o.photon_depth,
+                                            o.laplacian_every, o.estimate_error, ds))
+        self.passes = self.kernels[0]
+        self._pool = ThreadPoolExecutor(len(self.kernels)) if len(self.kernels) > 1 else None
         P = self.width * self.height
         if state is None:
             r1 = o.radius if o.radius is not None else self.default_radius()
@@ -132,12 +149,26 @@ class Renderer:
         counted by a pilot photon pass (pass index 0, which no render pass uses). It follows
         the photon count and the scene's scale, so one default fits every scene."""
         o = self.options
-        stored = self.passes.photons(o.seed, 0)
+        stored = sum(self._photons(0))
         area = self.scene.diffuse_area()
         if stored == 0 or area <= 0:
             lo, hi = self.scene.bounds()
             return 0.01 * float(np.linalg.norm(hi - lo)) or 1.0
         return float(np.sqrt(o.radius_photons * area / (np.pi * stored)))
+
+    def _each(self, fn):
+        """fn(index, kernels) on every device, concurrently when there are several."""
+        if self._pool is None:
+            return [fn(0, self.kernels[0])]
+        return list(self._pool.map(lambda ik: fn(*ik), enumerate(self.kernels)))
+
+    def _photons(self, pass_index: int) -> list[int]:
+        """One pass of photons split between the devices: device k traces its share with global
+        photon indices from offset_k, so the union is the same photons whatever the split."""
+        offsets = np.concatenate([[0], np.cumsum(self.shares)[:-1]])
+        n_total = self.options.photons_per_pass
+        return self._each(lambda i, k: k.photons(self.options.seed, pass_index, self.shares[i],
+                                                 int(offsets[i]), n_total))
 
     @property
     def state(self) -> ProgressiveState:
@@ -146,28 +177,37 @@ class Renderer:
     # one pass ---------------------------------------------------------------------------
     def step(self) -> dict:
         """Run one pass (eye, photons, grid, gather, statistics) and return its log record."""
-        o, k, st = self.options, self.passes, self.state
+        o, st = self.options, self.state
         t0 = time.perf_counter()
         j = st.passes + 1
         if o.mode == "sppm" or self._eye is None:
-            # ppm: the fixed hitpoints come from pass 0's random numbers, so a resume recomputes them
-            self._eye = k.eye(o.seed, j if o.mode == "sppm" else 0, jitter=(o.mode == "sppm"))
+            # ppm: the fixed hitpoints come from pass 0's random numbers, so a resume recomputes them.
+            # Every device traces the same eye rays; the host keeps the first device's weights.
+            eyes = self._each(lambda i, k: k.eye(o.seed, j if o.mode == "sppm" else 0, jitter=(o.mode == "sppm")))
+            self._eye = eyes[0]
         eye = self._eye
         r2, rl2 = self.progressive.radii()
-        k.set_grid(r2, rl2, eye.valid)
-        k.photons(o.seed, j)
-        g = k.gather(r2, rl2)
+        for k in self.kernels:
+            k.set_grid(r2, rl2, eye.valid)
+        self._photons(j)
+        g = self._each(lambda i, k: k.gather(r2, rl2))
+        g = g[0] if len(g) == 1 else GatherResult(*(sum(getattr(x, f) for x in g) for f in
+                                                     ("flux", "count", "lap", "lap_count")))
         t1 = time.perf_counter()
         self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap, o.photons_per_pass)
-        est = self.estimate() if o.estimate_error else None
+        est = self.estimate(luminance_only=(o.channel == "luminance")) if o.estimate_error else None
         t2 = time.perf_counter()
         self.elapsed += t2 - t0
         rec = self._record(est, r2, rl2, host=t2 - t1)
         self.log.append(rec)
         return rec
 
-    def estimate(self) -> ErrorEstimate:
-        return estimate(self.progressive, self.kernel.k2, self.options.confidence)
+    def estimate(self, pixels=None, luminance_only: bool = False) -> ErrorEstimate:
+        """The error estimate now, for all pixels (or some) and channels (or luminance only)."""
+        prog = self.progressive
+        if pixels is not None or luminance_only:
+            prog = prog.view(pixels, luminance_only)
+        return estimate(prog, self.kernel.k2, self.options.confidence, self.options.samples)
 
     def current_error(self, est: ErrorEstimate) -> float:
         o = self.options
@@ -177,7 +217,7 @@ class Renderer:
         o, st = self.options, self.state
         valid = st.n_valid > 0
         base = {"pass": st.passes, "photons": st.emitted, "time": self.elapsed,
-                "stage_seconds": {**self.passes.times.as_dict(), "host": host}}
+                "stage_seconds": {**self.stage_times(), "host": host}}
         if est is None:
             return base
         summ = lambda w: est.summary(w, o.channel, o.relative)  # noqa: E731
@@ -187,31 +227,37 @@ class Renderer:
             **base,
             "mean_radius": float(np.sqrt(r2[valid]).mean()) if valid.any() else None,
             "laplacian_radius": float(np.sqrt(rl2[valid]).mean()) if valid.any() else None,
-            "stored_photons": int(self.passes.times.stored),
+            "stored_photons": int(sum(k.times.stored for k in self.kernels)),
             "error": err, "bias": summ("bias"), "noise": summ("noise"),
             "flagged": float(est.flagged()[valid].mean()) if valid.any() else 0.0,
-            "probes": self._probes(est),
+            "probes": self._probes(),
         }
         if getattr(self, "reference", None) is not None:
             rec["actual"] = self.actual_error(est)
         return rec
 
-    def _probes(self, est: ErrorEstimate) -> list:
+    def stage_times(self) -> dict:
+        """Seconds per stage so far, summed over devices."""
+        out: dict = {}
+        for k in self.kernels:
+            for name, v in k.times.as_dict().items():
+                out[name] = out.get(name, 0.0) + v
+        return out
+
+    def _probes(self) -> list:
         pts = self.options.probes
         if pts is None:
             W, H = self.width, self.height
             pts = [(W // 2, H // 2), (W // 4, 3 * H // 4), (3 * W // 4, H // 4)]
-        out = []
-        for x, y in pts:
-            i = int(y) * self.width + int(x)
-            out.append({"x": int(x), "y": int(y), "L": est.radiance[i, :3].tolist(),
-                        "bound": est.bound[i, :3].tolist(), "bias": est.bias[i, :3].tolist(),
-                        "noise": est.noise[i, :3].tolist()})
-        return out
+        idx = [int(y) * self.width + int(x) for x, y in pts]
+        est = self.estimate(pixels=idx)
+        return [{"x": int(x), "y": int(y), "L": est.radiance[n, :3].tolist(), "bound": est.bound[n, :3].tolist(),
+                 "bias": est.bias[n, :3].tolist(), "noise": est.noise[n, :3].tolist()}
+                for n, (x, y) in enumerate(pts)]
 
     def actual_error(self, est: ErrorEstimate) -> dict:
         ref = self.reference.reshape(-1, 3) @ np.array([0.2126, 0.7152, 0.0722])
-        d = (est.radiance[:, 3] - ref)[est.covered]
+        d = (est.radiance[:, -1] - ref)[est.covered]
         return {"mean": float(np.abs(d).mean()), "rmse": float(np.sqrt((d * d).mean())),
                 "relative_mean": float((np.abs(d) / np.maximum(np.abs(ref[est.covered]), 1e-3 * np.abs(ref).mean())).mean())}
 
@@ -240,6 +286,7 @@ class Renderer:
     def metadata(self) -> dict:
         o = self.options
         return {"ppm_cl_version": __version__, "scene": str(self.scene.path), "device": self.device.info,
+                "devices": [d.info for d in self.devices], "photon_shares": list(self.shares),
                 "options": json.loads(json.dumps(asdict(o), default=list)),
                 "passes": self.state.passes, "photons": self.state.emitted, "seconds": self.elapsed,
                 "k2": self.kernel.k2, "nu": "passes - 1"}
@@ -328,6 +375,12 @@ class Renderer:
         need = math.exp((math.log(target) - icept) / slope)
         rate = pts[-1][0] / max(t[-1], 1e-9)
         return max(0.0, (need - pts[-1][0]) / rate)
+
+
+def photon_shares(n: int, n_devices: int) -> list[int]:
+    """Photons per device: an equal split, the remainder to the first devices."""
+    base, extra = divmod(int(n), n_devices)
+    return [base + (1 if i < extra else 0) for i in range(n_devices)]
 
 
 def render(scene, device=None, **options) -> RenderResult:

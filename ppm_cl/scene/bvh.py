@@ -260,8 +260,9 @@ def build_bvh(tri_verts, spheres=None, *, bins: int = 16, max_leaf: int = 4,
               median_depth: int = 32) -> BVH:
     """Build a BVH over ``tri_verts`` (T, 3, 3) and ``spheres`` (S, 4) (either may be empty/None).
 
-    ``bins``: SAH bins per axis; ``max_leaf``: the most prims in a leaf; ``median_depth``: the
-    level below which nodes are split at the object median (bounds the depth).
+    ``bins``: SAH bins per axis (levels whose nodes average fewer than ``bins / 2`` prims use
+    fewer); ``max_leaf``: the most prims in a leaf; ``median_depth``: the level below which nodes
+    are split at the object median (bounds the depth). Centroids are those of the prim boxes.
     """
     t0 = time.perf_counter()
     lo, hi = prim_bounds(tri_verts, spheres)

@@ -1,0 +1,200 @@
+"""Device memory needed by a render, checked before anything is allocated.
+
+:func:`check_resources` adds up every buffer that :class:`ppm_cl.passes.PassKernels` (and,
+given the scene, :class:`ppm_cl.scene.buffers.DeviceScene`) creates for an image of
+``width x height`` pixels and ``photons_per_pass`` photons with ``photon_slots`` slots each, and
+raises :class:`ResourceError` -- a ``ValueError``, so the CLI prints it and exits with status 2 --
+when one buffer exceeds the device's ``max_mem_alloc_size``, the sum exceeds its
+``global_mem_size``, or a count overflows the kernels' 32-bit indices. The message gives the
+numbers and the largest photon count that would fit, e.g.::
+
+    photons_per_pass = 50000000 needs a 4.47 GiB photon buffer (300000000 slots x 16 B), but
+    device 'pthread-Intel(R) Xeon(R) Processor' allows at most 2 GiB per allocation
+    (max_mem_alloc_size); total 29.7 GiB > global memory 21.5 GiB (global_mem_size); at most
+    22369621 photons per pass fit (--photons-per-pass)
+
+The sizes mirror ``passes.py`` (keep them in step when it changes):
+
+============================  =========================================================
+buffer                        bytes
+============================  =========================================================
+hitpoints                     4 float4 per pixel (position, normal, weight, direct)
+per-pixel radii               2 float per pixel (R^2, R_lap^2)
+gather output                 2 float4 per pixel (flux + count, Laplacian + count)
+photon slots                  3 float4 per slot (position, power, direction), S = N x slots
+photon grid keys              2 uint per slot (radiance grid key, Laplacian grid key)
+radiance grid (sorted copy)   3 float4 + 1 uint (order) per slot, (T + 1) uint cell starts
+Laplacian grid (subset)       the same for ceil(N / laplacian_every) x slots, (T + 1) uint
+============================  =========================================================
+
+with T = ``next_pow2(2 N)`` (at least 1024) the hash-table size. Host memory (the key copies and
+the sort) is reported in :attr:`Resources.host_bytes` but not checked.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+F4 = 16                 # bytes of a float4
+U32 = 4
+INT32_MAX = 2**31 - 1
+LOCAL_PAD = 1024        # launches pad the global size to a multiple of the local size (<= this)
+
+
+class ResourceError(ValueError):
+    """A render does not fit the device; the message has the numbers."""
+
+
+def _next_pow2(n: int) -> int:        # == ppm_cl.passes.next_pow2, without importing pyopencl
+    return 1 << max(10, (max(int(n), 1) - 1).bit_length())
+
+
+def fmt_bytes(n: float) -> str:
+    for unit, size in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{int(n)} B"
+
+
+@dataclass
+class Resources:
+    """What a render allocates: ``buffers`` maps a buffer's name to (count, bytes each, bytes)."""
+
+    buffers: dict[str, tuple[int, int, int]] = field(default_factory=dict)
+    host_bytes: int = 0
+
+    def add(self, name: str, count: int, size: int, copies: int = 1):
+        for i in range(copies):
+            key = name if copies == 1 else f"{name} {i + 1}"
+            self.buffers[key] = (int(count), int(size), max(int(count) * int(size), 4))
+
+    @property
+    def total(self) -> int:
+        return sum(b for _, _, b in self.buffers.values())
+
+    @property
+    def largest(self) -> tuple[str, tuple[int, int, int]]:
+        return max(self.buffers.items(), key=lambda kv: kv[1][2])
+
+    def table(self) -> str:
+        rows = [f"{k:32s} {c:>12d} x {s:>3d} B = {fmt_bytes(b)}" for k, (c, s, b) in self.buffers.items()]
+        return "\n".join(rows + [f"{'total':32s} {fmt_bytes(self.total)}"])
+
+
+def resources(width: int, height: int, photons_per_pass: int, photon_slots: int,
+              laplacian_every: int = 8, scene=None) -> Resources:
+    """The buffers of :class:`~ppm_cl.passes.PassKernels` (and of the scene, if given)."""
+    P, N = int(width) * int(height), int(photons_per_pass)
+    S = N * int(photon_slots)
+    SL = -(-N // max(int(laplacian_every), 1)) * int(photon_slots)
+    T = _next_pow2(2 * N)
+    r = Resources()
+    r.add("hitpoints (float4)", P, F4, copies=4)
+    r.add("per-pixel radius^2 (float)", P, 4, copies=2)
+    r.add("gather output (float4)", P, F4, copies=2)
+    r.add("photon slots (float4)", S, F4, copies=3)
+    r.add("photon grid keys (uint)", S, U32, copies=2)
+    r.add("radiance grid photons (float4)", S, F4, copies=3)
+    r.add("radiance grid order (uint)", S, U32)
+    r.add("radiance grid cell starts (uint)", T + 1, U32)
+    r.add("Laplacian grid photons (float4)", SL, F4, copies=3)
+    r.add("Laplacian grid order (uint)", SL, U32)
+    r.add("Laplacian grid cell starts (uint)", T + 1, U32)
+    if scene is not None:
+        _scene_buffers(r, scene)
+    # host: the two key arrays, and PhotonGrid.build's sort (int64 indices, argsort, order, counts)
+    r.host_bytes = 2 * S * U32 + S * (8 + 4 + 8 + 4) + T * (8 + 4) + P * 46 * 8
+    return r
+
+
+def _scene_buffers(r: Resources, scene) -> None:
+    import numpy as np
+    T = int(np.asarray(scene.tri_verts).reshape(-1, 9).shape[0])
+    Sp = int(np.asarray(scene.spheres).reshape(-1, 4).shape[0])
+    prims = T + Sp
+    r.add("scene BVH nodes (2 float4)", max(2 * prims - 1, 1), 2 * F4)   # a binary BVH has <= 2n - 1 nodes
+    r.add("scene BVH primitive ids (int)", prims, 4)
+    r.add("scene triangles (3 float4)", T, 3 * F4)
+    r.add("scene spheres (float4)", Sp, F4)
+    r.add("scene materials (2 float4)", len(scene.materials), 2 * F4)
+    r.add("scene primitive materials (int)", prims, 4)
+    E = sum(len(np.asarray(getattr(light, "triangles", np.zeros((1, 3, 3)))).reshape(-1, 9))
+            for light in scene.lights)                                  # area lights: one row per triangle
+    r.add("scene emitters (4 float4)", E, 4 * F4)
+    r.add("scene emitter cdf (float)", E, 4)
+
+
+def device_limits(device: Any) -> tuple[str, int, int]:
+    """(name, global_mem_size, max_mem_alloc_size) of a :class:`ppm_cl.device.Device`, a
+    ``pyopencl.Device``, a dict like :func:`ppm_cl.device.describe`'s, or any object with
+    ``name``, ``global_mem_size`` and ``max_mem_alloc_size`` attributes."""
+    if isinstance(device, Mapping):
+        return str(device["device"]).strip(), int(device["global_mem_bytes"]), int(device["max_alloc_bytes"])
+    d = getattr(device, "device", device)             # ppm_cl.device.Device -> pyopencl.Device
+    return str(d.name).strip(), int(d.global_mem_size), int(d.max_mem_alloc_size)
+
+
+def _fits(width, height, n, slots, lap_every, max_alloc, global_mem) -> bool:
+    r = resources(width, height, n, slots, lap_every)
+    return r.largest[1][2] <= max_alloc and r.total <= global_mem and n * slots + LOCAL_PAD <= INT32_MAX
+
+
+def max_photons_per_pass(device: Any, width: int, height: int, photon_slots: int,
+                         laplacian_every: int = 8, scene=None) -> int:
+    """The largest ``photons_per_pass`` that passes :func:`check_resources` (0: none does)."""
+    _, glob, alloc = device_limits(device)
+    extra = resources(width, height, 1, photon_slots, laplacian_every, scene).total - \
+        resources(width, height, 1, photon_slots, laplacian_every).total
+    lo, hi = 0, INT32_MAX
+    while lo < hi:                                   # bytes grow monotonically with n
+        mid = (lo + hi + 1) // 2
+        if _fits(width, height, mid, photon_slots, laplacian_every, alloc, glob - extra):
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
+
+
+def check_resources(device: Any, width: int, height: int, photons_per_pass: int, photon_slots: int,
+                    *, laplacian_every: int = 8, scene=None, fraction: float = 1.0) -> Resources:
+    """Raise :class:`ResourceError` if the render's buffers cannot fit ``device``; else return
+    the :class:`Resources`. ``fraction`` < 1 keeps that share of global memory as the limit."""
+    name, glob, alloc = device_limits(device)
+    glob_lim = int(glob * fraction)
+    P, N, slots = int(width) * int(height), int(photons_per_pass), int(photon_slots)
+    for what, v in (("width", width), ("height", height), ("photons_per_pass", N), ("photon_slots", slots),
+                    ("laplacian_every", laplacian_every)):
+        if int(v) < 1:
+            raise ResourceError(f"{what} = {v}: must be >= 1")
+    problems = []
+    S = N * slots
+    if S + LOCAL_PAD > INT32_MAX:
+        problems.append(f"photons_per_pass x photon_slots = {N} x {slots} = {S} photon slots: the kernels "
+                        f"index slots with 32-bit ints (at most {INT32_MAX - LOCAL_PAD})")
+    if P + LOCAL_PAD > INT32_MAX:
+        problems.append(f"{width}x{height} = {P} pixels: the kernels index pixels with 32-bit ints")
+    r = resources(width, height, N, slots, laplacian_every, scene)
+    big_name, (count, size, nbytes) = r.largest
+    if nbytes > alloc:
+        if "photon" in big_name:
+            what = f"photons_per_pass = {N} needs a {fmt_bytes(nbytes)} photon buffer ({count} slots x {size} B)"
+        elif "scene" in big_name:
+            what = f"the scene needs a {fmt_bytes(nbytes)} buffer ({big_name}: {count} x {size} B)"
+        else:
+            what = f"{width}x{height} pixels need a {fmt_bytes(nbytes)} per-pixel buffer ({count} x {size} B)"
+        problems.append(f"{what}, but device {name!r} allows at most {fmt_bytes(alloc)} per allocation "
+                        f"(max_mem_alloc_size)")
+    if r.total > glob_lim:
+        share = "" if fraction == 1.0 else f" x {fraction:g}"
+        problems.append(f"total {fmt_bytes(r.total)} ({r.total} B) > global memory {fmt_bytes(glob_lim)} of device "
+                        f"{name!r} (global_mem_size{share})")
+    if problems:
+        fit = max_photons_per_pass({"device": name, "global_mem_bytes": glob_lim, "max_alloc_bytes": alloc},
+                                   width, height, slots, laplacian_every, scene)
+        hint = (f"at most {fit} photons per pass fit at {width}x{height} (--photons-per-pass)" if fit
+                else f"even 1 photon per pass does not fit at {width}x{height}: lower --resolution")
+        raise ResourceError("; ".join(problems) + "; " + hint)
+    return r
+
+
+__all__ = ["ResourceError", "Resources", "check_resources", "device_limits", "max_photons_per_pass", "resources"]
