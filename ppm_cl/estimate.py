@@ -4,8 +4,9 @@ the image aggregates that decide termination.
 Per pixel after i passes (``docs/error-framework.md`` derives each step):
 
 * Laplacian ``DL_i`` = mean of the per-pass Laplacian estimates (own radius schedule);
-* bias ``B_i = 1/2 k2 DL_i Rbar^2`` with ``Rbar^2`` the radius that matches the estimator
-  (mean of R_j^2 for ``pppm``, the current R^2 for ``ppm``);
+* bias ``B_i = 1/2 k2 DL_i Rbar^2`` with ``Rbar^2`` the mean of the per-pass R_j^2, which is the
+  radius that matches the estimator for both schedules (see ``Progressive.bias_radius_sq``); with
+  paired samples the bias is the mean of the per-pass biases ``1/2 k2 R_j^2 DL_j``;
 * samples ``X_j = L_j - c R_j^2`` with ``c = 1/2 k2 DL_i``; their sample variance ``V_i`` from
   the running sums (``sum X = S_L - c S_R2``, ``sum X^2 = S_LL - 2c S_RL + c^2 S_R4``);
 * noise bound ``E_i = t(nu, 1 - beta/2) sqrt(V_i / i)`` with **nu = i - 1** degrees of freedom
@@ -108,7 +109,7 @@ def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str
         return ErrorEstimate(i, confidence, float("nan"), L, nan, nan, nan, nan, nan, covered)
     h = 0.5 * k2
     DL = s.s_d / i
-    if prog.schedule == "pppm" and samples == "paired":
+    if samples == "paired":
         bias = h * s.s_q / i
     else:
         bias = h * DL * prog.bias_radius_sq()[:, None]

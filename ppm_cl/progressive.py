@@ -176,7 +176,12 @@ class Progressive:
         return (rgb @ LUMA)[:, None] if self.luminance_only else with_luminance(rgb)
 
     def bias_radius_sq(self) -> np.ndarray:
-        """The R^2 in B = 1/2 R^2 k2 DL that matches the estimator: the mean of the per-pass R_j^2
-        for the averaged pppm estimate, the current radius for classic ppm."""
+        """The R^2 in B = 1/2 R^2 k2 DL that matches the estimator: the mean of the per-pass R_j^2,
+        for both schedules. For ``pppm`` the image is the average of the per-pass estimates; for
+        classic ``ppm`` it is too: with tau_i = sum_j Phi_j R_(i+1)^2 / R_j^2 (the R'^2/R^2
+        rescaling telescopes), tau_i / (R_(i+1)^2 i) = (1/i) sum_j Phi_j / R_j^2. The "current
+        radius" reading underestimates the bias by the ratio of the two (measured on point-plane,
+        R_1 = 0.5, 64 passes, centre: actual error -0.029; current radius -0.014; mean R_j^2
+        -0.021, the rest being the Laplacian's own smoothing at its larger radius)."""
         s = self.state
-        return s.s_r2 / max(s.passes, 1) if self.schedule == "pppm" else s.r_sq
+        return s.s_r2 / max(s.passes, 1)

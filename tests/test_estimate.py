@@ -307,13 +307,17 @@ def test_flagged_basics():
 
 
 def test_ppm_schedule_estimate():
-    """ppm: the bias uses the current radius, B = 1/2 k2 DL_i R_i^2, and the bound exists."""
+    """ppm: the image is the mean of the per-pass estimates at their own radii (the rescaling
+    telescopes), so the bias uses the mean R_j^2: B = 1/2 k2 DL_i mean(R_j^2) (pooled), or the
+    mean per-pass bias 1/2 k2 mean(R_j^2 DL_j) (paired); and the bound exists."""
     sy = Synthetic(4, P=200, schedule="ppm")
     for _ in range(6):
         sy.step()
+    st = sy.state
     for samples in SAMPLES:
         e = estimate(sy.prog, K2, 0.9, samples)
-        np.testing.assert_allclose(e.bias, H * e.laplacian * sy.state.r_sq[:, None], rtol=1e-12)
+        want = H * st.s_q / st.passes if samples == "paired" else H * e.laplacian * (st.s_r2 / st.passes)[:, None]
+        np.testing.assert_allclose(e.bias, want, rtol=1e-12)
         assert np.all(np.isfinite(e.bound)) and np.all(e.bound >= np.abs(e.bias))
 
 

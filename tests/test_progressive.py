@@ -107,7 +107,10 @@ def test_update_against_hand_computation(schedule):
             np.testing.assert_allclose(st.tau, np.array(tau), rtol=1e-12, atol=1e-300)
             rad = luma(np.array(tau) / (np.array(R2)[:, None] * j) + np.mean(directs, axis=0))
             np.testing.assert_allclose(prog.radiance(), rad, rtol=1e-12)
-            np.testing.assert_allclose(prog.bias_radius_sq(), R2, rtol=1e-12)
+            # the R'^2/R^2 rescaling telescopes: classic PPM is the mean of the per-pass estimates
+            # at their own radii, so its bias radius is the mean of the R_j^2 (not the current R)
+            np.testing.assert_allclose(prog.radiance(), np.mean(Ls, axis=0), rtol=1e-9)
+            np.testing.assert_allclose(prog.bias_radius_sq(), np.mean(R2s, axis=0), rtol=1e-12)
         else:
             np.testing.assert_allclose(st.r_sq, r1 * product(j, ALPHA), rtol=1e-12)
             np.testing.assert_allclose(prog.radiance(), np.mean(Ls, axis=0), rtol=1e-12)
