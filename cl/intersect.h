@@ -17,15 +17,18 @@
  * Traversal: a private stack of node indices with their entry distances; both children's boxes
  * are tested at the parent, the nearer one is visited first and the farther one pushed; popped
  * nodes whose entry distance is beyond the closest hit so far are skipped. Slab test with a
- * per-ray inverse direction (zero components replaced by a tiny value, so no 0 * inf NaN) and the
- * near/far planes chosen by the direction's sign; the exit distance is scaled by 1 + 2 gamma(3)
- * (Ize 2013) so that rounding never culls a box the ray touches.
+ * per-ray inverse direction (zero components replaced by +-1e-30 keeping the sign of the zero, so
+ * there is no 0 * inf NaN and a ray lying in a box face counts as leaving towards that sign) and
+ * the near/far planes chosen by the direction's sign (so an inverted, empty box is always
+ * missed); the exit distance is scaled by 1 + 2 gamma(3) (Ize 2013) so that rounding never culls
+ * a box the ray touches.
  *
  * Triangles: Woop, Benthin, Wald 2013, "Watertight ray/triangle intersection": the vertices are
  * moved to ray space (translate, permute so that the ray's major axis is z, shear), and the
  * three edge functions are tested with the edges' zero included on both sides, so a ray through
- * a shared edge or vertex hits every triangle it touches and never slips between them. Without
- * FMA contraction, the edge function of a shared edge is bit-for-bit the negation in the two
+ * a shared edge or vertex hits every triangle it touches and never slips between them. With FMA
+ * contraction off (the pragma in isect_triangle; with it on, tests/test_intersect.py's watertight
+ * tests fail on PoCL), the edge function of a shared edge is bit for bit the negation in the two
  * triangles. No double-precision fallback: an edge function that rounds to 0 counts as inside.
  *
  * Spheres: the numerically stable quadratic of Haines et al., Ray Tracing Gems ch. 7 (the
@@ -87,8 +90,8 @@ static inline IsectRay isect_ray(float3 o, float3 d) {
 
 /* Entry distance of the ray into box [lo, hi] within [tmin, tmax], or INFINITY on a miss. */
 static inline float isect_box(float4 lo, float4 hi, const IsectRay* r, float tmin, float tmax) {
-    float3 pn = select(lo.xyz, hi.xyz, r->neg);
-    float3 pf = select(hi.xyz, lo.xyz, r->neg);
+    float3 pn = r->neg ? hi.xyz : lo.xyz;      /* component-wise (vector ?: is select) */
+    float3 pf = r->neg ? lo.xyz : hi.xyz;
     float3 tn = (pn - r->o) * r->inv;
     float3 tf = (pf - r->o) * r->inv;
     float t0 = ISECT_MAX(ISECT_MAX(tn.x, tn.y), ISECT_MAX(tn.z, tmin));

@@ -141,47 +141,49 @@ def _rays(origins, directions, tmin, tmax):
     return org, dirs
 
 
+def _launch(ds: DeviceScene, kernel: str, org, dirs, outs):
+    """Run ``kernel`` over the rays in chunks; ``outs``: (host array, bytes per ray) to fill."""
+    dev = ds.device
+    k = dev.kernel("trace.cl", kernel)
+    n = len(org)
+    for a in range(0, n, CHUNK):
+        b = min(n, a + CHUNK)
+        m = b - a
+        bufs = [dev.empty(size * m) for _, size in outs]
+        dev.launch(k, m, *ds.scene_args, dev.to_device(org[a:b]), dev.to_device(dirs[a:b]), *bufs)
+        for (host, _), buf in zip(outs, bufs):
+            host[a:b] = dev.read(buf, host[a:b].shape, host.dtype)
+
+
 def intersect(scene, origins, directions, device=None, tmax=np.inf, tmin=0.0) -> Intersections:
     """Closest hit of each ray ``origins[i] + t directions[i]``, t in ``(tmin, tmax)``.
 
-    ``tmin``/``tmax`` are scalars or (n,) arrays. Returns :class:`Intersections`.
+    ``scene``: a Scene, a DeviceScene (then ``device`` is ignored) or bare geometry (module
+    docstring); ``device``: None, a device spec string or a :class:`~ppm_cl.device.Device`;
+    ``tmin``/``tmax``: scalars or (n,) arrays. Returns :class:`Intersections`.
     """
     ds = _prepare(scene, device)
-    dev = ds.device
     org, dirs = _rays(origins, directions, tmin, tmax)
     n = len(org)
     t = np.full(n, np.inf, np.float32)
     prim = np.full(n, -1, np.int32)
     nrm = np.zeros((n, 4), np.float32)
     if n and ds.n_prims:
-        k = dev.kernel("trace.cl", "intersect_rays")
-        for a in range(0, n, CHUNK):
-            b = min(n, a + CHUNK)
-            m = b - a
-            bo, bd = dev.to_device(org[a:b]), dev.to_device(dirs[a:b])
-            bt, bp, bn = dev.empty(4 * m), dev.empty(4 * m), dev.empty(16 * m)
-            dev.launch(k, m, *ds.scene_args, bo, bd, bt, bp, bn)
-            t[a:b] = dev.read(bt, (m,), np.float32)
-            prim[a:b] = dev.read(bp, (m,), np.int32)
-            nrm[a:b] = dev.read(bn, (m, 4), np.float32)
-    mat = np.where(prim >= 0, ds.prim_mat_host[np.maximum(prim, 0)] if ds.n_prims else -1, -1).astype(np.int32)
+        _launch(ds, "intersect_rays", org, dirs, [(t, 4), (prim, 4), (nrm, 16)])
+    mat = np.full(n, -1, np.int32)
+    hit = prim >= 0
+    mat[hit] = ds.prim_mat_host[prim[hit]]
     return Intersections(t=t, prim=prim, normal=nrm[:, :3].copy(), material=mat)
 
 
 def occluded(scene, origins, directions, device=None, tmax=np.inf, tmin=0.0) -> np.ndarray:
-    """Whether anything is hit along each ray with t in ``(tmin, tmax)``: (n,) bool."""
+    """Whether anything is hit along each ray with t in ``(tmin, tmax)``: (n,) bool.
+
+    Arguments as for :func:`intersect`.
+    """
     ds = _prepare(scene, device)
-    dev = ds.device
     org, dirs = _rays(origins, directions, tmin, tmax)
-    n = len(org)
-    occ = np.zeros(n, np.int32)
-    if n and ds.n_prims:
-        k = dev.kernel("trace.cl", "occluded_rays")
-        for a in range(0, n, CHUNK):
-            b = min(n, a + CHUNK)
-            m = b - a
-            bo, bd = dev.to_device(org[a:b]), dev.to_device(dirs[a:b])
-            bocc = dev.empty(4 * m)
-            dev.launch(k, m, *ds.scene_args, bo, bd, bocc)
-            occ[a:b] = dev.read(bocc, (m,), np.int32)
+    occ = np.zeros(len(org), np.int32)
+    if len(org) and ds.n_prims:
+        _launch(ds, "occluded_rays", org, dirs, [(occ, 4)])
     return occ.astype(bool)

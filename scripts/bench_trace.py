@@ -5,7 +5,9 @@ For meshes of ~1k, ~100k and ~1M triangles (displaced icospheres) and two ray se
 mesh, random directions), it prints closest-hit rays/s of both and their ratio, plus BVH build
 times. Our time is the kernel plus the ray upload and the t/prim/normal read-back, warm (after a
 warm-up launch); Embree's is ``EmbreeScene.run(..., output=1)`` (t, prim, normal, uv), which
-embreex runs on one thread. Every timing is the best of ``--repeat`` runs.
+embreex runs on one thread. Every timing is the best of ``--repeat`` runs; next to wall-clock
+rays/s it prints rays per CPU-second of the process (per-core efficiency), which is what to
+compare when other work shares the cores.
 
     python scripts/bench_trace.py            # 1k, 100k, 1M triangles, 1M rays
     python scripts/bench_trace.py --quick    # skips the 1M mesh
@@ -13,6 +15,7 @@ embreex runs on one thread. Every timing is the best of ``--repeat`` runs.
 from __future__ import annotations
 
 import argparse
+import resource
 import time
 
 import numpy as np
@@ -98,14 +101,21 @@ class EmbreeTracer:
         return r["tfar"], r["primID"]
 
 
+def _cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)   # every thread of this process (PoCL's too)
+    return r.ru_utime + r.ru_stime
+
+
 def best_time(fn, repeat):
-    best = np.inf
+    """(best wall seconds, best CPU seconds, last result) over ``repeat`` runs."""
+    best = best_cpu = np.inf
     out = None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        c0, t0 = _cpu(), time.perf_counter()
         out = fn()
         best = min(best, time.perf_counter() - t0)
-    return best, out
+        best_cpu = min(best_cpu, _cpu() - c0)
+    return best, best_cpu, out
 
 
 def main(argv=None):
@@ -134,24 +144,30 @@ def main(argv=None):
             dir4 = np.zeros((n, 4), np.float32)
             org4[:, :3], dir4[:, :3], dir4[:, 3] = o, d, np.inf
             ours.run(org4[:1024], dir4[:1024])                      # warm-up (kernel compile)
-            t_ours, (t, p) = best_time(lambda: ours.run(org4, dir4), args.repeat)
-            t_emb, (te, pe) = best_time(lambda: emb.run(o, d), args.repeat)
+            t_ours, c_ours, (t, p) = best_time(lambda: ours.run(org4, dir4), args.repeat)
+            t_emb, c_emb, (te, pe) = best_time(lambda: emb.run(o, d), args.repeat)
             hit, hit_e = p >= 0, pe >= 0
             agree = float(np.mean(hit == hit_e))
-            rows.append((label, len(tv), kind, n, hit.mean(), n / t_ours, n / t_emb, agree,
-                         ours.ds.build_time, emb.setup_time))
+            rows.append((label, len(tv), kind, n, hit.mean(), n / t_ours, n / t_emb, n / c_ours, n / c_emb,
+                         agree, ours.ds.build_time, emb.setup_time))
             print(f"  {label:>5} {kind:<10} ours {n / t_ours / 1e6:7.2f} Mrays/s  "
                   f"embree {n / t_emb / 1e6:7.2f} Mrays/s", flush=True)
 
     print()
-    hdr = (f"| {'mesh':>5} | {'tris':>9} | {'rays':<10} | {'hit %':>6} | {'ours Mray/s':>11} | "
-           f"{'embree Mray/s':>13} | {'ours/embree':>11} | {'agree %':>8} | {'BVH build s':>11} | {'embree build s':>14} |")
-    print(hdr)
-    print("|" + "|".join("-" * (len(c)) for c in hdr.split("|")[1:-1]) + "|")
-    for label, nt, kind, n, hr, ro, re_, ag, bt, et in rows:
-        print(f"| {label:>5} | {nt:>9} | {kind:<10} | {100 * hr:6.1f} | {ro / 1e6:11.2f} | {re_ / 1e6:13.2f} | "
-              f"{ro / re_:11.2f} | {100 * ag:8.3f} | {bt:11.2f} | {et:14.2f} |")
-
+    cols = ["mesh", "tris", "rays", "hit %", "ours Mray/s", "embree Mray/s", "ours/embree",
+            "ours Mray/cpu-s", "embree Mray/cpu-s", "agree %", "BVH build s", "embree build s"]
+    table = []
+    for label, nt, kind, n, hr, ro, re_, co, ce, ag, bt, et in rows:
+        table.append([label, str(nt), kind, f"{100 * hr:.1f}", f"{ro / 1e6:.2f}", f"{re_ / 1e6:.2f}",
+                      f"{ro / re_:.2f}", f"{co / 1e6:.2f}", f"{ce / 1e6:.2f}", f"{100 * ag:.3f}",
+                      f"{bt:.2f}", f"{et:.2f}"])
+    w = [max(len(c), *(len(r[i]) for r in table)) for i, c in enumerate(cols)]
+    print("| " + " | ".join(c.ljust(k) for c, k in zip(cols, w)) + " |")
+    print("|" + "|".join("-" * (k + 2) for k in w) + "|")
+    for r in table:
+        print("| " + " | ".join(v.rjust(k) for v, k in zip(r, w)) + " |")
+    print("\nMray/s: wall clock, best of the repeats (ours: both cores through PoCL; embreex: one thread).\n"
+          "Mray/cpu-s: rays per CPU-second of this process, i.e. per-core efficiency, insensitive to other load.")
 
 if __name__ == "__main__":
     main()

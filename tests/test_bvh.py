@@ -171,6 +171,10 @@ def test_degenerate_inputs_stay_shallow():
     tv = np.repeat(np.random.default_rng(0).uniform(0, 1, (300, 1, 3)), 3, axis=1).astype(np.float32)
     sp = np.float32([[0.5, 0.5, 0.5, 0.0]] * 10)
     build_bvh(tv, sp).validate(tv, sp)
+    # non-finite input is refused, naming the primitive
+    tv[7, 1, 2] = np.nan
+    with pytest.raises(ValueError, match=r"\[7\]"):
+        build_bvh(tv, sp)
 
 
 def test_build_100k_quickly():

@@ -274,6 +274,9 @@ def build_bvh(tri_verts, spheres=None, *, bins: int = 16, max_leaf: int = 4,
         nodes[0, 0, :3] = np.inf
         nodes[0, 1, :3] = -np.inf
         return BVH(nodes, np.zeros(0, np.int32), n_tris, n_sph, time.perf_counter() - t0, 0)
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+        bad = np.nonzero(~(np.isfinite(lo).all(1) & np.isfinite(hi).all(1)))[0]
+        raise ValueError(f"non-finite geometry: {len(bad)} primitives (first global ids {bad[:5].tolist()})")
     max_leaf = max(1, int(max_leaf))
     cen = (0.5 * (lo + hi)).astype(np.float32)
     order = np.arange(P, dtype=np.int64)
