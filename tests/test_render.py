@@ -201,3 +201,14 @@ def test_scene_loads_for_render_smoke():
     r.run()
     img = r.image()
     assert img.shape == (24, 32, 3) and np.isfinite(img).all() and img.mean() > 0
+
+
+def test_split_pass_across_two_devices_matches_one_device():
+    """Photons split between two device contexts (the same PoCL device opened twice) are the same
+    photons as one device's (global photon indices), so the merged gathers give the same image
+    up to float32 summation order (1e-5 relative)."""
+    kw = dict(passes=3, photons_per_pass=20_001, resolution=(32, 32), seed=9, radius=0.08)
+    one, _ = run(device="pocl", **kw)
+    two, _ = run(device="pocl,pocl", **kw)
+    assert two.shares == [10_001, 10_000] and len(two.devices) == 2
+    np.testing.assert_allclose(two.image(), one.image(), rtol=1e-5, atol=1e-7)
