@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -85,7 +86,7 @@ def cmd_render(args) -> int:
     log = JsonlLog(log_path, append=bool(args.resume))
     if not args.resume:
         log.write({"header": r.metadata()})
-    bar = tqdm(total=o.passes, initial=r.state.passes, unit="pass", disable=args.quiet, dynamic_ncols=True)
+    bar = tqdm(total=o.pass_cap if math.isfinite(o.pass_cap) else None, initial=r.state.passes, unit="pass", disable=args.quiet, dynamic_ncols=True)
 
     def on_pass(rend, rec):
         log.write(rec)
@@ -135,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render a scene")
     r.add_argument("scene", nargs="?", help="scene .toml")
     r.add_argument("-o", "--output", required=True, help="output .exr (a .png, .json, .jsonl and .ckpt.npz go beside it)")
-    r.add_argument("--passes", type=int, help="cap on passes (default 64)")
+    r.add_argument("--passes", type=int, help="cap on passes (default 64; no cap with --error)")
     r.add_argument("--photons-per-pass", type=int)
     r.add_argument("--max-time", type=float, help="cap in seconds")
     r.add_argument("--resolution", type=_resolution, help="WxH, overrides the scene")

@@ -32,7 +32,7 @@ MODES = ("ppm", "sppm")
 
 @dataclass
 class RenderOptions:
-    passes: int = 64                    # cap on passes
+    passes: int | None = None           # cap on passes; None: 64, or no cap with an error target
     photons_per_pass: int = 200_000
     max_time: float | None = None       # seconds, cap
     resolution: tuple[int, int] | None = None   # overrides the scene's camera
@@ -60,10 +60,18 @@ class RenderOptions:
     photon_depth: int = 12
     probes: list | None = None          # [(x, y), ...] pixels logged every pass
 
+    @property
+    def pass_cap(self) -> float:
+        """``passes``, or 64 without an error target; with a target only ``max_time`` or an
+        explicit ``passes`` caps the render."""
+        if self.passes is not None:
+            return self.passes
+        return math.inf if self.error is not None else 64
+
     def validate(self):
         def bad(name, why):
             raise ValueError(f"render option {name} = {getattr(self, name)!r}: {why}")
-        if self.passes < 1:
+        if self.passes is not None and self.passes < 1:
             bad("passes", "must be >= 1")
         if self.photons_per_pass < 1:
             bad("photons_per_pass", "must be >= 1")
@@ -340,7 +348,7 @@ class Renderer:
                 old[s] = signal.signal(s, handler)
         try:
             while True:
-                if self.state.passes >= o.passes:
+                if self.state.passes >= o.pass_cap:
                     return "passes"
                 if o.max_time is not None and self.elapsed >= o.max_time:
                     return "max_time"
