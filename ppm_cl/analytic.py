@@ -4,7 +4,7 @@ Two textbook cases and one small evaluator cover every analytic scene in ``scene
 
 * **point-plane** (:func:`point_plane_radiance`): a point light of intensity I at height h above a
   diffuse plane of albedo rho: ``L(r) = (rho / pi) I h / (h^2 + r^2)^(3/2)``; its Laplacian on the
-  plane (:func:`point_plane_laplacian`) is ``(rho/pi) I h * 3 (3 r^2 / (h^2 + r^2) - 2) / (h^2 + r^2)^(5/2)``.
+  plane (:func:`point_plane_laplacian`) is ``(rho/pi) I h * 3 (5 r^2 / (h^2 + r^2) - 2) / (h^2 + r^2)^(5/2)``.
 * **sphere-point** (:func:`sphere_point_radiance`): a point light at the centre of a closed diffuse
   sphere of radius a: every wall point gets the same direct irradiance ``E_d = I / a^2``, and as a
   diffuse sphere's interior form factor to any patch dA is ``dA / (4 pi a^2)`` (independent of
@@ -51,14 +51,24 @@ def point_plane_laplacian(r, h: float = 1.0, intensity: float = 10.0, albedo: fl
     """The 2D Laplacian of :func:`point_plane_radiance` on the plane, at distance r from the foot."""
     r2 = np.asarray(r, float) ** 2
     s = h * h + r2
-    return albedo / np.pi * intensity * h * 3.0 * (3.0 * r2 / s - 2.0) / s ** 2.5
+    return albedo / np.pi * intensity * h * 3.0 * (5.0 * r2 / s - 2.0) / s ** 2.5
 
 
-def sphere_point_radiance(albedo=0.5, intensity=1.0, radius: float = 1.0, direct_only: bool = False):
-    """Radiance of the wall of a closed diffuse sphere with a point light at its centre."""
+def sphere_point_radiance(albedo=0.5, intensity=1.0, radius: float = 1.0, direct_only: bool = False,
+                          bounces: int | None = None):
+    """Radiance of the wall of a closed diffuse sphere with a point light at its centre.
+
+    ``bounces``: keep only the light that reached the wall at most this many times (1 = direct
+    only), the truncated series ``rho E_d / pi * sum_{k<bounces} rho^k``. A photon mapper that
+    stores a photon at most ``photon_slots`` times computes exactly this with
+    ``bounces = photon_slots``; ``None`` is the full series."""
     rho = np.asarray(albedo, float)
     e_d = np.asarray(intensity, float) / radius ** 2
-    return rho * e_d / np.pi if direct_only else rho * e_d / (np.pi * (1.0 - rho))
+    if direct_only:
+        bounces = 1
+    if bounces is None:
+        return rho * e_d / (np.pi * (1.0 - rho))
+    return rho * e_d / np.pi * (1.0 - rho ** int(bounces)) / (1.0 - rho)
 
 
 def luminance(rgb) -> np.ndarray:
@@ -66,12 +76,14 @@ def luminance(rgb) -> np.ndarray:
 
 
 # --- camera ------------------------------------------------------------------------------------
-def camera_rays(scene: Scene, width: int | None = None, height: int | None = None, ss: int = 1,
-                centre: bool = False):
+def camera_rays(scene: Scene, width: int | None = None, height: int | None = None, ss=1,
+                centre: bool = False, window: tuple[int, int, int, int] | None = None):
     """Origins and unit directions of the camera rays, ``(H, W, S, 3)`` with ``S = ss^2``.
 
     ``centre=True``: one ray through each pixel centre (``ss`` ignored), as ``--mode ppm``;
-    otherwise the centres of an ``ss x ss`` grid of strata in each pixel (for the pixel average).
+    otherwise the centres of an ``ss x ss`` grid of strata in each pixel (for the pixel average);
+    ``ss = (sx, sy)`` gives an anisotropic grid (``S = sx * sy``), e.g. many columns across stripes.
+    ``window = (x0, x1, y0, y1)``: only the pixels x0 <= x < x1, y0 <= y < y1.
     """
     cam = scene.camera
     W = int(width or cam.width)
@@ -80,13 +92,15 @@ def camera_rays(scene: Scene, width: int | None = None, height: int | None = Non
     ty = np.tan(np.radians(cam.fov_y) / 2.0)
     tx = ty * W / H
     if centre:
-        j = np.array([0.5])
+        jx1 = jy1 = np.array([0.5])
     else:
-        j = (np.arange(ss) + 0.5) / ss
-    jx, jy = np.meshgrid(j, j)
+        sx_, sy_ = (ss, ss) if np.ndim(ss) == 0 else ss
+        jx1, jy1 = (np.arange(sx_) + 0.5) / sx_, (np.arange(sy_) + 0.5) / sy_
+    jx, jy = np.meshgrid(jx1, jy1)
     jx, jy = jx.ravel(), jy.ravel()
-    px = np.arange(W)[None, :, None] + jx[None, None, :]
-    py = np.arange(H)[:, None, None] + jy[None, None, :]
+    x0, x1, y0, y1 = window if window is not None else (0, W, 0, H)
+    px = np.arange(x0, x1)[None, :, None] + jx[None, None, :]
+    py = np.arange(y0, y1)[:, None, None] + jy[None, None, :]
     sx = 2.0 * px / W - 1.0
     sy = 1.0 - 2.0 * py / H
     sx, sy = np.broadcast_arrays(sx, sy)
@@ -109,8 +123,11 @@ class Hits:
     material: np.ndarray    # (n,) material index of the diffuse hit (-1 if none)
 
 
-def trace_camera(scene: Scene, origins, directions, max_depth: int = 8, device=None) -> Hits:
+def trace_camera(scene: Scene, origins, directions, max_depth: int = 8, device=None,
+                 primary_emission: bool = True) -> Hits:
     """Follow camera rays through mirrors to the first diffuse surface, as ``cl/eye.cl`` does.
+    ``primary_emission=False`` leaves out the emission of lights the camera sees directly (for
+    :func:`reference_image`, which integrates those exactly over each pixel).
 
     Glass is not supported (a ``ValueError``): its random reflect/refract choice has no single
     closed-form continuation here."""
@@ -127,7 +144,7 @@ def trace_camera(scene: Scene, origins, directions, max_depth: int = 8, device=N
                np.zeros((n, 3)), np.full(n, -1))
     alive = np.arange(n)
     tmin = 0.0
-    for _ in range(max_depth):
+    for depth in range(max_depth):
         if len(alive) == 0:
             break
         h = intersect(scene, o[alive], d[alive], device=device, tmin=tmin)
@@ -138,7 +155,7 @@ def trace_camera(scene: Scene, origins, directions, max_depth: int = 8, device=N
         p = o[alive] + t[:, None] * d[alive]
         cosd = np.einsum("ij,ij->i", nrm, d[alive])
         nf = np.where(cosd[:, None] < 0, nrm, -nrm)
-        front = cosd < 0
+        front = (cosd < 0) & (primary_emission or depth > 0)
         out.emitted[alive] += np.where(front[:, None], thr[alive] * emis[mat], 0.0)
         k = kinds[mat]
         if np.any(k == "glass"):
@@ -289,6 +306,64 @@ def direct_radiance(scene: Scene, hits: Hits, device=None) -> np.ndarray:
     return L
 
 
+# --- exact pixel coverage of lights seen directly -----------------------------------------------
+def _clip_area(poly: np.ndarray, x0: float, y0: float, x1: float, y1: float) -> float:
+    """Area of the convex polygon ``poly`` (k, 2) inside the box [x0, x1] x [y0, y1]
+    (Sutherland-Hodgman clipping, then the shoelace formula)."""
+    pts = [tuple(p) for p in poly]
+    for axis, bound, keep_less in ((0, x0, False), (0, x1, True), (1, y0, False), (1, y1, True)):
+        out = []
+        n = len(pts)
+        for i in range(n):
+            a, b = pts[i], pts[(i + 1) % n]
+            ina = (a[axis] <= bound) if keep_less else (a[axis] >= bound)
+            inb = (b[axis] <= bound) if keep_less else (b[axis] >= bound)
+            if ina:
+                out.append(a)
+            if ina != inb:
+                t = (bound - a[axis]) / (b[axis] - a[axis])
+                out.append((a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])))
+        pts = out
+        if not pts:
+            return 0.0
+    p = np.array(pts)
+    return 0.5 * abs(float(np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(p[:, 1], np.roll(p[:, 0], -1))))
+
+
+def emitter_coverage(scene: Scene, width: int, height: int) -> np.ndarray:
+    """(H, W, 3) pixel average of the emission of the area lights the camera sees directly: each
+    light triangle facing the camera is projected to the image (a pinhole maps it to a triangle)
+    and clipped against every pixel, so a light smaller than a pixel is integrated exactly.
+    Occlusion of the lights by other geometry is not handled (no shipped analytic scene has it)."""
+    cam = scene.camera
+    f, r, u = cam.frame()
+    ty = np.tan(np.radians(cam.fov_y) / 2.0)
+    tx = ty * width / height
+    pos = np.asarray(cam.position, float)
+    out = np.zeros((height, width, 3))
+    for light in scene.lights:
+        if not isinstance(light, AreaLight):
+            continue
+        for tri in np.asarray(light.triangles, float):
+            ln = np.cross(tri[1] - tri[0], tri[2] - tri[0])
+            if np.dot(pos - tri[0], ln) <= 0:
+                continue                       # the camera sees its back (black) side
+            v = tri - pos
+            z = v @ f
+            if np.any(z <= 0):
+                raise ValueError(f"{scene.path}: a light straddles the camera plane")
+            sx = (v @ r) / z / tx
+            sy = (v @ u) / z / ty
+            poly = np.stack([(sx + 1.0) * 0.5 * width, (1.0 - sy) * 0.5 * height], axis=1)
+            lo = np.maximum(np.floor(poly.min(axis=0)).astype(int), 0)
+            hi = np.minimum(np.ceil(poly.max(axis=0)).astype(int), [width, height])
+            for py in range(lo[1], hi[1]):
+                for px in range(lo[0], hi[0]):
+                    a = _clip_area(poly, px, py, px + 1, py + 1)
+                    out[py, px] += a * np.asarray(light.radiance, float)
+    return out
+
+
 # --- whole images -------------------------------------------------------------------------------
 #: Scenes the direct-only evaluator is exact for (no diffuse interreflection by construction).
 DIRECT_ONLY = ("point-plane", "fail-shadow", "fail-caustic", "fail-stripes", "fail-tiny-light")
@@ -300,21 +375,36 @@ def has_reference(scene: Scene) -> bool:
     return scene.name in DIRECT_ONLY + CLOSED_FORM
 
 
+#: Scenes whose pixel average needs a finer grid across one image axis: (sx, sy).
+SUPERSAMPLING = {"fail-stripes": (512, 2), "fail-shadow": 32, "fail-caustic": 32}
+
+
 def reference_image(scene: Scene, width: int | None = None, height: int | None = None, mode: str = "sppm",
-                    ss: int = 16, device=None, chunk: int = 1 << 20) -> np.ndarray:
+                    ss=None, device=None, chunk: int = 1 << 20, return_error: bool = False):
     """(H, W, 3) exact radiance of a closed-form scene: the pixel average (``mode='sppm'``, an
-    ``ss x ss`` midpoint grid per pixel) or the pixel-centre value (``mode='ppm'``)."""
+    ``ss x ss`` midpoint grid per pixel, default 16, or :data:`SUPERSAMPLING`'s grid) or the
+    pixel-centre value (``mode='ppm'``). The emission
+    of area lights seen directly is integrated exactly over each pixel (:func:`emitter_coverage`).
+    ``photon_slots``-style truncation is not applied: sphere-point gets the full series.
+
+    ``return_error=True`` returns ``(image, error)`` with ``error = |image - image at half the
+    grid|``: the midpoint rule's error at a discontinuity halves with each doubling of the grid,
+    so this is a conservative estimate of the image's own quadrature error (0 where L is smooth,
+    up to a few per mille of the local contrast at edges)."""
     if not has_reference(scene):
         raise ValueError(f"{scene.name!r}: no closed form (known: {DIRECT_ONLY + CLOSED_FORM})")
     W = int(width or scene.camera.width)
     H = int(height or scene.camera.height)
+    if ss is None:
+        ss = SUPERSAMPLING.get(scene.name, 16)
     o, d = camera_rays(scene, W, H, ss, centre=(mode == "ppm"))
+    exact_lights = mode != "ppm" and any(isinstance(li, AreaLight) for li in scene.lights)
     S = o.shape[2]
     o, d = o.reshape(-1, 3), d.reshape(-1, 3)
     out = np.zeros((len(o), 3))
     for a in range(0, len(o), chunk):
         b = min(len(o), a + chunk)
-        hits = trace_camera(scene, o[a:b], d[a:b], device=device)
+        hits = trace_camera(scene, o[a:b], d[a:b], device=device, primary_emission=not exact_lights)
         if scene.name == "sphere-point":
             s = np.asarray(scene.spheres, float)[0]
             I = np.asarray(scene.lights[0].intensity, float)
@@ -323,14 +413,28 @@ def reference_image(scene: Scene, width: int | None = None, height: int | None =
         else:
             L = direct_radiance(scene, hits, device=device)
         out[a:b] = L
-    return out.reshape(H, W, S, 3).mean(axis=2)
+    img = out.reshape(H, W, S, 3).mean(axis=2)
+    if exact_lights:
+        img += emitter_coverage(scene, W, H)
+    if not return_error:
+        return img
+    if mode == "ppm":
+        return img, np.zeros_like(img)
+    sx_, sy_ = (ss, ss) if np.ndim(ss) == 0 else ss
+    half = reference_image(scene, W, H, mode, (max(1, sx_ // 2), max(1, sy_ // 2)), device, chunk)
+    return img, np.abs(img - half)
 
 
-def reference_luminance(scene: Scene, width=None, height=None, mode="sppm", ss=16, device=None) -> np.ndarray:
-    """(H*W,) luminance of :func:`reference_image`, in the renderer's pixel order."""
+def reference_luminance(scene: Scene, width=None, height=None, mode="sppm", ss=None, device=None,
+                        return_error: bool = False):
+    """(H*W,) luminance of :func:`reference_image`, in the renderer's pixel order (and its
+    quadrature error with ``return_error``)."""
+    if return_error:
+        img, err = reference_image(scene, width, height, mode, ss, device, return_error=True)
+        return luminance(img).ravel(), luminance(err).ravel()
     return luminance(reference_image(scene, width, height, mode, ss, device)).ravel()
 
 
 __all__ = ["point_plane_radiance", "point_plane_laplacian", "sphere_point_radiance", "camera_rays",
            "trace_camera", "direct_radiance", "reference_image", "reference_luminance", "has_reference",
-           "luminance", "Hits"]
+           "luminance", "Hits", "emitter_coverage"]

@@ -83,8 +83,17 @@ def cmd_render(args) -> int:
         layers, _ = read_exr(args.reference, required=("rgb",))
         r.reference = layers["rgb"].astype(np.float64)
     o = r.options
+    if args.resume and log_path.is_file():
+        # after a crash between checkpoints the log is ahead of the checkpoint: drop what it will redo
+        from .film import read_jsonl
+        recs = read_jsonl(log_path)
+        if any(rec.get("pass", 0) > r.state.passes for rec in recs):
+            with JsonlLog(log_path) as fresh:
+                for rec in recs:
+                    if "header" in rec or rec.get("pass", 0) <= r.state.passes:
+                        fresh.write(rec)
     log = JsonlLog(log_path, append=bool(args.resume))
-    if not args.resume:
+    if not args.resume or log_path.stat().st_size == 0:
         log.write({"header": r.metadata()})
     bar = tqdm(total=o.pass_cap if math.isfinite(o.pass_cap) else None, initial=r.state.passes, unit="pass", disable=args.quiet, dynamic_ncols=True)
 

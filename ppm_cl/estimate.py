@@ -83,7 +83,8 @@ class ErrorEstimate:
 SAMPLES = ("paired", "pooled")
 
 
-def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str = "paired") -> ErrorEstimate:
+def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str = "paired",
+             photon_bound: float | None = None) -> ErrorEstimate:
     """The per-pixel error estimate after ``prog.state.passes`` passes.
 
     ``samples`` chooses the bias-corrected samples whose spread gives the noise bound:
@@ -94,7 +95,13 @@ def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str
     * ``pooled`` (the design note's first formulation): ``X_j = L_j - 1/2 k2 R_j^2 DL_i`` with the
       current mean Laplacian for every pass. It ignores the bias estimate's own noise, which on
       ``point-plane`` makes the centred interval cover less than its nominal rate (see
-      docs/validation.md).
+      docs/error-framework.md).
+
+    ``photon_bound`` = K(0) times the largest flux one photon carries: pixels that saw a
+    hitpoint but not a single photon in i passes have zero sample variance, which says nothing.
+    There, with confidence 1 - beta the expected photon count over all passes is at most
+    -ln(beta) (Poisson), so L <= W K(0) Phi (-ln beta) / sum_j R_j^2, and that is their noise
+    bound (W the mean eye weight). Without it such pixels would report a bound of exactly 0.
     """
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence = {confidence}: must be in (0, 1)")
@@ -125,6 +132,12 @@ def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str
     var = np.maximum(sxx - sx * sx / i, 0.0) / (i - 1)
     tq = float(stats.t.ppf(1.0 - (1.0 - confidence) / 2.0, i - 1))
     noise = tq * np.sqrt(var / i)
+    if photon_bound is not None:
+        blind = covered & (s.s_count == 0)
+        if blind.any():
+            w = s.s_wy[blind] / np.maximum(s.n_valid[blind], 1)
+            up = w * photon_bound * -np.log(1.0 - confidence) / np.maximum(s.s_r2[blind], 1e-300)
+            noise[blind] = np.maximum(noise[blind], up[:, None])
     var_d = np.maximum(s.s_dd - s.s_d * s.s_d / i, 0.0) / (i - 1)
     spread = h * prog.bias_radius_sq()[:, None] * tq * np.sqrt(var_d / i)
     return ErrorEstimate(i, confidence, tq, L, DL, bias, noise, np.abs(bias) + noise, spread, covered)

@@ -6,12 +6,13 @@ given the scene, :class:`ppm_cl.scene.buffers.DeviceScene`) creates for an image
 raises :class:`ResourceError` -- a ``ValueError``, so the CLI prints it and exits with status 2 --
 when one buffer exceeds the device's ``max_mem_alloc_size``, the sum exceeds its
 ``global_mem_size``, or a count overflows the kernels' 32-bit indices. The message gives the
-numbers and the largest photon count that would fit, e.g.::
+numbers and the largest photon count that would fit, e.g. (a device-info object with 8 GiB of global
+memory and 2 GiB per allocation, ``host_memory=None``)::
 
-    photons_per_pass = 50000000 needs a 4.47 GiB photon buffer (300000000 slots x 16 B), but
-    device 'pthread-Intel(R) Xeon(R) Processor' allows at most 2 GiB per allocation
-    (max_mem_alloc_size); total 29.7 GiB > global memory 21.5 GiB (global_mem_size); at most
-    22369621 photons per pass fit (--photons-per-pass)
+    photons_per_pass = 50000000 needs a 4.47 GiB photon buffer (300000000 slots x 16 B), but device
+    'fake-gpu' allows at most 2 GiB per allocation (max_mem_alloc_size); total 33.2 GiB
+    (35639396232 B) > global memory 8 GiB of device 'fake-gpu' (global_mem_size); at most 11798900
+    photons per pass fit at 1920x1080 (--photons-per-pass)
 
 The sizes mirror ``passes.py`` (keep them in step when it changes):
 
@@ -28,10 +29,12 @@ Laplacian grid (subset)       the same for ceil(N / laplacian_every) x slots, (T
 ============================  =========================================================
 
 with T = ``next_pow2(2 N)`` (at least 1024) the hash-table size. Host memory (the key copies and
-the sort) is reported in :attr:`Resources.host_bytes` but not checked.
+the sort, and the float64 progressive state, ~800 B per pixel at the peak of a pass) is estimated in
+:attr:`Resources.host_bytes` and checked against the machine's physical memory.
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -102,9 +105,15 @@ def resources(width: int, height: int, photons_per_pass: int, photon_slots: int,
     r.add("Laplacian grid cell starts (uint)", T + 1, U32)
     if scene is not None:
         _scene_buffers(r, scene)
-    # host: the two key arrays, and PhotonGrid.build's sort (int64 indices, argsort, order, counts)
-    r.host_bytes = 2 * S * U32 + S * (8 + 4 + 8 + 4) + T * (8 + 4) + P * 46 * 8
+    r.host_bytes = host_bytes(P, S, T)
     return r
+
+
+def host_bytes(pixels: int, slots: int, table: int) -> int:
+    """Host memory at the peak of a pass, measured with tracemalloc: the float64 progressive state
+    (46 doubles = 368 B per pixel) plus the pass's and the estimate's temporaries (~400 B per
+    pixel), the two key arrays and PhotonGrid.build's sort (~32 B per slot), the bucket counts."""
+    return 800 * pixels + 32 * slots + 12 * table
 
 
 def _scene_buffers(r: Resources, scene) -> None:
@@ -134,67 +143,119 @@ def device_limits(device: Any) -> tuple[str, int, int]:
     return str(d.name).strip(), int(d.global_mem_size), int(d.max_mem_alloc_size)
 
 
-def _fits(width, height, n, slots, lap_every, max_alloc, global_mem) -> bool:
-    r = resources(width, height, n, slots, lap_every)
-    return r.largest[1][2] <= max_alloc and r.total <= global_mem and n * slots + LOCAL_PAD <= INT32_MAX
+def is_cpu(device: Any) -> bool:
+    """Whether the device's buffers live in host memory (an OpenCL CPU device such as PoCL's)."""
+    d = getattr(device, "device", device)
+    try:
+        import pyopencl as cl
+        return bool(int(d.type) & cl.device_type.CPU)
+    except Exception:  # noqa: BLE001  (a fake device-info object, or no pyopencl)
+        return False
 
 
-def max_photons_per_pass(device: Any, width: int, height: int, photon_slots: int,
-                         laplacian_every: int = 8, scene=None) -> int:
-    """The largest ``photons_per_pass`` that passes :func:`check_resources` (0: none does)."""
-    _, glob, alloc = device_limits(device)
-    extra = resources(width, height, 1, photon_slots, laplacian_every, scene).total - \
-        resources(width, height, 1, photon_slots, laplacian_every).total
-    lo, hi = 0, INT32_MAX
-    while lo < hi:                                   # bytes grow monotonically with n
+def physical_memory() -> int | None:
+    """This machine's RAM in bytes (None where the OS does not say)."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+@dataclass
+class _Limits:
+    name: str
+    global_mem: int          # already times `fraction`
+    max_alloc: int
+    host_memory: int | None
+    cpu: bool                # device buffers count against host memory too
+
+
+def _problems(lim: _Limits, width: int, height: int, n: int, slots: int, lap_every: int, scene):
+    """(list of problems, device short?, host short?, Resources)."""
+    P, S = int(width) * int(height), int(n) * int(slots)
+    problems, device_short = [], False
+    if S + LOCAL_PAD > INT32_MAX:
+        problems.append(f"photons_per_pass x photon_slots = {n} x {slots} = {S} photon slots: the kernels "
+                        f"index slots with 32-bit ints (at most {INT32_MAX - LOCAL_PAD})")
+        device_short = True
+    if P + LOCAL_PAD > INT32_MAX:
+        problems.append(f"{width}x{height} = {P} pixels: the kernels index pixels with 32-bit ints")
+    r = resources(width, height, n, slots, lap_every, scene)
+    big_name, (count, size, nbytes) = r.largest
+    if nbytes > lim.max_alloc:
+        if "photon" in big_name:
+            what = f"photons_per_pass = {n} needs a {fmt_bytes(nbytes)} photon buffer ({count} slots x {size} B)"
+        elif "scene" in big_name:
+            what = f"the scene needs a {fmt_bytes(nbytes)} buffer ({big_name}: {count} x {size} B)"
+        else:
+            what = f"{width}x{height} pixels need a {fmt_bytes(nbytes)} per-pixel buffer ({count} x {size} B)"
+        problems.append(f"{what}, but device {lim.name!r} allows at most {fmt_bytes(lim.max_alloc)} per "
+                        f"allocation (max_mem_alloc_size)")
+        device_short = True
+    if r.total > lim.global_mem:
+        problems.append(f"total {fmt_bytes(r.total)} ({r.total} B) > global memory {fmt_bytes(lim.global_mem)} "
+                        f"of device {lim.name!r} (global_mem_size)")
+        device_short = True
+    need = r.host_bytes + (r.total if lim.cpu else 0)
+    host_short = bool(lim.host_memory) and need > lim.host_memory
+    if host_short:
+        parts = (["the device buffers (a CPU device's live in host memory)"] if lim.cpu else []) + [
+            f"~800 B per pixel ({width}x{height}) for the float64 progressive state and its temporaries",
+            f"~32 B per photon slot ({S}) for the grid keys and their sort"]
+        problems.append(f"the host needs about {fmt_bytes(need)} ({' + '.join(parts)}) > host memory "
+                        f"{fmt_bytes(lim.host_memory)}")
+    return problems, device_short, host_short, r
+
+
+def _limits(device: Any, fraction: float, host_memory) -> _Limits:
+    name, glob, alloc = device_limits(device)
+    if host_memory is True:
+        host_memory = physical_memory()
+    return _Limits(name, int(glob * fraction), alloc, host_memory or None, is_cpu(device))
+
+
+def _max_photons(lim: _Limits, width, height, slots, lap_every, scene) -> int:
+    lo, hi = 0, (INT32_MAX - LOCAL_PAD) // max(int(slots), 1)
+    while lo < hi:                                   # bytes grow monotonically with the photon count
         mid = (lo + hi + 1) // 2
-        if _fits(width, height, mid, photon_slots, laplacian_every, alloc, glob - extra):
+        if not _problems(lim, width, height, mid, slots, lap_every, scene)[0]:
             lo = mid
         else:
             hi = mid - 1
     return lo
 
 
+def max_photons_per_pass(device: Any, width: int, height: int, photon_slots: int, *, laplacian_every: int = 8,
+                         scene=None, fraction: float = 1.0, host_memory: int | None | bool = True) -> int:
+    """The largest ``photons_per_pass`` that passes :func:`check_resources` (0: none does)."""
+    return _max_photons(_limits(device, fraction, host_memory), width, height, photon_slots, laplacian_every, scene)
+
+
 def check_resources(device: Any, width: int, height: int, photons_per_pass: int, photon_slots: int,
-                    *, laplacian_every: int = 8, scene=None, fraction: float = 1.0) -> Resources:
-    """Raise :class:`ResourceError` if the render's buffers cannot fit ``device``; else return
-    the :class:`Resources`. ``fraction`` < 1 keeps that share of global memory as the limit."""
-    name, glob, alloc = device_limits(device)
-    glob_lim = int(glob * fraction)
-    P, N, slots = int(width) * int(height), int(photons_per_pass), int(photon_slots)
-    for what, v in (("width", width), ("height", height), ("photons_per_pass", N), ("photon_slots", slots),
-                    ("laplacian_every", laplacian_every)):
+                    *, laplacian_every: int = 8, scene=None, fraction: float = 1.0,
+                    host_memory: int | None | bool = True) -> Resources:
+    """Raise :class:`ResourceError` if the render's buffers cannot fit ``device``; else return the
+    :class:`Resources`.
+
+    ``device``: see :func:`device_limits`. ``scene`` (optional) adds the scene's buffers.
+    ``fraction`` < 1 keeps that share of global memory as the limit. ``host_memory``: bytes of host
+    RAM to check :attr:`Resources.host_bytes` against (plus the device buffers on a CPU device);
+    True (default): this machine's physical memory; None/False: no host check.
+    """
+    for what, v in (("width", width), ("height", height), ("photons_per_pass", photons_per_pass),
+                    ("photon_slots", photon_slots), ("laplacian_every", laplacian_every)):
         if int(v) < 1:
             raise ResourceError(f"{what} = {v}: must be >= 1")
-    problems = []
-    S = N * slots
-    if S + LOCAL_PAD > INT32_MAX:
-        problems.append(f"photons_per_pass x photon_slots = {N} x {slots} = {S} photon slots: the kernels "
-                        f"index slots with 32-bit ints (at most {INT32_MAX - LOCAL_PAD})")
-    if P + LOCAL_PAD > INT32_MAX:
-        problems.append(f"{width}x{height} = {P} pixels: the kernels index pixels with 32-bit ints")
-    r = resources(width, height, N, slots, laplacian_every, scene)
-    big_name, (count, size, nbytes) = r.largest
-    if nbytes > alloc:
-        if "photon" in big_name:
-            what = f"photons_per_pass = {N} needs a {fmt_bytes(nbytes)} photon buffer ({count} slots x {size} B)"
-        elif "scene" in big_name:
-            what = f"the scene needs a {fmt_bytes(nbytes)} buffer ({big_name}: {count} x {size} B)"
-        else:
-            what = f"{width}x{height} pixels need a {fmt_bytes(nbytes)} per-pixel buffer ({count} x {size} B)"
-        problems.append(f"{what}, but device {name!r} allows at most {fmt_bytes(alloc)} per allocation "
-                        f"(max_mem_alloc_size)")
-    if r.total > glob_lim:
-        share = "" if fraction == 1.0 else f" x {fraction:g}"
-        problems.append(f"total {fmt_bytes(r.total)} ({r.total} B) > global memory {fmt_bytes(glob_lim)} of device "
-                        f"{name!r} (global_mem_size{share})")
+    lim = _limits(device, fraction, host_memory)
+    problems, device_short, host_short, r = _problems(lim, width, height, photons_per_pass, photon_slots,
+                                                      laplacian_every, scene)
     if problems:
-        fit = max_photons_per_pass({"device": name, "global_mem_bytes": glob_lim, "max_alloc_bytes": alloc},
-                                   width, height, slots, laplacian_every, scene)
+        fit = _max_photons(lim, width, height, photon_slots, laplacian_every, scene)
         hint = (f"at most {fit} photons per pass fit at {width}x{height} (--photons-per-pass)" if fit
                 else f"even 1 photon per pass does not fit at {width}x{height}: lower --resolution")
-        raise ResourceError("; ".join(problems) + "; " + hint)
+        raise ResourceError("; ".join(problems + [hint]))
     return r
 
 
-__all__ = ["ResourceError", "Resources", "check_resources", "device_limits", "max_photons_per_pass", "resources"]
+__all__ = ["ResourceError", "Resources", "check_resources", "device_limits", "fmt_bytes", "host_bytes", "is_cpu",
+           "max_photons_per_pass", "physical_memory", "resources"]

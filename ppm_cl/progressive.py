@@ -71,13 +71,14 @@ class ProgressiveState:
     s_lq: np.ndarray             # (P, 4) sum L_j q_j
     s_count: np.ndarray          # (P,) photons within R, summed over passes
     n_valid: np.ndarray          # (P,) passes in which the pixel had a diffuse hitpoint
+    s_wy: np.ndarray             # (P,) sum of the eye weights' luminance (for the no-photon bound)
 
     @classmethod
     def new(cls, r1_sq: np.ndarray, rl1_sq: np.ndarray) -> "ProgressiveState":
         P = len(r1_sq)
         z = lambda *s: np.zeros((P, *s))  # noqa: E731
         return cls(0, 0, np.asarray(r1_sq, float).copy(), np.asarray(rl1_sq, float).copy(),
-                   np.asarray(r1_sq, float).copy(), z(), z(3), z(3), z(4), z(4), z(4), z(), z(), z(4), z(4), z(4), z(4), z(4), z(), z())
+                   np.asarray(r1_sq, float).copy(), z(), z(3), z(3), z(4), z(4), z(4), z(), z(), z(4), z(4), z(4), z(4), z(4), z(), z(), z())
 
     def arrays(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -152,6 +153,7 @@ class Progressive:
         s.s_lq += L * q
         s.s_count += count
         s.n_valid += valid
+        s.s_wy += w @ LUMA
         s.direct_sum += direct
         if self.schedule == "ppm":
             M = np.asarray(count, np.float64)

@@ -12,6 +12,8 @@ import math
 import os
 import signal
 import time
+import zipfile
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -20,11 +22,12 @@ import numpy as np
 
 from . import __version__, smoothing
 from .device import Device, open_devices
+from .limits import ResourceError, check_resources
 from .estimate import CHANNELS, METRICS, SAMPLES, ErrorEstimate, estimate
 from .passes import GatherResult, PassKernels
 from .scene.buffers import DeviceScene
 from .progressive import Progressive, ProgressiveState, schedule_factor
-from .scene.format import load_scene
+from .scene.format import SceneError, load_scene
 from .scene.types import Scene
 
 MODES = ("ppm", "sppm")
@@ -91,6 +94,10 @@ class RenderOptions:
             bad("radius", "must be a finite number > 0")
         if not 0 < self.confidence < 1:
             bad("confidence", "must be in (0, 1)")
+        if not (isinstance(self.seed, (int, np.integer)) and 0 <= self.seed < 2**32):
+            bad("seed", "must be an integer in [0, 2**32 - 1] (the kernels' RNG key is 32-bit)")
+        if self.min_passes < 0:
+            bad("min_passes", "must be >= 0")
         if self.max_time is not None and not self.max_time > 0:
             bad("max_time", "must be > 0 seconds")
         smoothing.get_kernel(self.kernel)
@@ -123,6 +130,9 @@ class Renderer:
         if o.resolution is not None and isinstance(scene, Scene):
             self.scene.camera.width, self.scene.camera.height = o.resolution
         self.width, self.height = self.scene.camera.width, self.scene.camera.height
+        if state is not None and len(state.r1_sq) != self.width * self.height:
+            raise ValueError(f"the progressive state has {len(state.r1_sq)} pixels, the image "
+                             f"{self.width}x{self.height} = {self.width * self.height}")
         if isinstance(device, Device):
             self.devices = [device]
         elif isinstance(device, (list, tuple)):
@@ -133,6 +143,9 @@ class Renderer:
         self.kernel = smoothing.get_kernel(o.kernel)
         self.laplacian_kernel = smoothing.get_kernel(o.laplacian_kernel, for_laplacian=True)
         self.shares = photon_shares(o.photons_per_pass, len(self.devices))
+        for dev, share in zip(self.devices, self.shares):      # before any buffer is allocated
+            check_resources(dev, self.width, self.height, share, o.photon_slots,
+                            laplacian_every=o.laplacian_every, scene=self.scene)
         self.kernels: list[PassKernels] = []
         for dev, share in zip(self.devices, self.shares):
             ds = DeviceScene(dev, self.scene, bvh=self.kernels[0].dscene.bvh if self.kernels else None)
@@ -143,6 +156,8 @@ class Renderer:
         self._pool = ThreadPoolExecutor(len(self.kernels)) if len(self.kernels) > 1 else None
         P = self.width * self.height
         if state is None:
+            if o.radius is not None:
+                self.check_radius(o.radius)
             r1 = o.radius if o.radius is not None else self.default_radius()
             r1_sq = np.full(P, r1 * r1)
             state = ProgressiveState.new(r1_sq, r1_sq * o.laplacian_radius_scale ** 2)
@@ -150,6 +165,15 @@ class Renderer:
         self.elapsed = 0.0
         self._eye = None
         self.log: list[dict] = []
+
+    def check_radius(self, radius: float):
+        """A radius from 1e-6 to 10 scene diagonals: below, float32 positions cannot resolve it
+        (and no photon is ever found); above, every photon lands in every disc and R^4 overflows."""
+        lo, hi = self.scene.bounds()
+        diag = float(np.linalg.norm(hi - lo)) or 1.0
+        if not 1e-6 * diag <= radius <= 10.0 * diag:
+            raise ValueError(f"render option radius = {radius!r}: must be between {1e-6 * diag:.3g} and "
+                             f"{10 * diag:.3g} (1e-6 to 10 times the scene's diagonal {diag:.3g})")
 
     def default_radius(self) -> float:
         """The radius at which a disc holds ``radius_photons`` photons of one pass on average:
@@ -215,7 +239,14 @@ class Renderer:
         prog = self.progressive
         if pixels is not None or luminance_only:
             prog = prog.view(pixels, luminance_only)
-        return estimate(prog, self.kernel.k2, self.options.confidence, self.options.samples)
+        return estimate(prog, self.kernel.k2, self.options.confidence, self.options.samples, self.photon_bound)
+
+    @property
+    def photon_bound(self) -> float:
+        """K(0) times the largest flux (scalar) one photon of a pass carries: each carries the
+        total scalar power over the photons of its pass; RR and glass only lower it, except
+        colour-normalised Russian roulette, which can raise a channel by 1/max(albedo)."""
+        return float(self.kernel.coeffs[0] * self.passes.total_scalar_power / self.options.photons_per_pass)
 
     def current_error(self, est: ErrorEstimate) -> float:
         o = self.options
@@ -305,7 +336,8 @@ class Renderer:
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp")
         meta = {"scene": str(Path(self.scene.path).resolve()), "options": asdict(self.options),
-                "elapsed": self.elapsed, "version": __version__}
+                "elapsed": self.elapsed, "version": __version__,
+                "devices": [d.device.name.strip() for d in self.devices]}
         with open(tmp, "wb") as f:
             np.savez(f, __meta__=np.array(json.dumps(meta, default=list)), **self.state.arrays())
             f.flush()
@@ -315,21 +347,34 @@ class Renderer:
     @classmethod
     def resume(cls, path: str | os.PathLike, device: Device | str | None = None, **overrides) -> "Renderer":
         try:
+            with open(path, "rb") as f:
+                if not zipfile.is_zipfile(f):
+                    raise ValueError("not a .npz archive: empty, truncated or another kind of file")
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["__meta__"]))
                 arrays = {k: z[k] for k in z.files if k != "__meta__"}
-        except (OSError, KeyError, ValueError) as err:
-            raise ValueError(f"checkpoint {path}: cannot be read ({err})") from None
-        opts = meta["options"]
+            opts, scene_path, elapsed = dict(meta["options"]), meta["scene"], float(meta["elapsed"])
+            state = ProgressiveState.from_arrays(arrays)
+        except KeyError as err:
+            what = str(err.args[0]).split(" is not a file in the archive")[0]
+            raise ValueError(f"checkpoint {path}: not a ppm-cl checkpoint (no {what!r})") from None
+        except (OSError, EOFError, ValueError, TypeError, zipfile.BadZipFile, zlib.error) as err:
+            raise ValueError(f"checkpoint {path}: cannot be read ({type(err).__name__}: {err})") from None
         if opts.get("resolution") is not None:
             opts["resolution"] = tuple(opts["resolution"])
         if opts.get("probes") is not None:
             opts["probes"] = [tuple(p) for p in opts["probes"]]
         opts.update(overrides)
         names = {f.name for f in fields(RenderOptions)}
-        r = cls(meta["scene"], RenderOptions(**{k: v for k, v in opts.items() if k in names}), device,
-                state=ProgressiveState.from_arrays(arrays))
-        r.elapsed = float(meta["elapsed"])
+        if device is None and not os.environ.get("PPM_CL_DEVICE") and len(meta.get("devices", [])) > 1:
+            device = ",".join(meta["devices"])      # the same device set: bit-identical continuation
+        try:
+            r = cls(scene_path, RenderOptions(**{k: v for k, v in opts.items() if k in names}), device, state=state)
+        except (SceneError, ResourceError):
+            raise                                           # they name the scene file / the numbers
+        except ValueError as err:
+            raise ValueError(f"checkpoint {path}: {err}") from None
+        r.elapsed = elapsed
         return r
 
     # the loop ------------------------------------------------------------------------------

@@ -13,6 +13,8 @@
 """
 from __future__ import annotations
 
+import importlib
+import inspect
 import io
 import json
 import os
@@ -203,6 +205,22 @@ def _corrupt(tmp_path, good: Path) -> dict[str, Path]:
                     zout.writestr(n, buf.getvalue())
                 else:
                     zout.writestr(n, zin.read(n))
+    def rewrite_meta(name, change):                               # a valid archive, meta edited
+        with zipfile.ZipFile(good) as zin, zipfile.ZipFile(cases.setdefault(name, tmp_path / f"{name}.ckpt.npz"), "w") as zout:
+            for n in zin.namelist():
+                b = zin.read(n)
+                if n == "__meta__.npy":
+                    meta = json.loads(str(np.load(io.BytesIO(b))))
+                    change(meta)
+                    buf = io.BytesIO()
+                    np.save(buf, np.array(json.dumps(meta)))
+                    b = buf.getvalue()
+                zout.writestr(n, b)
+    rewrite_meta("no_options", lambda m: m.pop("options"))
+    rewrite_meta("wrong_resolution", lambda m: m["options"].__setitem__("resolution", [32, 32]))
+    crc = bytearray(data)                                         # one flipped byte inside an array
+    crc[data.find(b"s_ll.npy") + 400] ^= 0xFF
+    (cases.setdefault("bad_crc", tmp_path / "bad_crc.ckpt.npz")).write_bytes(bytes(crc))
     plain = tmp_path / "plain.npz"                                # an npz that is no checkpoint at all
     np.savez(plain, a=np.zeros(3))
     cases["not_a_checkpoint"] = plain
@@ -217,10 +235,18 @@ def bad_checkpoints(tmp_path_factory, small_renderer):
     return _corrupt(d, good)
 
 
-CASES = ["missing", "truncated", "garbage", "empty", "directory", "no_state", "bad_meta", "not_a_checkpoint"]
+CASES = ["missing", "truncated", "garbage", "empty", "directory", "no_state", "bad_meta", "no_options",
+         "wrong_resolution", "bad_crc", "not_a_checkpoint"]
+# Renderer.resume lets zipfile.BadZipFile, EOFError and KeyError through (tracebacks, exit 1) and
+# does not compare the state's pixel count with the image: the report has the patch for render.py.
+# These cases are expected to fail until it is applied (detected from the source, so no edit here).
+RESUME_FIXED = "BadZipFile" in inspect.getsource(importlib.import_module("ppm_cl.render").Renderer.resume)
+NEEDS_FIX = {"truncated", "empty", "no_state", "no_options", "wrong_resolution", "bad_crc"}
+pending = pytest.mark.xfail(not RESUME_FIXED, strict=True,
+                            reason="render.py Renderer.resume: catch BadZipFile/EOFError/KeyError, check the pixel count")
 
 
-@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pending) if c in NEEDS_FIX else c for c in CASES])
 def test_bad_checkpoint_python_error_names_file(bad_checkpoints, small_renderer, case):
     from ppm_cl.render import Renderer
     path = bad_checkpoints[case]
@@ -229,6 +255,7 @@ def test_bad_checkpoint_python_error_names_file(bad_checkpoints, small_renderer,
     assert str(path) in str(e.value)
 
 
+@pending
 def test_bad_checkpoint_cli(bad_checkpoints, tmp_path):
     """Exit status 2 and one line naming the file, for every bad checkpoint (one process: fast)."""
     script = f"""
@@ -253,3 +280,82 @@ print(json.dumps(res))
     for case, (rc, err) in res.items():
         assert rc == 2, (case, rc, err)
         assert err.startswith("ppm-cl: ") and cases[case] in err and "Traceback" not in err, (case, err)
+
+
+# --- resume in every mode, in process -------------------------------------------------------
+
+@pytest.mark.parametrize("mode, schedule, extra", [
+    ("sppm", "pppm", {}), ("ppm", "ppm", {}), ("sppm", "ppm", {}), ("ppm", "pppm", {}),
+    ("sppm", "pppm", {"samples": "pooled", "relative": True, "metric": "p95", "channel": "rgb"}),
+    ("sppm", "pppm", {"estimate_error": False}),
+])
+def test_resume_bit_identical_every_mode(tmp_path, device, mode, schedule, extra):
+    """N passes straight == k passes, checkpoint, a new Renderer from it, N - k passes. ppm mode's
+    fixed hitpoints are recomputed from pass 0's random numbers on resume."""
+    from ppm_cl.render import Renderer
+    extra = {k: v for k, v in extra.items() if k != "samples" or _has_option("samples")}
+    kw = dict(resolution=(16, 16), photons_per_pass=2000, seed=9, mode=mode, radius_schedule=schedule, **extra)
+    a = Renderer(ROOT / SCENE, device=device, **kw)
+    for _ in range(6):
+        a.step()
+    b = Renderer(ROOT / SCENE, device=device, **kw)
+    for _ in range(3):
+        b.step()
+    b.save_checkpoint(tmp_path / "c.ckpt.npz")
+    c = Renderer.resume(tmp_path / "c.ckpt.npz", device=device)
+    assert c.options == b.options
+    for _ in range(3):
+        c.step()
+    for k, v in a.state.arrays().items():
+        assert np.array_equal(v, c.state.arrays()[k]), k
+    if kw.get("estimate_error", True):
+        la, lc = a.layers(), c.layers()
+        for name in la:
+            assert np.array_equal(la[name], lc[name], equal_nan=True), name
+
+
+def _has_option(name):
+    from dataclasses import fields
+    from ppm_cl.render import RenderOptions
+    return name in {f.name for f in fields(RenderOptions)}
+
+
+# --- the log stays in step with the checkpoint ---------------------------------------------
+
+def test_resume_after_crash_between_checkpoints_does_not_duplicate_log(tmp_path):
+    """The state after a crash (SIGKILL, OOM, power) between two checkpoints: the log has passes
+    1..6, the checkpoint only 1..4. Resuming must not log passes 5 and 6 twice."""
+    exr = tmp_path / "x.exr"
+    _, _, jsonl, ckpt = outputs(exr)
+    common = [SCENE, "--photons-per-pass", "2000", "--resolution", "16x16", "--seed", "3", "-q", "-o", str(exr)]
+    assert run_cli(*common, "--passes", "4").returncode == 0
+    old = ckpt.read_bytes()
+    assert run_cli("--resume", str(ckpt), "--passes", "6", "-o", str(exr), "-q").returncode == 0
+    ckpt.write_bytes(old)                                        # the crash: the pass-6 checkpoint never landed
+    p = run_cli("--resume", str(ckpt), "--passes", "8", "-o", str(exr), "-q")
+    assert p.returncode == 0, p.stderr
+    assert [r["pass"] for r in read_jsonl(jsonl)[1:]] == list(range(1, 9))
+
+
+MULTI_ENV = {**{k: v for k, v in os.environ.items() if k != "PPM_CL_DEVICE"}, "POCL_DEVICES": "pthread basic"}
+DEVICE_RECORDED = "device" in inspect.getsource(importlib.import_module("ppm_cl.render").Renderer.save_checkpoint)
+
+
+@pytest.mark.xfail(not DEVICE_RECORDED, strict=True,
+                   reason="render.py: the checkpoint does not record the devices, so a '--device all' render resumed "
+                          "without --device continues on one device and differs in the last bit")
+def test_resume_multi_device_render_without_device_flag(tmp_path):
+    def cli_env(*args):
+        return subprocess.run([sys.executable, "-m", "ppm_cl.cli", "render", *args], cwd=ROOT, env=MULTI_ENV,
+                              capture_output=True, text=True, timeout=120)
+    common = [SCENE, "--photons-per-pass", "20000", "--resolution", "32x32", "--seed", "3", "-q", "--device", "all"]
+    full, part = tmp_path / "full.exr", tmp_path / "part.exr"
+    assert cli_env(*common, "--passes", "6", "-o", str(full)).returncode == 0
+    assert cli_env(*common, "--passes", "3", "-o", str(part)).returncode == 0
+    p = cli_env("--resume", str(outputs(part)[3]), "--passes", "6", "-o", str(part), "-q")
+    assert p.returncode == 0, p.stderr
+    a, _ = read_exr(full)
+    b, meta = read_exr(part)
+    assert len(meta.get("devices", [None, None])) == 2
+    for name in ("rgb", "error"):
+        assert np.array_equal(a[name], b[name], equal_nan=True), name
