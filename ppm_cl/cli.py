@@ -19,6 +19,16 @@ def _resolution(s: str):
     return w, h
 
 
+def _non_negative(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{s!r}: expected a whole number >= 0")
+    return v
+
+
 def _probe(s: str):
     try:
         x, y = (int(v) for v in s.split(","))
@@ -169,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--exposure", type=float, default=0.0, help="PNG exposure in stops")
     r.add_argument("--resume", help="continue from a checkpoint")
     r.add_argument("--checkpoint", help="checkpoint path (default OUT.ckpt.npz)")
-    r.add_argument("--checkpoint-every", type=int, default=8, help="passes between checkpoints (0: only at the end)")
+    r.add_argument("--checkpoint-every", type=_non_negative, default=8, help="passes between checkpoints (0: only at the end)")
     r.add_argument("-q", "--quiet", action="store_true")
     r.set_defaults(func=cmd_render)
 
