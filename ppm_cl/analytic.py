@@ -23,7 +23,8 @@ Pixel values: ``--mode sppm`` jitters the eye ray uniformly in the pixel every p
 converges to the **pixel average** (a box filter, what Mitsuba's ``box`` rfilter computes); ``--mode
 ppm`` keeps the pixel-centre ray. :func:`reference_image` returns either, averaging an ``ss x ss``
 grid of stratum centres per pixel for the former (the midpoint rule: for smooth L its error is
-O(1/ss^2), at an edge that crosses a pixel at most 1/ss of the local contrast, typically far less).
+O(1/ss^2), on a pixel an edge crosses up to about 1/(2 ss) of the local contrast; its
+``return_error`` estimates it per pixel).
 
 Camera rays follow ``cl/eye.cl`` exactly: ``d = normalize(f + sx * right * tan(fov/2) * W/H +
 sy * up * tan(fov/2))`` with ``sx = 2 (px + jx) / W - 1`` and ``sy = 1 - 2 (py + jy) / H``.
@@ -389,8 +390,8 @@ def reference_image(scene: Scene, width: int | None = None, height: int | None =
 
     ``return_error=True`` returns ``(image, error)`` with ``error = |image - image at half the
     grid|``: the midpoint rule's error at a discontinuity halves with each doubling of the grid,
-    so this is a conservative estimate of the image's own quadrature error (0 where L is smooth,
-    up to a few per mille of the local contrast at edges)."""
+    so this is a conservative estimate of the image's own quadrature error (0 where L is smooth;
+    on a pixel an edge crosses, up to about 1/(2 ss) of the local contrast)."""
     if not has_reference(scene):
         raise ValueError(f"{scene.name!r}: no closed form (known: {DIRECT_ONLY + CLOSED_FORM})")
     W = int(width or scene.camera.width)

@@ -199,6 +199,9 @@ def main(argv=None) -> int:
     from .scene.format import SceneError
     try:
         return args.func(args)
+    except KeyboardInterrupt:  # before the pass loop installed its handler, or after it ended
+        print("ppm-cl: interrupted (outside the pass loop: nothing new to save)", file=sys.stderr)
+        return 130
     except (SceneError, DeviceError, FilmError, ValueError) as err:
         print(f"ppm-cl: {err}", file=sys.stderr)
         return 2

@@ -2,15 +2,17 @@
 
 :class:`PassKernels` owns the device buffers (sized once, reused every pass, so memory does not
 grow with the number of passes) and launches the kernels of ``cl/eye.cl``, ``cl/photons.cl`` and
-``cl/gather.cl``. Only per-pixel reductions and the photon grid keys cross to the host.
+``cl/gather.cl``. Only the eye pass's per-pixel results, the gather's per-pixel sums and one count
+cross to the host; the photon grids are built on the device.
 
 Grids: the photon pass writes each stored photon's keys for two hash grids, the radiance grid
 (every photon, cells sized to the radiance radius) and the Laplacian grid (the photons of every
-``laplacian_every``-th path, cells sized to the larger Laplacian radius). For each grid the host
-sorts the keys (numpy, stable, so the order is deterministic) and uploads the order and the bucket
-starts; ``permute_photons`` reorders the photon data on the device so that the gather reads each
-bucket contiguously. The subset keeps the Laplacian's cost near the radiance's although its
-radius is several times larger (docs/performance.md measures it).
+``laplacian_every``-th path, cells sized to the larger Laplacian radius). :class:`PhotonGrid`
+sorts a grid's keys on the device with a stable radix sort (per-chunk histograms, a prefix sum,
+an in-order scatter: no atomics, so a seed reproduces the image bit for bit), finds the bucket
+starts and copies the photons into bucket order as structure-of-arrays planes, which the gather
+reads eight photons at a time. The subset keeps the Laplacian's cost near half the radiance's
+although its radius is twice as large (docs/performance.md measures it).
 """
 from __future__ import annotations
 
@@ -51,9 +53,24 @@ class StageTimes:
     grid: float = 0.0
     gather: float = 0.0
     stored: int = 0
+    segments: int = 0     # photon ray segments traced (counted only with PassKernels.count_segments)
+    cpu: dict = field(default_factory=lambda: dict.fromkeys(("eye", "photons", "grid", "gather"), 0.0))
+    #     ^ process CPU seconds (every thread: PoCL's and the host's) per stage
+
+    def add(self, stage: str, t0: tuple[float, float]) -> tuple[float, float]:
+        """Charge the wall and CPU time since ``t0`` (from :func:`clock`) to ``stage``; returns now."""
+        now = clock()
+        setattr(self, stage, getattr(self, stage) + now[0] - t0[0])
+        self.cpu[stage] += now[1] - t0[1]
+        return now
 
     def as_dict(self):
         return {"eye": self.eye, "photons": self.photons, "grid": self.grid, "gather": self.gather}
+
+
+def clock() -> tuple[float, float]:
+    """(wall, process CPU) seconds."""
+    return time.perf_counter(), time.process_time()
 
 
 def camera_vectors(scene: Scene, width: int, height: int):
@@ -69,40 +86,144 @@ def next_pow2(n: int) -> int:
     return 1 << max(10, int(np.ceil(np.log2(max(n, 1)))))
 
 
-class PhotonGrid:
-    """One hash grid over (a subset of) a pass's photons, on the device."""
+RADIX_CHUNKS = 64          # work-items of the radix sort's histogram and scatter kernels
+RADIX_MAX_BITS = 11        # bits per radix pass (cl/gather.cl: RADIX_MAX_BINS = 2048)
+PLANE_PAD = 8              # the gather reads eight photons at a time past a run's end
 
-    def __init__(self, device: Device, n_slots: int, table_size: int, permute):
-        self.device, self.table_size, self.k_permute = device, table_size, permute
+
+def radix_digits(table_size: int) -> list[tuple[int, int]]:
+    """(shift, mask) of each LSD radix pass over keys < table_size (a power of two)."""
+    bits = max(1, int(table_size - 1).bit_length())
+    passes = -(-bits // RADIX_MAX_BITS)
+    per = -(-bits // passes)
+    return [(k * per, (1 << per) - 1) for k in range(passes)]
+
+
+class GridScratch:
+    """The radix sort's ping-pong key/value buffers and histograms, shared by grids that are built
+    one after the other (the Laplacian grid reuses the radiance grid's)."""
+
+    def __init__(self, device: Device, capacity: int):
+        self.capacity = int(capacity)
+        self.keys = (device.empty(4 * capacity), device.empty(4 * capacity))
+        self.vals = (device.empty(4 * capacity), device.empty(4 * capacity))
+        self.hist = device.empty(4 * RADIX_CHUNKS * (1 << RADIX_MAX_BITS))
+
+
+def _slot_source(src) -> tuple:
+    """Kernel arguments (pos, pow, dir, stride, offsets) of the photon data: ``(pos, pow, dir)``
+    three float4 buffers indexed by slot, or one buffer of slots of three float4 (pos, pow, dir)."""
+    if isinstance(src, cl.Buffer):
+        return (src, src, src, np.uint32(3), np.uint32(0), np.uint32(1), np.uint32(2))
+    pos, pw, dr = src
+    return (pos, pw, dr, np.uint32(1), np.uint32(0), np.uint32(0), np.uint32(0))
+
+
+def _zeros(device: Device, nbytes: int) -> cl.Buffer:
+    buf = device.empty(nbytes)
+    cl.enqueue_fill_buffer(device.queue, buf, np.uint32(0), 0, max(int(nbytes), 4) // 4 * 4)
+    return buf
+
+
+class PhotonGrid:
+    """One hash grid over (a subset of) a pass's photons, built and held on the device.
+
+    Sorted photons live in structure-of-arrays planes of ``stride`` floats: ``pos`` = x, y, z and the
+    cell tag (uint bits), ``flux`` = r, g, b, ``dir`` = x, y, z; ``cell_start`` has ``table_size + 1``
+    entries and ``count`` (4 bytes) the number of photons. ``permute`` is accepted for compatibility
+    and unused (the grid takes its kernels from ``cl/gather.cl`` itself)."""
+
+    def __init__(self, device: Device, n_slots: int, table_size: int, permute=None,
+                 scratch: GridScratch | None = None):
+        if table_size & (table_size - 1):
+            raise ValueError(f"table_size = {table_size}: must be a power of two")
+        self.device, self.table_size, self.capacity = device, int(table_size), int(n_slots)
         self.mask = np.uint32(table_size - 1)
-        self.pos, self.pow, self.dir = (device.empty(n_slots * F4) for _ in range(3))
-        self.order = device.empty(n_slots * 4)
-        self.cell_start = device.empty((table_size + 1) * 4)
+        self.stride = -(-(self.capacity + PLANE_PAD) // 16) * 16
+        self.pos = _zeros(device, 4 * 4 * self.stride)
+        self.flux = _zeros(device, 3 * 4 * self.stride)
+        self.dir = _zeros(device, 3 * 4 * self.stride)
+        self.cell_start = _zeros(device, (table_size + 1) * 4)
+        self.count = _zeros(device, 4)
+        self.scratch = scratch if scratch is not None else GridScratch(device, self.capacity)
+        if self.scratch.capacity < self.capacity:
+            raise ValueError("GridScratch smaller than the grid")
         self.params = np.zeros(4, np.float32)      # origin xyz, cell size
+        self.digits = radix_digits(self.table_size)
+        k = lambda name: device.kernel("gather.cl", name)  # noqa: E731  (no smoothing defines needed)
+        self.k_hist, self.k_scan, self.k_scatter = k("radix_hist"), k("radix_scan"), k("radix_scatter")
+        self.k_starts, self.k_permute, self.k_rows = k("grid_starts"), k("permute_photons"), k("planes_to_rows")
+        self._rows = None
 
     def place(self, origin: np.ndarray, radius: float):
         """Cells twice the given radius: any size is correct (the gather visits every cell its
-        search sphere overlaps); this one keeps that to about eight cells."""
+        search sphere overlaps); this one keeps that to two cells per axis, which measured best
+        with the gather's eight-wide runs (docs/performance.md)."""
         cell = float(max(2.0 * radius, 1e-6))
         self.params = np.array([*(origin - cell), cell], np.float32)
 
+    def build_device(self, keys: cl.Buffer, n_keys: int, src, slot_map: tuple[int, int, int] = (0, 0, 1)) -> None:
+        """Enqueue the build from ``n_keys`` slot keys on the device (EMPTY_KEY: no photon; at most
+        :attr:`capacity` are not) and the photon data ``src``: three float4 buffers (pos, pow, dir),
+        or one buffer of interleaved slots (PassKernels.ph), see :func:`_slot_source`; nothing is
+        waited for. The photon count ends up in :attr:`count` (:meth:`read_count`). ``slot_map`` =
+        (every, base, slots): key j belongs to slot ((j // slots) * every + base) * slots + j % slots
+        (the photon pass's compact Laplacian keys); every = 0: key j is slot j."""
+        n_keys = int(n_keys)
+        n_out = min(n_keys, self.capacity)     # the keys that are not EMPTY_KEY fit the grid
+        d, sc = self.device, self.scratch
+        src_k, src_v, first = keys, sc.vals[1], 1
+        out = 0
+        for shift, dmask in self.digits:
+            ok, ov = sc.keys[out], sc.vals[out]
+            d.launch(self.k_hist, RADIX_CHUNKS, src_k, np.int32(first), np.uint32(n_keys), self.count,
+                     np.uint32(shift), np.uint32(dmask), sc.hist, local=1)
+            d.launch(self.k_scan, 1, sc.hist, np.uint32((dmask + 1) * RADIX_CHUNKS), self.count, local=1)
+            d.launch(self.k_scatter, RADIX_CHUNKS, src_k, src_v, np.int32(first), np.uint32(n_keys), self.count,
+                     np.uint32(shift), np.uint32(dmask), sc.hist, ok, ov, local=1)
+            src_k, src_v, first, out = ok, ov, 0, 1 - out
+        d.launch(self.k_starts, n_out + 1, self.count, src_k, np.uint32(self.table_size), self.cell_start)
+        if n_out:
+            d.launch(self.k_permute, n_out, self.count, src_v, *(np.uint32(v) for v in slot_map),
+                     *_slot_source(src), self.params, np.uint32(self.stride),
+                     self.pos, self.flux, self.dir)
+
+    def read_count(self) -> int:
+        return int(self.device.read(self.count, 1, np.uint32)[0])
+
     def build(self, keys: np.ndarray, src) -> int:
-        """Sort the photons ``src`` = (pos, pow, dir) buffers by ``keys``; returns how many."""
-        idx = np.flatnonzero(keys != EMPTY_KEY)
-        order = idx[np.argsort(keys[idx], kind="stable")].astype(np.uint32)
-        counts = np.bincount(keys[order], minlength=self.table_size)
-        start = np.zeros(self.table_size + 1, np.uint32)
-        np.cumsum(counts, out=start[1:])
-        d = self.device
-        if len(order):
-            cl.enqueue_copy(d.queue, self.order, order)
-            d.launch(self.k_permute, len(order), self.order, *src, self.pos, self.pow, self.dir)
-        cl.enqueue_copy(d.queue, self.cell_start, start)
-        return len(order)
+        """Build from host keys (tests): uploads them, builds on the device, returns the count."""
+        keys = np.ascontiguousarray(keys, np.uint32)
+        self.build_device(self.device.to_device(keys), len(keys), src)
+        return self.read_count()
 
     @property
     def args(self) -> tuple:
-        return (self.pos, self.pow, self.dir, self.cell_start, self.params)
+        return (self.pos, self.flux, self.dir, self.cell_start, self.params, np.uint32(self.stride))
+
+    def _planes_as_rows(self, planes: cl.Buffer, n_planes: int) -> cl.Buffer:
+        if self._rows is None:
+            self._rows = self.device.empty(16 * max(self.capacity, 1))
+        self.device.launch(self.k_rows, max(self.capacity, 1), planes, np.uint32(self.stride), np.int32(n_planes),
+                           self._rows)
+        return self._rows
+
+    @property
+    def pow(self) -> cl.Buffer:
+        """The sorted photons' flux as ``capacity`` float4 rows (r, g, b, 0), assembled on demand
+        for host read-back (the gather reads :attr:`flux`'s planes)."""
+        return self._planes_as_rows(self.flux, 3)
+
+    def read(self, n: int | None = None) -> dict:
+        """The first ``n`` (default: all stored) sorted photons on the host: ``pos`` (n, 3),
+        ``tag`` (n,) uint32, ``pow`` (n, 3), ``dir`` (n, 3), and ``cell_start`` (table_size + 1,)."""
+        d = self.device
+        n = self.read_count() if n is None else int(n)
+        P = d.read(self.pos, (4, self.stride), np.float32)
+        F = d.read(self.flux, (3, self.stride), np.float32)
+        D = d.read(self.dir, (3, self.stride), np.float32)
+        return {"pos": P[:3, :n].T.copy(), "tag": P[3, :n].view(np.uint32).copy(), "pow": F[:, :n].T.copy(),
+                "dir": D[:, :n].T.copy(), "cell_start": d.read(self.cell_start, self.table_size + 1, np.uint32)}
 
 
 @dataclass
@@ -121,6 +242,8 @@ class PassKernels:
     laplacian: bool = True             # False: radiance only (no error estimation)
     dscene: DeviceScene | None = None
     times: StageTimes = field(default_factory=StageTimes)
+    count_segments: bool = False       # read back the photon pass's per-photon segment counts
+    sync_stages: bool = True           # wait for each stage so that StageTimes are per stage
 
     def __post_init__(self):
         dev = self.device
@@ -131,24 +254,50 @@ class PassKernels:
         self.total_scalar_power = float(np.mean(self.scene.total_power()))
         self.eps = np.float32(1e-4 * max(float(np.linalg.norm(hi - lo)), 1e-6))
         P = self.n_pixels
-        S = self.photons_per_pass * self.photon_slots
-        table = next_pow2(2 * self.photons_per_pass)
+        N = self.photons_per_pass
+        S = N * self.photon_slots
+        table = next_pow2(2 * N)
         self.mask = np.uint32(table - 1)
         self.hp_pos, self.hp_nrm, self.hp_wgt, self.direct = (dev.empty(P * F4) for _ in range(4))
-        self.ph = tuple(dev.empty(S * F4) for _ in range(3))          # pos, pow, dir in slot order
-        self.ph_key, self.ph_lkey = dev.empty(S * 4), dev.empty(S * 4)
+        self.ph = dev.empty(3 * S * F4)          # slot s: pos, pow, dir at float4 3 s, 3 s + 1, 3 s + 2
+        SL = -(-N // self.laplacian_every) * self.photon_slots        # slots of the Laplacian subset
+        self.ph_key, self.ph_lkey = dev.empty(S * 4), dev.empty(SL * 4)
+        self.seg_count = dev.empty(N * 4)
         self.r2_buf, self.rl2_buf = dev.empty(P * 4), dev.empty(P * 4)
         self.out_flux, self.out_lap = dev.empty(P * F4), dev.empty(P * F4)
         sdef = smoothing.defines(self.kernel, self.laplacian_kernel)
         self.k_eye = dev.kernel("eye.cl", "eye_pass")
         self.k_photons = dev.kernel("photons.cl", "trace_photons")
-        permute = dev.kernel("gather.cl", "permute_photons", sdef)
-        self.k_gather = dev.kernel("gather.cl", "gather", sdef)
-        self.grid = PhotonGrid(dev, S, table, permute)
-        self.lgrid = PhotonGrid(dev, -(-self.photons_per_pass // self.laplacian_every) * self.photon_slots, table, permute)
+        # the gather walks the image in 8 x 8 tiles (better cache reuse than rows; same sums)
+        self.k_gather = dev.kernel("gather.cl", "gather", {**sdef, "GATHER_TILE_W": self.width,
+                                                           "GATHER_TILE_H": self.height})
+        self.gather_items = -(-self.width // 8) * -(-self.height // 8) * 64
+        scratch = GridScratch(dev, S)
+        self.grid = PhotonGrid(dev, S, table, scratch=scratch)
+        self.lgrid = PhotonGrid(dev, SL, table, scratch=scratch)
         self.cam = camera_vectors(self.scene, self.width, self.height)
-        self._keys = np.empty(S, np.uint32)
-        self._lkeys = np.empty(S, np.uint32)
+
+    def _sync(self):
+        if self.sync_stages:
+            self.device.queue.finish()
+
+    @property
+    def device_bytes(self) -> int:
+        """Bytes of every device buffer this object (and its grids and scene) holds."""
+        seen, total = set(), 0
+        bufs = [self.hp_pos, self.hp_nrm, self.hp_wgt, self.direct, self.ph, self.ph_key, self.ph_lkey,
+                self.seg_count, self.r2_buf, self.rl2_buf, self.out_flux, self.out_lap,
+                *self.grid.scratch.keys, *self.grid.scratch.vals, self.grid.scratch.hist]
+        for g in (self.grid, self.lgrid):
+            bufs += [g.pos, g.flux, g.dir, g.cell_start, g.count] + ([g._rows] if g._rows is not None else [])
+        ds = self.dscene
+        bufs += [ds.bvh_nodes, ds.bvh_prims, ds.tri_verts, ds.spheres, ds.materials, ds.prim_mat, ds.emitters,
+                 ds.emitter_cdf]
+        for b in bufs:
+            if id(b) not in seen:
+                seen.add(id(b))
+                total += int(b.size)
+        return total
 
     @property
     def n_pixels(self) -> int:
@@ -156,7 +305,7 @@ class PassKernels:
 
     # --- eye pass --------------------------------------------------------------------
     def eye(self, seed: int, pass_index: int, jitter: bool) -> EyeResult:
-        t0 = time.perf_counter()
+        t0 = clock()
         d, ds = self.device, self.dscene
         d.launch(self.k_eye, self.n_pixels, *ds.scene_args, ds.materials, ds.prim_mat, *self.cam,
                  np.int32(self.width), np.int32(self.height), np.uint32(seed), np.uint32(pass_index),
@@ -166,7 +315,7 @@ class PassKernels:
         wgt = d.read(self.hp_wgt, (P, 4), np.float32)
         nrm = d.read(self.hp_nrm, (P, 4), np.float32)
         direct = d.read(self.direct, (P, 4), np.float32)
-        self.times.eye += time.perf_counter() - t0
+        self.times.add("eye", t0)
         return EyeResult(wgt[:, :3], nrm[:, 3] > 0, direct[:, :3])
 
     # --- photon pass and grids -----------------------------------------------------------
@@ -181,38 +330,63 @@ class PassKernels:
         """Trace one pass of photons and build both grids. Returns the number of stored photons."""
         n = self.photons_per_pass if n_photons is None else n_photons
         n_total = n if n_total is None else n_total
-        t0 = time.perf_counter()
+        t0 = clock()
         d, ds = self.device, self.dscene
         d.launch(self.k_photons, n, *ds.scene_args, ds.materials, ds.prim_mat, ds.emitters, ds.emitter_cdf,
                  np.int32(ds.n_emitters), np.float32(self.total_scalar_power), np.float32(1.0 / n_total),
                  np.uint32(seed), np.uint32(pass_index), np.uint32(index_offset),
                  np.int32(self.photon_depth), np.int32(self.photon_slots), self.eps,
                  self.grid.params, self.lgrid.params, self.mask, np.int32(self.laplacian_every),
-                 *self.ph, self.ph_key, self.ph_lkey)
+                 self.ph, self.ph_key, self.ph_lkey, self.seg_count)
+        self._sync()
+        t1 = self.times.add("photons", t0)
         m = n * self.photon_slots
-        keys, lkeys = self._keys[:m], self._lkeys[:m]
-        cl.enqueue_copy(d.queue, keys, self.ph_key)
-        cl.enqueue_copy(d.queue, lkeys, self.ph_lkey)
-        t1 = time.perf_counter()
-        self.times.photons += t1 - t0
-        stored = self.grid.build(keys, self.ph)
+        self.grid.build_device(self.ph_key, m, self.ph)
         if self.laplacian:
-            self.lgrid.build(lkeys, self.ph)
-        self.times.grid += time.perf_counter() - t1
+            L = self.laplacian_every                 # paths with global index g % L == 0, from c0 * L on
+            c0 = -(-index_offset // L)
+            n_lap = max(0, (index_offset + n - 1) // L - c0 + 1)
+            self.lgrid.build_device(self.ph_lkey, n_lap * self.photon_slots, self.ph,
+                                    slot_map=(L, c0 * L - index_offset, self.photon_slots))
+        stored = self.grid.read_count()
+        t2 = self.times.add("grid", t1)
         self.times.stored += stored
+        if self.count_segments:
+            self.times.segments += int(d.read(self.seg_count, n, np.uint32).sum(dtype=np.int64))
+            self.times.add("photons", t2)
         return stored
+
+    def dump_rays(self, seed: int, pass_index: int, n_photons: int) -> tuple[np.ndarray, np.ndarray]:
+        """The ray segments (origins, unit directions; (k, 3) float32) that the first ``n_photons``
+        photons of a pass trace, from a build of the photon kernel that records them (benchmarks:
+        the same rays for another intersector). The grids and StageTimes are left alone."""
+        n = int(min(n_photons, self.photons_per_pass))
+        d, ds = self.device, self.dscene
+        k = d.kernel("photons.cl", "trace_photons", {"PPM_DUMP_RAYS": 1})
+        ro, rd = d.empty(n * self.photon_depth * F4), d.empty(n * self.photon_depth * F4)
+        cl.enqueue_fill_buffer(d.queue, rd, np.float32(0), 0, n * self.photon_depth * F4)
+        d.launch(k, n, *ds.scene_args, ds.materials, ds.prim_mat, ds.emitters, ds.emitter_cdf,
+                 np.int32(ds.n_emitters), np.float32(self.total_scalar_power), np.float32(1.0 / self.photons_per_pass),
+                 np.uint32(seed), np.uint32(pass_index), np.uint32(0),
+                 np.int32(self.photon_depth), np.int32(self.photon_slots), self.eps,
+                 self.grid.params, self.lgrid.params, self.mask, np.int32(self.laplacian_every),
+                 self.ph, self.ph_key, self.ph_lkey, self.seg_count, ro, rd)
+        o = d.read(ro, (n * self.photon_depth, 4), np.float32)
+        dr = d.read(rd, (n * self.photon_depth, 4), np.float32)
+        used = dr[:, 3] > 0
+        return np.ascontiguousarray(o[used, :3]), np.ascontiguousarray(dr[used, :3])
 
     # --- gather ------------------------------------------------------------------------
     def gather(self, r2: np.ndarray, rl2: np.ndarray) -> GatherResult:
-        t0 = time.perf_counter()
+        t0 = clock()
         d = self.device
         cl.enqueue_copy(d.queue, self.r2_buf, np.ascontiguousarray(r2, np.float32))
         cl.enqueue_copy(d.queue, self.rl2_buf, np.ascontiguousarray(rl2, np.float32))
-        d.launch(self.k_gather, self.n_pixels, self.hp_pos, self.hp_nrm, self.r2_buf, self.rl2_buf,
+        d.launch(self.k_gather, self.gather_items, self.hp_pos, self.hp_nrm, self.r2_buf, self.rl2_buf,
                  *self.grid.args, *self.lgrid.args, np.float32(self.laplacian_every if self.laplacian else 0), self.mask,
-                 self.out_flux, self.out_lap)
+                 self.out_flux, self.out_lap, local=64)
         P = self.n_pixels
         flux = d.read(self.out_flux, (P, 4), np.float32)
         lap = d.read(self.out_lap, (P, 4), np.float32)
-        self.times.gather += time.perf_counter() - t0
+        self.times.add("gather", t0)
         return GatherResult(flux[:, :3], flux[:, 3], lap[:, :3], lap[:, 3])

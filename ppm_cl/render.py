@@ -366,7 +366,7 @@ class Renderer:
             opts["probes"] = [tuple(p) for p in opts["probes"]]
         opts.update(overrides)
         names = {f.name for f in fields(RenderOptions)}
-        if device is None and not os.environ.get("PPM_CL_DEVICE") and len(meta.get("devices", [])) > 1:
+        if device is None and not os.environ.get("PPM_CL_DEVICE") and meta.get("devices"):
             device = ",".join(meta["devices"])      # the same device set: bit-identical continuation
         try:
             r = cls(scene_path, RenderOptions(**{k: v for k, v in opts.items() if k in names}), device, state=state)
