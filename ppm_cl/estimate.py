@@ -69,8 +69,8 @@ class ErrorEstimate:
         v = self.per_pixel(which, channel, relative)[self.covered]
         if v.size == 0 or not np.all(np.isfinite(v)):
             return {m: float("nan") for m in METRICS}
-        return {"mean": float(v.mean()), "median": float(np.median(v)),
-                "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+        med, p95 = np.percentile(v, [50, 95])
+        return {"mean": float(v.mean()), "median": float(med), "p95": float(p95), "max": float(v.max())}
 
     def flagged(self) -> np.ndarray:
         """(P,) pixels where the bound's own assumptions are not met: the bias estimate is so

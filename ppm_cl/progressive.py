@@ -137,23 +137,25 @@ class Progressive:
         s = self.state
         r2, rl2 = self.radii()
         w = np.asarray(weight, np.float64)
-        phi = w * np.asarray(flux, np.float64)                       # sum K f Phi W
-        L = with_luminance(phi / r2[:, None] + direct)
-        DL = with_luminance(w * np.asarray(lap, np.float64) / (rl2 * rl2)[:, None])
+        phi = w * flux                                               # sum K f Phi W
+        L = self._per_pass(phi, r2, direct)
+        DL = self._per_pass(w * lap, rl2 * rl2, None)
+        t = np.empty_like(L)                                         # scratch: no temporaries
+        r2c = r2[:, None]
         s.s_l += L
-        s.s_ll += L * L
-        s.s_rl += r2[:, None] * L
+        s.s_ll += np.multiply(L, L, out=t)
+        s.s_rl += np.multiply(L, r2c, out=t)
         s.s_r2 += r2
         s.s_r4 += r2 * r2
         s.s_d += DL
-        s.s_dd += DL * DL
-        q = r2[:, None] * DL
+        s.s_dd += np.multiply(DL, DL, out=t)
+        q = np.multiply(DL, r2c, out=DL)                             # q_j = R_j^2 DL_j
         s.s_q += q
-        s.s_qq += q * q
-        s.s_lq += L * q
+        s.s_qq += np.multiply(q, q, out=t)
+        s.s_lq += np.multiply(L, q, out=t)
+        s.s_wy += w @ LUMA
         s.s_count += count
         s.n_valid += valid
-        s.s_wy += w @ LUMA
         s.direct_sum += direct
         if self.schedule == "ppm":
             M = np.asarray(count, np.float64)
@@ -166,6 +168,16 @@ class Progressive:
             s.r_sq = r2
         s.passes += 1
         s.emitted += int(n_emitted)
+
+    @staticmethod
+    def _per_pass(num, denom, direct) -> np.ndarray:
+        """(P, 4) float64 ``num / denom (+ direct)`` with its luminance in the last column."""
+        out = np.empty((len(num), 4))
+        np.divide(num, denom[:, None], out=out[:, :3])
+        if direct is not None:
+            out[:, :3] += direct
+        out[:, 3] = out[:, :3] @ LUMA
+        return out
 
     # estimates -----------------------------------------------------------------------
     def radiance(self) -> np.ndarray:
