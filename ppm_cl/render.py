@@ -58,9 +58,9 @@ class RenderOptions:
     metric: str = "mean"
     channel: str = "luminance"
     min_passes: int = 4                 # no termination before this many passes
-    photon_slots: int = 6
+    photon_slots: int = 16               # diffuse hits stored per path (6 lost 2 % of a Cornell box)
     eye_depth: int = 16
-    photon_depth: int = 12
+    photon_depth: int = 32               # bounces per photon path, specular included
     probes: list | None = None          # [(x, y), ...] pixels logged every pass
 
     @property
