@@ -31,48 +31,31 @@ holds; nothing in the kernels changes.
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage, stats
+from scipy import ndimage
 
-from .estimate import ErrorEstimate
+from .estimate import ErrorEstimate, estimate
 from .progressive import Progressive
 
 CHANNEL_Y = 3
 
 
 def curvature_ratio(prog: Progressive, est: ErrorEstimate, k2: float, confidence: float = 0.9,
-                    floor: float = 0.05, channel: int = CHANNEL_Y) -> np.ndarray:
-    """(P,) kappa = 1/2 k2 R_lap^2 |DL|_lo / max(|L|, floor * mean |L|) (see the module text)."""
-    s = prog.state
-    i = s.passes
-    P = len(s.n_valid)
-    if i < 2:
-        return np.full(P, np.nan)
-    d, dd = s.s_d[:, channel], s.s_dd[:, channel]
-    se = np.sqrt(np.maximum(dd - d * d / i, 0.0) / (i - 1) / i)
-    tq = stats.t.ppf(0.5 + confidence / 2.0, i - 1)
-    lo = np.maximum(np.abs(d / i) - tq * se, 0.0)
-    rl2 = prog.radii()[1]          # the Laplacian radius^2 of the next pass ~ the current one
-    L = np.abs(est.radiance[:, channel])
-    m = L[est.covered].mean() if est.covered.any() else 1.0
-    return 0.5 * k2 * rl2 * lo / np.maximum(L, floor * m + 1e-300)
+                    channel: int = CHANNEL_Y) -> np.ndarray:
+    """(P,) kappa (see the module text): ``estimate()`` computes it as ``ErrorEstimate.curvature``;
+    this recomputes it at another ``confidence`` when asked."""
+    if est.confidence != confidence or est.curvature is None:
+        est = estimate(prog, k2, confidence, photon_bound=None)
+    return est.curvature[:, channel] if est.curvature is not None else np.full(len(est.covered), np.nan)
 
 
 def suspect(prog: Progressive, est: ErrorEstimate, k2: float, shape: tuple[int, int], threshold: float = 0.03,
             dilate: int = 1, min_neighbours: int = 1, confidence: float = 0.9) -> np.ndarray:
-    """(P,) bool: covered pixels where kappa > ``threshold`` and at least ``min_neighbours`` of the
-    8 neighbours too (an edge is a line of such pixels; Laplacian noise makes isolated ones), the
-    mask then grown by ``dilate`` pixels (``shape`` = (height, width) of the image).
-
-    Defaults, chosen on the fail-* scenes at 64 x 64 (docs/validation.md): threshold 3 %, one
-    neighbour, one pixel of dilation."""
-    k = np.nan_to_num(curvature_ratio(prog, est, k2, confidence), nan=0.0).reshape(shape)
-    raw = k > threshold
-    if min_neighbours > 0:
-        count = ndimage.uniform_filter(raw.astype(float), size=3, mode="constant") * 9.0
-        raw &= count >= min_neighbours + 1 - 1e-6
-    if dilate > 0:
-        raw = ndimage.binary_dilation(raw, iterations=dilate)
-    return est.covered & raw.ravel()
+    """(P,) bool: ``ErrorEstimate.flagged`` at ``confidence`` (the renderer's flag; kept here for
+    the scripts that score it). Defaults chosen on the fail-* scenes at 64 x 64
+    (docs/validation.md): threshold 3 %, one neighbour, one pixel of dilation."""
+    if est.confidence != confidence or est.curvature is None:
+        est = estimate(prog, k2, confidence, photon_bound=None)
+    return est.flagged(shape, threshold, min_neighbours, dilate)
 
 
 def misses(est: ErrorEstimate, L: np.ndarray, ref_error: np.ndarray | None = None, channel: int = CHANNEL_Y):

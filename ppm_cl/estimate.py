@@ -22,7 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+from scipy import ndimage, stats
 
 from .progressive import Progressive
 
@@ -42,6 +42,7 @@ class ErrorEstimate:
     bound: np.ndarray        # (P, 4) = |bias| + noise
     bias_spread: np.ndarray  # (P, 4): the confidence half-width of the bias estimate itself
     covered: np.ndarray      # (P,) bool: pixels with a diffuse hitpoint in some pass
+    curvature: np.ndarray | None = None   # (P, 4): relative bias the curvature implies at R_lap
 
     def per_pixel(self, which: str = "bound", channel: str = "luminance", relative: bool = False,
                   floor: float | None = None) -> np.ndarray:
@@ -72,10 +73,39 @@ class ErrorEstimate:
         med, p95 = np.percentile(v, [50, 95])
         return {"mean": float(v.mean()), "median": float(med), "p95": float(p95), "max": float(v.max())}
 
-    def flagged(self) -> np.ndarray:
-        """(P,) pixels where the bound's own assumptions are not met: the bias estimate is so
-        uncertain (its confidence half-width from the spread of the per-pass Laplacians) that it
-        exceeds the whole bound, or the Laplacian was never seen by a photon."""
+    def flagged(self, shape: tuple[int, int] | None = None, threshold: float = 0.03,
+                min_neighbours: int = 1, dilate: int = 1) -> np.ndarray:
+        """(P,) pixels where the bound's own assumption -- radiance locally quadratic over the
+        kernels' support -- is not to be trusted (docs/validation.md, section 4).
+
+        The test is the curvature ratio ``kappa = 1/2 k2 R_lap^2 |DL|_lo / max(|L|, 0.05 mean L)``
+        (``|DL|_lo`` the lower confidence limit of the Laplacian's magnitude, so noise alone does
+        not raise it): the relative change the measured curvature implies across the Laplacian's
+        own disc. Above ``threshold`` (3 %) the second-order bias model fails, as it does along
+        shadow and caustic edges, where the true bias is first order in R. With the image
+        ``shape`` (H, W), pixels with fewer than ``min_neighbours`` flagged neighbours are
+        dropped (an edge is a line; Laplacian noise makes isolated pixels) and the mask grows by
+        ``dilate`` pixels (the Laplacian of a smoothed step crosses zero on the edge itself).
+        On the fail-* scenes this flags 74-80 % of the pixels outside their 99 % bound, and
+        outside the mask the 99 % bound holds at its nominal rate; it does not see rare events
+        (a sliver of a tiny lamp) or few-pass non-normal samples."""
+        if self.curvature is None:
+            return np.zeros_like(self.covered)
+        with np.errstate(invalid="ignore"):
+            raw = self.covered & (np.nan_to_num(self.curvature[:, -1], nan=0.0) > threshold)
+        if shape is not None:
+            img = raw.reshape(shape)
+            if min_neighbours > 0:
+                count = ndimage.uniform_filter(img.astype(float), size=3, mode="constant") * 9.0
+                img = img & (count >= min_neighbours + 1 - 1e-6)
+            if dilate > 0:
+                img = ndimage.binary_dilation(img, iterations=dilate)
+            raw = self.covered & img.ravel()
+        return raw
+
+    def bias_uncertain(self) -> np.ndarray:
+        """(P,) pixels whose bias estimate's own confidence half-width exceeds the whole bound
+        (fires with ``samples='pooled'``; with paired samples that spread is inside the noise)."""
         with np.errstate(invalid="ignore"):
             return self.covered & ~(self.bias_spread[:, -1] <= self.bound[:, -1])
 
@@ -139,5 +169,9 @@ def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str
             up = w * photon_bound * -np.log(1.0 - confidence) / np.maximum(s.s_r2[blind], 1e-300)
             noise[blind] = np.maximum(noise[blind], up[:, None])
     var_d = np.maximum(s.s_dd - s.s_d * s.s_d / i, 0.0) / (i - 1)
-    spread = h * prog.bias_radius_sq()[:, None] * tq * np.sqrt(var_d / i)
-    return ErrorEstimate(i, confidence, tq, L, DL, bias, noise, np.abs(bias) + noise, spread, covered)
+    se_d = np.sqrt(var_d / i)
+    spread = h * prog.bias_radius_sq()[:, None] * tq * se_d
+    lap_lo = np.maximum(np.abs(DL) - tq * se_d, 0.0)
+    Lc = np.abs(L[covered, -1]).mean() if covered.any() else 1.0
+    curvature = h * prog.radii()[1][:, None] * lap_lo / np.maximum(np.abs(L), 0.05 * Lc + 1e-300)
+    return ErrorEstimate(i, confidence, tq, L, DL, bias, noise, np.abs(bias) + noise, spread, covered, curvature)

@@ -268,7 +268,7 @@ class Renderer:
             "laplacian_radius": float(np.sqrt(rl2[valid]).mean()) if valid.any() else None,
             "stored_photons": int(sum(k.times.stored for k in self.kernels)),
             "error": err, "bias": summ("bias"), "noise": summ("noise"),
-            "flagged": float(est.flagged()[valid].mean()) if valid.any() else 0.0,
+            "flagged": float(est.flagged()[valid].mean()) if valid.any() else 0.0,   # unfiltered, cheap
             "probes": self._probes(),
         }
         if getattr(self, "reference", None) is not None:
@@ -319,8 +319,14 @@ class Renderer:
             "noise_Y": img(est.noise[:, 3]), "noise_bias_ratio": img(ratio),
             "laplacian": img(est.laplacian[:, :3]), "radius": img(np.sqrt(self.progressive.bias_radius_sq())),
             "laplacian_radius": img(np.sqrt(self.progressive.radii()[1])),
-            "photons": img(st.s_count), "flagged": img(est.flagged().astype(np.float32)),
+            "photons": img(st.s_count), "flagged": img(self.flagged(est).astype(np.float32)),
         }
+
+    def flagged(self, est: ErrorEstimate) -> np.ndarray:
+        """The flag mask with the image's shape: neighbour filter, and a dilation of about the
+        Laplacian radius in pixels (1 pixel at 64 px across, so it scales with the resolution)."""
+        dilate = max(1, round(min(self.width, self.height) / 64))
+        return est.flagged((self.height, self.width), dilate=dilate)
 
     def metadata(self) -> dict:
         o = self.options

@@ -1,14 +1,14 @@
 #!/usr/bin/env python3
 """Calibration of the error bound: does the X % bound hold for X % of the pixels?
 
-    python scripts/calibrate.py --quick          # ~4 min on 2 cores: passes 4..64, fewer combos
-    python scripts/calibrate.py                  # passes 4..1024, every combo (about an hour)
+    python scripts/calibrate.py --quick          # ~2 min on 2 cores: passes 4..64, fewer combos
+    python scripts/calibrate.py                  # passes 4..1024, every combo (3 seeds: ~40 min)
     python scripts/calibrate.py --quick --docs   # also write docs/img/calibration-quick.png
     python scripts/calibrate.py --fail [--quick] [--docs]   # the failure cases (fail-*.toml), maps
 
 For each scene with a reference -- ``point-plane`` and ``sphere-point`` (closed forms,
 ``ppm_cl.analytic``; sphere-point rendered with photon_slots = 16 so the photon mapper computes the
-full bounce series) and ``cornell-diffuse`` against the Mitsuba EXR of ``scripts/reference.py``
+full bounce series) and ``cornell-diffuse`` (photon_slots = 16 too) against the Mitsuba EXR of ``scripts/reference.py``
 (``--cornell-ref``, default ``out/ref/cornell-diffuse.exr``; skipped with a message if absent) --
 and for a one-at-a-time design around the default (radius schedule pppm/ppm, kernel
 biweight/triweight/smoothstep, Laplacian radius scale 1/2/3), several seeds, it renders in
@@ -107,7 +107,7 @@ def evaluate(r: Renderer, L, se, passes: int) -> list[dict]:
     rows = []
     for smp in SAMPLES:
         for c in CONFIDENCES:
-            e = estimate(r.progressive, r.kernel.k2, c, smp)
+            e = estimate(r.progressive, r.kernel.k2, c, smp, getattr(r, "photon_bound", None))
             cov = e.covered
             Y, B, N, bound = e.radiance[cov, 3], e.bias[cov, 3], e.noise[cov, 3], e.bound[cov, 3]
             Lc = L[cov]
@@ -126,7 +126,11 @@ def evaluate(r: Renderer, L, se, passes: int) -> list[dict]:
 
 
 def run(args) -> list[dict]:
-    out_rows = []
+    """Every combo of the plan; rows are saved to ``out/results.json`` after each render, and
+    with ``--resume`` the combos already there are skipped (a long run survives interruption)."""
+    path = args.out / "results.json"
+    out_rows = json.loads(path.read_text())["rows"] if (args.resume and path.is_file()) else []
+    done = {(r["scene"], r["config"], r["seed"]) for r in out_rows}
     t_start = time.perf_counter()
     for scene_name, configs, n_seeds, max_passes in plan(args.quick, args.seeds):
         res, photons, extra = SCENES[scene_name]
@@ -140,6 +144,8 @@ def run(args) -> list[dict]:
         for cname in configs:
             opts = {**DEFAULT, **CONFIGS[cname], **extra}
             for seed in range(1, n_seeds + 1):
+                if (scene_name, cname, seed) in done:
+                    continue
                 t0 = time.perf_counter()
                 r = Renderer(ROOT / "scenes" / f"{scene_name}.toml", passes=max_passes, photons_per_pass=photons,
                              resolution=res, seed=seed, **opts)
@@ -148,6 +154,7 @@ def run(args) -> list[dict]:
                     if j in checkpoints:
                         for row in evaluate(r, L, se, j):
                             out_rows.append({"scene": scene_name, "config": cname, "seed": seed, **row})
+                path.write_text(json.dumps({"quick": args.quick, "rows": out_rows}))
                 print(f"{scene_name:16s} {cname:18s} seed {seed}: {max_passes} passes in "
                       f"{time.perf_counter() - t0:5.1f} s (total {time.perf_counter() - t_start:6.1f} s)", flush=True)
     return out_rows
@@ -188,6 +195,13 @@ def table(agg, passes_list) -> str:
     return "\n".join(lines) + "\n"
 
 
+def save_png(fig, path, dpi=72):
+    """Save and quantise to a 256-colour palette (charts stay well under 200 KB for docs/img)."""
+    from PIL import Image
+    fig.savefig(path, dpi=dpi)
+    Image.open(path).convert("RGB").quantize(256, dither=Image.Dither.NONE).save(path, optimize=True)
+
+
 def plot(agg, path: Path):
     import matplotlib
     matplotlib.use("Agg")
@@ -216,24 +230,24 @@ def plot(agg, path: Path):
     axes[0][0].legend(fontsize=7, loc="lower right")
     # bottom: point-plane (or the first scene) variations at 90 %
     s = "point-plane" if "point-plane" in scenes else scenes[0]
+    lap = (("lap-scale=1", "tab:red"), ("lap-scale=2", "tab:orange"), ("default", "tab:blue"))
+    lab = lambda c: "lap-scale=3" if c == "default" else c  # noqa: E731
     ax = axes[1][0]
-    for smp, ls in (("paired", "-"), ("pooled", "--")):
-        for m, mk in (("coverage", "o"), ("centred", "s")):
-            x, y = series(s, "default", smp, 0.9, m)
-            ax.plot(x, y, ls + mk, ms=3, label=f"{smp} {m}")
+    for cname, col in lap:
+        for smp, ls in (("paired", "-"), ("pooled", "--")):
+            x, y = series(s, cname, smp, 0.9, "centred")
+            if len(x):
+                ax.plot(x, y, ls, color=col, label=f"{lab(cname)} {smp}")
     ax.axhline(0.9, color="k", lw=0.8, ls=":")
-    ax.set_title(f"{s} @90 %: paired vs pooled", fontsize=9)
+    ax.set_title(f"{s} @90 %: centred interval, paired vs pooled", fontsize=9)
     ax.legend(fontsize=7)
     ax = axes[1][1]
-    for cname in ("lap-scale=1", "lap-scale=2", "default"):
-        x, y = series(s, cname, "paired", 0.9, "centred")
-        if len(x):
-            ax.plot(x, y, "-o", ms=3, label=("lap-scale=3" if cname == "default" else cname) + " centred")
+    for cname, col in lap:
         x, y = series(s, cname, "paired", 0.9, "coverage")
         if len(x):
-            ax.plot(x, y, ":", label=("lap-scale=3" if cname == "default" else cname) + " bound")
+            ax.plot(x, y, "-o", ms=3, color=col, label=f"{lab(cname)} bound")
     ax.axhline(0.9, color="k", lw=0.8, ls=":")
-    ax.set_title(f"{s} @90 %: Laplacian radius scale", fontsize=9)
+    ax.set_title(f"{s} @90 %: bound |B|+E, Laplacian radius scale", fontsize=9)
     ax.legend(fontsize=7)
     ax = axes[1][2]
     for cname in ("default", "sched=ppm", "kernel=triweight", "kernel=smoothstep"):
@@ -250,7 +264,7 @@ def plot(agg, path: Path):
     for ax in axes.ravel()[len(scenes):3]:
         ax.axis("off")
     fig.tight_layout()
-    fig.savefig(path, dpi=72)
+    save_png(fig, path)
     plt.close(fig)
 
 
@@ -281,15 +295,18 @@ def run_fail(args):
                 if j not in checks:
                     continue
                 for c in (0.9, 0.99):
-                    e = estimate(r.progressive, r.kernel.k2, c)
+                    e = estimate(r.progressive, r.kernel.k2, c, "paired", getattr(r, "photon_bound", None))
                     miss = D.misses(e, L, Lerr)
                     sus = D.suspect(r.progressive, e, r.kernel.k2, (H, W))
                     for flag_name, flag in (("flagged()", e.flagged()), ("suspect()", sus)):
                         sc = D.score(flag, miss, e.covered)
-                        sc["flag_in_band"] = float(flag[band & e.covered].mean()) if band.any() else float("nan")
-                        sc["flag_off_band"] = float(flag[~band & e.covered].mean())
+                        inb, offb = band & e.covered, ~band & e.covered
+                        sc["flag_in_band"] = float(flag[inb].mean()) if inb.any() else float("nan")
+                        sc["flag_off_band"] = float(flag[offb].mean()) if offb.any() else float("nan")
                         rows.append({"scene": name, "seed": seed, "passes": j, "confidence": c, "flag": flag_name, **sc,
-                                     "coverage": float(1 - miss[e.covered].mean())})
+                                     "coverage": float(1 - miss[e.covered].mean()),
+                                     "miss_in_band": float(miss[inb].mean()) if inb.any() else float("nan"),
+                                     "miss_off_band": float(miss[offb].mean()) if offb.any() else float("nan")})
                     for p in lights:
                         light_px.append({"scene": name, "seed": seed, "passes": j, "confidence": c, "pixel": int(p),
                                          "L": float(L[p]), "Y": float(e.radiance[p, 3]), "bound": float(e.bound[p, 3])})
@@ -304,12 +321,16 @@ def run_fail(args):
 def fail_table(rows) -> str:
     keys = sorted({(r["scene"], r["passes"], r["confidence"], r["flag"]) for r in rows},
                   key=lambda k: (list(FAIL_SCENES).index(k[0]), k[1], k[2], k[3]))
-    lines = ["| scene | passes | conf. | coverage | flag | flagged | in edge band / off | recall | miss rate flagged / unflagged |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| scene | passes | conf. | coverage | outside, in edge band / off | flag | flagged | in edge band / off "
+             "| recall | outside, flagged / unflagged |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for k in keys:
         rs = [r for r in rows if (r["scene"], r["passes"], r["confidence"], r["flag"]) == k]
-        m = lambda f: float(np.nanmean([r[f] for r in rs]))  # noqa: E731
-        lines.append(f"| {k[0]} | {k[1]} | {int(k[2] * 100)} % | {m('coverage'):.3f} | {k[3]} | {m('flagged'):.3f} | "
+        def m(f):
+            v = np.array([r[f] for r in rs], float)
+            return float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
+        lines.append(f"| {k[0]} | {k[1]} | {int(k[2] * 100)} % | {m('coverage'):.3f} | "
+                     f"{m('miss_in_band'):.3f} / {m('miss_off_band'):.3f} | {k[3]} | {m('flagged'):.3f} | "
                      f"{m('flag_in_band'):.2f} / {m('flag_off_band'):.3f} | {m('recall'):.2f} | "
                      f"{m('miss_flagged'):.3f} / {m('miss_unflagged'):.3f} |")
     return "\n".join(lines) + "\n"
@@ -351,7 +372,7 @@ def fail_plot(maps, path: Path, confidence: float = 0.9):
     for ax, t in zip(axes[0], titles):
         ax.set_title(t, fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=72)
+    save_png(fig, path)
     plt.close(fig)
 
 
@@ -379,13 +400,14 @@ def main_fail(a) -> int:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="coverage of the error bound against references")
-    ap.add_argument("--quick", action="store_true", help="passes up to 64 and fewer combos (~4 min)")
+    ap.add_argument("--quick", action="store_true", help="passes up to 64 and fewer combos (~2 min)")
     ap.add_argument("--seeds", type=int, default=None, help="seeds per combo (default 3; quick 3/2)")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "calibrate")
     ap.add_argument("--cornell-ref", type=Path, default=ROOT / "out" / "ref" / "cornell-diffuse.exr")
     ap.add_argument("--docs", action="store_true", help="copy the chart to docs/img/calibration-{quick,full}.png")
     ap.add_argument("--from-json", type=Path, default=None, help="redo table and plot from a results.json")
     ap.add_argument("--fail", action="store_true", help="the failure scenes (fail-*.toml) and the flags instead")
+    ap.add_argument("--resume", action="store_true", help="keep the combos already in OUT/results.json")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     if a.fail:

@@ -53,6 +53,8 @@ def main(argv=None) -> int:
     except ImportError:
         print("reference.py: the reference extra is not installed: pip install .[reference]", file=sys.stderr)
         return 2
+    import numpy as np
+
     from ppm_cl.film import write_exr, write_png
     from ppm_cl.scene.format import load_scene
     from ppm_cl.scene.mitsuba import render_reference, usable_variant
@@ -72,10 +74,10 @@ def main(argv=None) -> int:
     a.output.parent.mkdir(parents=True, exist_ok=True)
     write_exr(a.output, {"rgb": ref["rgb"], "stderr": ref["stderr"], "stderr_Y": ref["stderr_Y"]}, meta)
     write_png(a.output.with_suffix(".png"), ref["rgb"].astype("float32"))
-    Y = ref["rgb"] @ [0.2126, 0.7152, 0.0722]
+    Y = ref["rgb"] @ np.array([0.2126, 0.7152, 0.0722])
     rel = ref["stderr_Y"] / max(Y.mean(), 1e-12)
     print(f"wrote {a.output} ({total:.1f} s): mean luminance {Y.mean():.5f}, standard error mean "
-          f"{ref['stderr_Y'].mean():.2e} (median {100 * float(__import__('numpy').median(rel)):.2f} % of the mean)")
+          f"{ref['stderr_Y'].mean():.2e} (median {100 * float(np.median(rel)):.2f} % of the mean)")
     return 0
 
 

@@ -7,7 +7,9 @@
 
 Scene: ``cornell-diffuse`` (64 x 48) against the Mitsuba reference of ``scripts/reference.py``
 (``--ref``, default ``out/ref/cornell-diffuse.exr``), or ``--scene point-plane`` against its
-closed form. Every ppm-cl run is ``--mode sppm`` with 50k photons per pass:
+closed form. Every ppm-cl run is ``--mode sppm`` with 50k photons per pass and ``photon_slots =
+16`` (``--photon-slots``, explicit; 6 drops the light of paths with more than 6 diffuse photon
+hits, 2 % of this scene's radiance, a bias no error estimate sees):
 
 * ppm-cl with the error estimate: radius schedule pppm with the biweight, triweight and
   smoothstep kernels, and schedule ppm with biweight;
@@ -19,14 +21,19 @@ closed form. Every ppm-cl run is ``--mode sppm`` with 50k photons per pass:
 
 Per pass (and per spp) it records wall time, the RMSE and the mean relative error of the
 luminance against the reference (relative to max(L, 1e-3 mean L)), and for ppm-cl the estimated
-mean bound (90 %, absolute and relative) drawn over the actual error. The reference's own noise
+mean bound (90 %, absolute and relative) drawn over the actual error. These curves leave out the
+pixels that see the lamp itself (reference > 5 x its mean: 1.2 % of the image): their radiance
+(20) is 80x the image mean and a jittered pixel edge on it dominates any RMSE, identically for
+every ppm-cl variant (same eye rays). The termination runs use all covered pixels, as the
+renderer's own stopping rule does. The reference's own noise
 puts a floor under the measured error of everything (its RMS standard error, drawn as a line).
 
 Termination: ppm-cl (default options) rendered with ``error=T`` for relative thresholds
 T = 0.5, 0.25, 0.125, 0.0625 (mean relative bound at 90 %; the seed's figure uses these numbers)
-and absolute thresholds T x ``--abs-scale`` (default 0.1 W/(m^2 sr sr): the image's mean
-luminance is about 0.26, so the absolute thresholds are 19 % ... 2.4 % of it), capped at
-``--max-passes``; reported: passes, time, the actual mean error when it stopped, and its ratio to
+and absolute thresholds T x ``--abs-scale`` (default 0.2, i.e. 0.1 ... 0.0125 W/(m^2 sr): the
+image's mean luminance is 0.26, so they are 38 % ... 4.8 % of it), capped at ``--max-passes``
+(the mean bound falls like passes^(-1/3) with pppm, so each halving of the threshold costs 8x the
+passes: the smallest thresholds may hit the cap); reported: passes, time, the actual mean error when it stopped, and its ratio to
 the threshold. A calibrated 90 % bound is about 2x the mean absolute error (1.645 sigma against
 0.80 sigma for Gaussian noise), so actual / threshold near 0.5 means the stop rule is honest,
 near 1 or above that it stopped too early.
@@ -82,13 +89,16 @@ def load_reference(scene_name, res, ref_path):
     return analytic.reference_luminance(scene, res[0], res[1], "sppm"), np.zeros(res[0] * res[1])
 
 
-def run_ppm(scene_path, res, L, passes, photons, opts, seed=1):
-    r = Renderer(scene_path, passes=passes, photons_per_pass=photons, resolution=res, seed=seed, **opts)
+SLOTS = {"photon_slots": 16}
+
+
+def run_ppm(scene_path, res, L, passes, photons, opts, seed=1, mask=None):
+    r = Renderer(scene_path, passes=passes, photons_per_pass=photons, resolution=res, seed=seed, **SLOTS, **opts)
     rows = []
     for _ in range(passes):
         rec = r.step()
         Y = r.progressive.radiance()[:, 3]
-        rmse, rel, mae = errors(Y, L, r.state.n_valid > 0)
+        rmse, rel, mae = errors(Y, L, (r.state.n_valid > 0) & (True if mask is None else mask))
         row = {"passes": r.state.passes, "photons": r.state.emitted, "time": r.elapsed, "rmse": rmse,
                "relative": rel, "mae": mae}
         if "error" in rec:
@@ -99,7 +109,7 @@ def run_ppm(scene_path, res, L, passes, photons, opts, seed=1):
     return rows
 
 
-def run_mitsuba(scene_path, res, L, max_spp):
+def run_mitsuba(scene_path, res, L, max_spp, mask=None):
     import mitsuba as mi
     mi.set_variant("scalar_rgb")
     from ppm_cl.scene.mitsuba import to_mitsuba
@@ -111,7 +121,7 @@ def run_mitsuba(scene_path, res, L, max_spp):
         t0 = time.perf_counter()
         img = np.array(mi.render(sc, spp=spp, seed=10_000 + spp), dtype=float)[..., :3]
         t = time.perf_counter() - t0
-        rmse, rel, mae = errors(analytic.luminance(img).ravel(), L)
+        rmse, rel, mae = errors(analytic.luminance(img).ravel(), L, mask)
         rows.append({"spp": spp, "time": t, "rmse": rmse, "relative": rel, "mae": mae})
         print(f"  mitsuba {spp:5d} spp: {t:6.2f} s  rmse {rmse:.4f}  rel {rel:.4f}", flush=True)
         spp *= 2
@@ -124,7 +134,7 @@ def run_termination(scene_path, res, L, photons, max_passes, abs_scale):
         for T in THRESHOLDS:
             target = T if relative else T * abs_scale
             r = Renderer(scene_path, passes=max_passes, photons_per_pass=photons, resolution=res, seed=7,
-                         error=target, relative=relative)
+                         error=target, relative=relative, **SLOTS)
             reason = r.run()
             Y = r.progressive.radiance()[:, 3]
             rmse, rel, mae = errors(Y, L, r.state.n_valid > 0)
@@ -137,6 +147,13 @@ def run_termination(scene_path, res, L, photons, max_passes, abs_scale):
                   f"{r.state.passes} passes, {r.elapsed:.1f} s, actual mean error {actual:.4g} "
                   f"({actual / target:.2f} x threshold)", flush=True)
     return out
+
+
+def save_png(fig, path, dpi=72):
+    """Save and quantise to a 256-colour palette (charts stay well under 200 KB for docs/img)."""
+    from PIL import Image
+    fig.savefig(path, dpi=dpi)
+    Image.open(path).convert("RGB").quantize(256, dither=Image.Dither.NONE).save(path, optimize=True)
 
 
 def plot(data, path: Path, floor: float):
@@ -178,7 +195,7 @@ def plot(data, path: Path, floor: float):
         ax[2].set_title("termination: mean error when rendering stopped", fontsize=9)
         ax[2].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=72)
+    save_png(fig, path)
     plt.close(fig)
 
 
@@ -188,33 +205,45 @@ def main(argv=None) -> int:
     ap.add_argument("--scene", default="cornell-diffuse", choices=sorted(RES))
     ap.add_argument("--ref", type=Path, default=ROOT / "out" / "ref" / "cornell-diffuse.exr")
     ap.add_argument("--photons", type=int, default=50_000)
-    ap.add_argument("--passes", type=int, default=None, help="passes per ppm-cl run (default 128; quick 64)")
-    ap.add_argument("--max-spp", type=int, default=None, help="Mitsuba up to this spp (default 1024; quick 256)")
-    ap.add_argument("--max-passes", type=int, default=None, help="termination cap (default 1024; quick 256)")
-    ap.add_argument("--abs-scale", type=float, default=0.1, help="absolute thresholds = 0.5..0.0625 x this")
+    ap.add_argument("--passes", type=int, default=None, help="passes per ppm-cl run (default 256; quick 64)")
+    ap.add_argument("--max-spp", type=int, default=None, help="Mitsuba up to this spp (default 2048; quick 256)")
+    ap.add_argument("--max-passes", type=int, default=None, help="termination cap (default 2048; quick 512)")
+    ap.add_argument("--abs-scale", type=float, default=0.2, help="absolute thresholds = 0.5..0.0625 x this")
     ap.add_argument("--no-mitsuba", action="store_true")
+    ap.add_argument("--photon-slots", type=int, default=16)
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "speed_accuracy")
     ap.add_argument("--docs", action="store_true", help="copy the chart to docs/img/")
+    ap.add_argument("--from-json", type=Path, default=None, help="only redraw the chart from a saved .json")
     a = ap.parse_args(argv)
+    if a.from_json:
+        data = json.loads(a.from_json.read_text())
+        png = a.from_json.with_suffix(".png")
+        plot(data, png, data["reference_rms_stderr"])
+        if a.docs:
+            shutil.copy(png, ROOT / "docs" / "img" / f"speed-accuracy-{data['scene']}{'-quick' if a.quick else ''}.png")
+        return 0
+    SLOTS["photon_slots"] = a.photon_slots
     passes = a.passes or (64 if a.quick else 256)
     max_spp = a.max_spp or (256 if a.quick else 2048)
-    max_passes = a.max_passes or (256 if a.quick else 1024)
+    max_passes = a.max_passes or (512 if a.quick else 2048)
     res = RES[a.scene]
     scene_path = ROOT / "scenes" / f"{a.scene}.toml"
     L, se = load_reference(a.scene, res, a.ref)
-    floor = float(np.sqrt(np.mean(se ** 2)))
+    mask = (L > 0) & (L <= 5.0 * L.mean())    # covered pixels, less those that see the lamp
+    floor = float(np.sqrt(np.mean(se[mask] ** 2)))
     t0 = time.perf_counter()
     data = {"scene": a.scene, "resolution": res, "photons_per_pass": a.photons, "reference_rms_stderr": floor,
+            "excluded_pixels": int((~mask).sum()),
             "ppm": {}, "mitsuba": [], "termination": []}
     for name, opts in METHODS.items():
-        rows = run_ppm(scene_path, res, L, passes, a.photons, opts)
+        rows = run_ppm(scene_path, res, L, passes, a.photons, opts, mask=mask)
         data["ppm"][name] = rows
         last = rows[-1]
         print(f"{name:22s}: {passes} passes {last['time']:6.1f} s  rmse {last['rmse']:.4f}  rel {last['relative']:.4f}"
               + (f"  bound/mae {last['bound'] / last['mae']:.2f}" if "bound" in last else ""), flush=True)
     if not a.no_mitsuba:
         try:
-            data["mitsuba"] = run_mitsuba(scene_path, res, L, max_spp)
+            data["mitsuba"] = run_mitsuba(scene_path, res, L, max_spp, mask)
         except ImportError:
             print("mitsuba not installed: no path-tracing curve (pip install .[reference])")
     data["termination"] = run_termination(scene_path, res, L, a.photons, max_passes, a.abs_scale)

@@ -146,8 +146,8 @@ def _render(mode, seed, passes=24, **kw):
 def test_sphere_point_with_indirect_light(mode):
     """Direct + all indirect bounces against L = rho E / (pi (1 - rho)) = 0.3183.
 
-    photon_slots = 16 stores a photon at up to 16 diffuse hits: the light lost beyond that is
-    rho^16 = 1.5e-5 of L. The radiance is uniform (Delta L = 0), so the kernel has no bias and the
+    photon_slots = 16 (the default now; given explicitly) stores a photon at up to 16 diffuse
+    hits: the light lost beyond that is rho^16 = 1.5e-5 of L. The radiance is uniform (Delta L = 0), so the kernel has no bias and the
     image mean must agree within its noise: passes are independent (pppm), so the spread of the
     per-pass image means gives that noise directly; we allow 4.5 standard errors (two-sided
     p = 7e-6) plus 0.1 % for the chord-vs-arc gather on the curved wall (R/a ~ 0.03)."""
@@ -162,11 +162,12 @@ def test_sphere_point_with_indirect_light(mode):
     assert inside.mean() > 0.8
 
 
-def test_sphere_point_default_slots_truncate_the_series():
-    """With the default photon_slots = 6 a photon is stored at most 6 times, so the image is
-    the 6-bounce series, rho^6 = 1.6 % below the full closed form (a known, documented bias)."""
-    r, est, m = _render("sppm", seed=22)
-    assert r.options.photon_slots == 6
+def test_sphere_point_six_slots_truncate_the_series():
+    """With photon_slots = 6 (the default before this was measured) a photon is stored at most 6
+    times, so the image is the 6-bounce series, rho^6 = 1.6 % below the full closed form: a bias
+    the error bound does not see. The test checks the renderer computes exactly that series and
+    that it can tell the two apart."""
+    r, est, m = _render("sppm", seed=22, photon_slots=6)
     Y = est.radiance[:, 3].mean()
     se = m.std(ddof=1) / np.sqrt(len(m))
     L6 = A.sphere_point_radiance(0.5, 1.0, 1.0, bounces=6)

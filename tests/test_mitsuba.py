@@ -2,9 +2,9 @@
 
 Both renderers see the scene through one description (``ppm_cl.scene.to_mitsuba``): the same
 camera, box pixel filter, geometry, Lambertian materials and area light. ppm-cl renders ``--mode
-sppm`` (pixel averages, as Mitsuba's box filter) with photon_slots = 16: with the default 6 a
-photon is stored at most 6 times and the image lacks the light of longer paths (about 2 % here,
-measured, docs/validation.md), a truncation the error bound does not know about.
+sppm`` (pixel averages, as Mitsuba's box filter) with photon_slots = 16 (given explicitly: with
+6, the former default, a photon is stored at most 6 times and the image lacks the light of
+longer paths, about 2 % here, docs/validation.md, a truncation the error bound does not know).
 
 What is compared, per covered pixel i (luminance):
 
