@@ -2,11 +2,18 @@
  * Russian roulette on the albedo), mirror and glass surfaces, and are stored at every diffuse hit.
  *
  * Photon i owns the fixed slots [i*slots, (i+1)*slots): no atomics, so a seed reproduces a pass
- * exactly. Each slot also gets its hash-grid keys (EMPTY_KEY when unused) for the two grids: the
- * radiance grid holds every photon; the Laplacian grid only the photons of every lap_every-th
- * path (a deterministic subset; the gather scales their flux by lap_every).
+ * exactly. Slot s is three float4 at ph[3 s ...]: position, flux (rgb), direction (towards where the
+ * photon came from); interleaved so that the grid build's gather of a photon touches one or two
+ * cache lines, not three. Each slot also gets its radiance-grid key in ph_key (EMPTY_KEY when
+ * unused): the radiance grid holds every photon. The Laplacian grid holds only the photons of every
+ * lap_every-th path (global index, so the subset does not depend on the device split; the gather
+ * scales their flux by lap_every); their keys go to ph_lkey compactly, the c-th such path of this
+ * launch at [c*slots, (c+1)*slots) (PassKernels.photons maps them back to slots).
  * Every photon of a pass carries total_power / n_total (for emitters picked by power this is the
  * unbiased flux); index_offset lets several devices share one pass.
+ * seg_count[i]: the ray segments (closest-hit queries) photon i traced, for throughput figures
+ * (one uint per photon, no atomics). Built with PPM_DUMP_RAYS, the kernel also writes every
+ * segment's origin and direction (benchmarks: the same rays for another intersector).
  */
 #include "types.h"
 #include "rng.h"
@@ -53,8 +60,12 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
                             const uint seed, const uint pass, const uint index_offset,
                             const int max_depth, const int slots, const float eps,
                             const float4 grid, const float4 lgrid, const uint mask, const int lap_every,
-                            __global float4* ph_pos, __global float4* ph_pow, __global float4* ph_dir,
-                            __global uint* ph_key, __global uint* ph_lkey)
+                            __global float4* ph,
+                            __global uint* ph_key, __global uint* ph_lkey, __global uint* seg_count
+#ifdef PPM_DUMP_RAYS
+                            , __global float4* ray_o, __global float4* ray_d   /* max_depth per photon */
+#endif
+                            )
 {
     const int gid = get_global_id(0);
     if (gid >= n) return;
@@ -63,11 +74,19 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
     const int e = pick_emitter(cdf, n_emitters, rng_next(&rng));
     emit(emitters, e, total_scalar, inv_n_total, &rng, eps, &o, &d, &flux);
 
-    int stored = 0;
+    int stored = 0, segments = 0;
     const int base = gid * slots;
-    const int in_lap = ((index_offset + (uint)gid) % (uint)lap_every) == 0u;
+    const uint g = index_offset + (uint)gid;
+    const int in_lap = (g % (uint)lap_every) == 0u;
+    /* this launch's first Laplacian path has global index ceil(index_offset / lap_every) * lap_every */
+    const int lbase = (int)((g / (uint)lap_every) - (index_offset + (uint)lap_every - 1u) / (uint)lap_every) * slots;
     for (int depth = 0; depth < max_depth && stored < slots; ++depth) {
         Hit hit;
+#ifdef PPM_DUMP_RAYS
+        ray_o[gid * max_depth + depth] = (float4)(o, 0.0f);
+        ray_d[gid * max_depth + depth] = (float4)(d, 1.0f);
+#endif
+        ++segments;
         if (!trace_closest(SCENE_ARGS, o, d, 0.0f, INFINITY, &hit)) break;
         const float3 p = o + hit.t * d;
         const float3 ng = prim_normal(SCENE_ARGS, hit.prim, p);
@@ -76,11 +95,11 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
         const float3 nf = dot(ng, d) < 0.0f ? ng : -ng;
         if (kind == MAT_DIFFUSE) {
             const int s = base + stored;
-            ph_pos[s] = (float4)(p, 0.0f);
-            ph_pow[s] = (float4)(flux, 0.0f);
-            ph_dir[s] = (float4)(-d, 0.0f);
+            ph[3 * s] = (float4)(p, 0.0f);
+            ph[3 * s + 1] = (float4)(flux, 0.0f);
+            ph[3 * s + 2] = (float4)(-d, 0.0f);
             ph_key[s] = grid_hash(grid_cell(p, grid), mask);
-            ph_lkey[s] = in_lap ? grid_hash(grid_cell(p, lgrid), mask) : EMPTY_KEY;
+            if (in_lap) ph_lkey[lbase + stored] = grid_hash(grid_cell(p, lgrid), mask);
             stored += 1;
             const float q = fmin(1.0f, max3(m.color.xyz));
             if (rng_next(&rng) >= q) break;             /* Russian roulette */
@@ -100,5 +119,7 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
         }
         if (max3(flux) <= 0.0f) break;
     }
-    for (int s = stored; s < slots; ++s) { ph_key[base + s] = EMPTY_KEY; ph_lkey[base + s] = EMPTY_KEY; }
+    for (int s = stored; s < slots; ++s) ph_key[base + s] = EMPTY_KEY;
+    if (in_lap) for (int s = stored; s < slots; ++s) ph_lkey[lbase + s] = EMPTY_KEY;
+    seg_count[gid] = (uint)segments;
 }

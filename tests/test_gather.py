@@ -241,10 +241,41 @@ def test_gather_hash_collisions(device):
     check(flux2, lap2, ref2)
 
 
+def test_gather_tiny_table_takes_the_cell_path(device):
+    """A table of 2 buckets, smaller than a row of the search box: the gather's row runs would wrap
+    onto themselves, so it takes its exact cell-by-cell path (grid_cell recomputed per photon)."""
+    rng = np.random.default_rng(13)
+    case = cube_case(rng, n_ph=3000, n_hp=200)
+    flux, lap, ref, grid, lgrid = _run(device, case, "biweight", "smoothstep", every=2, cells=(0.1, 0.12),
+                                       table_size=2)
+    check(flux, lap, ref)
+
+
+def test_tiled_gather_equals_row_order(device):
+    """PassKernels builds the gather with GATHER_TILE_W/H (work-items in 8 x 8 pixel tiles): every
+    hitpoint's sums must be bit for bit those of the row-order kernel, on an image whose sides are
+    not multiples of 8."""
+    W, H = 37, 23
+    rng = np.random.default_rng(14)
+    pos, pw, dirs, used, hp, nrm, r2, rl2 = cube_case(rng, n_ph=8000, n_hp=W * H)
+    flux, lap, ref, grid, lgrid = _run(device, (pos, pw, dirs, used, hp, nrm, r2, rl2), "biweight", "biweight")
+    check(flux, lap, ref)
+    defs = {**smoothing.defines(KERNELS["biweight"], KERNELS["biweight"]), "GATHER_TILE_W": W, "GATHER_TILE_H": H}
+    k = device.kernel("gather.cl", "gather", defs)
+    P = W * H
+    fb, lb = device.empty(16 * P), device.empty(16 * P)
+    items = -(-W // 8) * -(-H // 8) * 64
+    device.launch(k, items, device.to_device(hp), device.to_device(nrm), device.to_device(r2), device.to_device(rl2),
+                  *grid.args, *lgrid.args, np.float32(3.0), grid.mask, fb, lb, local=64)
+    np.testing.assert_array_equal(device.read(fb, (P, 4), np.float32), flux.astype(np.float32))
+    np.testing.assert_array_equal(device.read(lb, (P, 4), np.float32), lap.astype(np.float32))
+
+
 def test_grid_build_layout(device):
     """PhotonGrid's bucket layout: bucket h holds exactly the member photons of key h, in slot order
-    (stable sort), and every key is grid_hash(grid_cell(p)) of numpy's float32
-    floor((p - origin) / cell) with the hash of grid.h."""
+    (stable sort), every key is grid_hash(grid_cell(p)) of numpy's float32
+    floor((p - origin) / cell) with grid.h's row-contiguous hash (the cells of a row in consecutive
+    buckets), and every sorted photon carries its cell's tag (grid_cell_tag)."""
     rng = np.random.default_rng(10)
     pos, pw, dirs, used, hp, nrm, r2, rl2 = cube_case(rng, n_ph=5000, n_hp=10)
     ts = 1024
@@ -255,17 +286,23 @@ def test_grid_build_layout(device):
     c = np.floor((pos[:, :3] - grid[:3]) / grid[3]).astype(np.int64)
     assert c.min() >= 1  # the origin is one cell below the minimum
     np.testing.assert_array_equal(g.cells[:, :3], c)
-    h = ((c[:, 0] * 73856093) ^ (c[:, 1] * 19349663) ^ (c[:, 2] * 83492791)) & (ts - 1)
+    h = (((c[:, 1] * 73856093) ^ (c[:, 2] * 19349663)) + c[:, 0]) & (ts - 1)
     np.testing.assert_array_equal(g.keys[used], h[used].astype(np.uint32))
     assert g.stored == used.sum()
-    sp = device.read(g.pos, (len(pos), 4), np.float32)[: g.stored]
-    spw = device.read(g.pow, (len(pos), 4), np.float32)[: g.stored]
-    start = device.read(g.cell_start, ts + 1, np.uint32)
+    got = g.read()
+    start = got["cell_start"]
     assert start[0] == 0 and start[-1] == used.sum() and np.all(np.diff(start.astype(np.int64)) >= 0)
+    tag = (c[:, 0] & 0x7FF) | ((c[:, 1] & 0x3FF) << 11) | ((c[:, 2] & 0x7FF) << 21)
     for b in range(ts):
         want = np.flatnonzero(used & (h == b))
-        np.testing.assert_array_equal(sp[start[b]:start[b + 1]], pos[want])
-        np.testing.assert_array_equal(spw[start[b]:start[b + 1]], pw[want])
+        np.testing.assert_array_equal(got["pos"][start[b]:start[b + 1]], pos[want, :3])
+        np.testing.assert_array_equal(got["pow"][start[b]:start[b + 1]], pw[want, :3])
+        np.testing.assert_array_equal(got["dir"][start[b]:start[b + 1]], dirs[want, :3])
+        np.testing.assert_array_equal(got["tag"][start[b]:start[b + 1]], tag[want].astype(np.uint32))
+    # the float4 view of the flux (PhotonGrid.pow) has the same rows
+    rows = device.read(g.pow, (len(pos), 4), np.float32)[: g.stored]
+    np.testing.assert_array_equal(rows[:, :3], got["pow"])
+    assert np.all(rows[:, 3] == 0)
 
 
 def test_invalid_hitpoints_return_zero(device):
