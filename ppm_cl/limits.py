@@ -38,6 +38,8 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+from .passes import PLANE_PAD, RADIX_CHUNKS, RADIX_MAX_BITS
+
 F4 = 16                 # bytes of a float4
 U32 = 4
 INT32_MAX = 2**31 - 1
@@ -95,14 +97,19 @@ def resources(width: int, height: int, photons_per_pass: int, photon_slots: int,
     r.add("hitpoints (float4)", P, F4, copies=4)
     r.add("per-pixel radius^2 (float)", P, 4, copies=2)
     r.add("gather output (float4)", P, F4, copies=2)
-    r.add("photon slots (float4)", S, F4, copies=3)
-    r.add("photon grid keys (uint)", S, U32, copies=2)
-    r.add("radiance grid photons (float4)", S, F4, copies=3)
-    r.add("radiance grid order (uint)", S, U32)
-    r.add("radiance grid cell starts (uint)", T + 1, U32)
-    r.add("Laplacian grid photons (float4)", SL, F4, copies=3)
-    r.add("Laplacian grid order (uint)", SL, U32)
-    r.add("Laplacian grid cell starts (uint)", T + 1, U32)
+    r.add("photon slots (3 float4)", S, 3 * F4)
+    r.add("radiance grid keys (uint)", S, U32)
+    r.add("Laplacian grid keys (uint)", SL, U32)
+    r.add("photon segment counts (uint)", N, U32)
+    r.add("radix sort keys and values (uint)", S, U32, copies=4)
+    r.add("radix sort histograms (uint)", RADIX_CHUNKS << RADIX_MAX_BITS, U32)
+    for name, cap in (("radiance", S), ("Laplacian", SL)):
+        stride = -(-(cap + PLANE_PAD) // 16) * 16           # passes.PhotonGrid's plane stride
+        r.add(f"{name} grid positions (4 float planes)", stride, 4 * 4)
+        r.add(f"{name} grid flux (3 float planes)", stride, 3 * 4)
+        r.add(f"{name} grid directions (3 float planes)", stride, 3 * 4)
+        r.add(f"{name} grid cell starts (uint)", T + 1, U32)
+        r.add(f"{name} grid count (uint)", 1, U32)
     if scene is not None:
         _scene_buffers(r, scene)
     r.host_bytes = host_bytes(P, S, T)
