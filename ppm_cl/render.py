@@ -47,7 +47,7 @@ class RenderOptions:
     laplacian_kernel: str = "biweight"  # must be smooth at the rim
     radius: float | None = None         # initial radius, scene units; default from radius_photons
     radius_photons: float = 32.0        # default radius: this many photons per disc per pass on average
-    laplacian_radius_scale: float = 2.0 # initial Laplacian radius / initial radius
+    laplacian_radius_scale: float = 3.0 # initial Laplacian radius / initial radius (calibrated: docs/validation.md)
     laplacian_every: int = 8            # the Laplacian uses the photons of one path in this many
     estimate_error: bool = True         # False: plain PPM, no Laplacian and no bound (a baseline)
     samples: str = "paired"             # bias-corrected samples for the variance: paired | pooled
