@@ -8,8 +8,10 @@
  *                  every (digit, chunk)'s first output position; also writes the element count;
  *   radix_scatter  each work-item moves its chunk's elements in order to those positions.
  * Ranks are sequential within a chunk and chunks are ordered, so the sort is stable and involves no
- * atomics and no timing. The first pass reads the photon pass's slot keys, drops the empty slots
- * (EMPTY_KEY) and makes (key, slot index) pairs; the count of stored photons stays on the device.
+ * atomics and no timing. The first pass reads the photon pass's keys -- only each photon's stored
+ * ones, given its count, or every key skipping EMPTY_KEY -- and makes (key, key index) pairs; the
+ * count of stored photons stays on the device. Key index = slot index, except for the Laplacian
+ * grid's compact keys, which key_slot maps back.
  *   grid_starts    cell_start[h] = first sorted position with key >= h (T + 1 entries);
  *   permute_photons copies the photons (slot order, any interleaving) into sorted order as
  *                  structure-of-arrays planes:
@@ -59,20 +61,40 @@ typedef uint ppm_uint8u __attribute__((ext_vector_type(8), aligned(4)));
 
 inline uint chunk_lo(uint n, int c, int chunks) { return (uint)(((ulong)n * (ulong)c) / (ulong)chunks); }
 
-__kernel void radix_hist(const int chunks, __global const uint* keys, const int first, const uint n_first,
-                         __global const uint* n_dev, const uint shift, const uint digit_mask, __global uint* hist)
+/* The input of a radix pass, by `mode`:
+ *   0  a later pass: n_dev[0] dense keys, values alongside;
+ *   1  a first pass over n_first keys, skipping EMPTY_KEY; the value is the key's index;
+ *   2  a first pass over n_first photons: photon j's keys are keys[j * slots + s] for
+ *      s < counts[j * count_every + count_base] >> 16 (the photon pass's stored counts, by photon;
+ *      count_every/base pick the Laplacian subset's paths; the rest of a photon's slots are not
+ *      read); the value is the key's index.
+ * Chunks are contiguous ranges of keys (modes 0, 1) or of photons (mode 2). */
+#define RADIX_FOR_EACH(BODY)                                                                     \
+    const uint n = mode ? n_first : n_dev[0];                                                    \
+    const uint lo = chunk_lo(n, c, chunks), hi = chunk_lo(n, c + 1, chunks);                     \
+    if (mode == 2) {                                                                             \
+        for (uint j = lo; j < hi; ++j) {                                                         \
+            const uint m = counts[j * count_every + count_base] >> 16;                           \
+            for (uint s = 0; s < m; ++s) { const uint i = j * slots + s; const uint k = keys[i]; BODY } \
+        }                                                                                        \
+    } else {                                                                                     \
+        for (uint i = lo; i < hi; ++i) {                                                         \
+            const uint k = keys[i];                                                              \
+            if (mode == 1 && k == EMPTY_KEY) continue;                                           \
+            BODY                                                                                 \
+        }                                                                                        \
+    }
+
+__kernel void radix_hist(const int chunks, __global const uint* keys, const int mode, const uint n_first,
+                         __global const uint* n_dev, __global const uint* counts, const uint slots,
+                         const uint count_every, const uint count_base,
+                         const uint shift, const uint digit_mask, __global uint* hist)
 {
     const int c = get_global_id(0);
     if (c >= chunks) return;
-    const uint n = first ? n_first : n_dev[0];
-    const uint lo = chunk_lo(n, c, chunks), hi = chunk_lo(n, c + 1, chunks);
     uint h[RADIX_MAX_BINS];
     for (uint b = 0; b <= digit_mask; ++b) h[b] = 0u;
-    for (uint i = lo; i < hi; ++i) {
-        const uint k = keys[i];
-        if (first && k == EMPTY_KEY) continue;
-        h[(k >> shift) & digit_mask] += 1u;
-    }
+    RADIX_FOR_EACH(h[(k >> shift) & digit_mask] += 1u;)
     for (uint b = 0; b <= digit_mask; ++b) hist[b * (uint)chunks + (uint)c] = h[b];
 }
 
@@ -88,23 +110,17 @@ __kernel void radix_scan(const int one, __global uint* hist, const uint entries,
     n_dev[0] = s;
 }
 
-__kernel void radix_scatter(const int chunks, __global const uint* keys, __global const uint* vals, const int first,
-                            const uint n_first, __global const uint* n_dev, const uint shift, const uint digit_mask,
+__kernel void radix_scatter(const int chunks, __global const uint* keys, __global const uint* vals, const int mode,
+                            const uint n_first, __global const uint* n_dev, __global const uint* counts,
+                            const uint slots, const uint count_every, const uint count_base,
+                            const uint shift, const uint digit_mask,
                             __global const uint* hist, __global uint* keys_out, __global uint* vals_out)
 {
     const int c = get_global_id(0);
     if (c >= chunks) return;
-    const uint n = first ? n_first : n_dev[0];
-    const uint lo = chunk_lo(n, c, chunks), hi = chunk_lo(n, c + 1, chunks);
     uint off[RADIX_MAX_BINS];
     for (uint b = 0; b <= digit_mask; ++b) off[b] = hist[b * (uint)chunks + (uint)c];
-    for (uint i = lo; i < hi; ++i) {
-        const uint k = keys[i];
-        if (first && k == EMPTY_KEY) continue;
-        const uint p = off[(k >> shift) & digit_mask]++;
-        keys_out[p] = k;
-        vals_out[p] = first ? i : vals[i];
-    }
+    RADIX_FOR_EACH({ const uint p = off[(k >> shift) & digit_mask]++; keys_out[p] = k; vals_out[p] = mode ? i : vals[i]; })
 }
 
 /* over i in [0, n_max): only i <= n (the sorted count) does anything */

@@ -4,15 +4,16 @@
  * Photon i owns the fixed slots [i*slots, (i+1)*slots): no atomics, so a seed reproduces a pass
  * exactly. Slot s is three float4 at ph[3 s ...]: position, flux (rgb), direction (towards where the
  * photon came from); interleaved so that the grid build's gather of a photon touches one or two
- * cache lines, not three. Each slot also gets its radiance-grid key in ph_key (EMPTY_KEY when
- * unused): the radiance grid holds every photon. The Laplacian grid holds only the photons of every
+ * cache lines, not three. Each used slot also gets its radiance-grid key in ph_key, and
+ * ph_info[i] >> 16 says how many of photon i's slots are used (the others are left as they were;
+ * the grid build reads only the used ones): the radiance grid holds every photon. The Laplacian grid holds only the photons of every
  * lap_every-th path (global index, so the subset does not depend on the device split; the gather
  * scales their flux by lap_every); their keys go to ph_lkey compactly, the c-th such path of this
  * launch at [c*slots, (c+1)*slots) (PassKernels.photons maps them back to slots).
  * Every photon of a pass carries total_power / n_total (for emitters picked by power this is the
  * unbiased flux); index_offset lets several devices share one pass.
- * seg_count[i]: the ray segments (closest-hit queries) photon i traced, for throughput figures
- * (one uint per photon, no atomics). Built with PPM_DUMP_RAYS, the kernel also writes every
+ * ph_info[i] & 0xffff: the ray segments (closest-hit queries) photon i traced, for throughput
+ * figures (one uint per photon with the stored count, no atomics). Built with PPM_DUMP_RAYS, the kernel also writes every
  * segment's origin and direction (benchmarks: the same rays for another intersector).
  */
 #include "types.h"
@@ -61,7 +62,7 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
                             const int max_depth, const int slots, const float eps,
                             const float4 grid, const float4 lgrid, const uint mask, const int lap_every,
                             __global float4* ph,
-                            __global uint* ph_key, __global uint* ph_lkey, __global uint* seg_count
+                            __global uint* ph_key, __global uint* ph_lkey, __global uint* ph_info
 #ifdef PPM_DUMP_RAYS
                             , __global float4* ray_o, __global float4* ray_d   /* max_depth per photon */
 #endif
@@ -119,7 +120,5 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
         }
         if (max3(flux) <= 0.0f) break;
     }
-    for (int s = stored; s < slots; ++s) ph_key[base + s] = EMPTY_KEY;
-    if (in_lap) for (int s = stored; s < slots; ++s) ph_lkey[lbase + s] = EMPTY_KEY;
-    seg_count[gid] = (uint)segments;
+    ph_info[gid] = ((uint)stored << 16) | (uint)segments;  /* slots past `stored` are neither written nor read */
 }

@@ -162,31 +162,42 @@ class PhotonGrid:
         cell = float(max(2.0 * radius, 1e-6))
         self.params = np.array([*(origin - cell), cell], np.float32)
 
-    def build_device(self, keys: cl.Buffer, n_keys: int, src, slot_map: tuple[int, int, int] = (0, 0, 1)) -> None:
-        """Enqueue the build from ``n_keys`` slot keys on the device (EMPTY_KEY: no photon; at most
-        :attr:`capacity` are not) and the photon data ``src``: three float4 buffers (pos, pow, dir),
-        or one buffer of interleaved slots (PassKernels.ph), see :func:`_slot_source`; nothing is
-        waited for. The photon count ends up in :attr:`count` (:meth:`read_count`). ``slot_map`` =
-        (every, base, slots): key j belongs to slot ((j // slots) * every + base) * slots + j % slots
-        (the photon pass's compact Laplacian keys); every = 0: key j is slot j."""
+    def build_device(self, keys: cl.Buffer, n_keys: int, src, slot_map: tuple[int, int, int] = (0, 0, 1),
+                     counts: cl.Buffer | None = None, count_map: tuple[int, int] = (1, 0)) -> None:
+        """Enqueue the build from the photon pass's keys on the device and its photon data ``src``
+        (three float4 buffers (pos, pow, dir), or one buffer of interleaved slots, see
+        :func:`_slot_source`); nothing is waited for. The photon count ends up in :attr:`count`
+        (:meth:`read_count`).
+
+        Without ``counts``, ``n_keys`` keys are read and EMPTY_KEY ones skipped (at most
+        :attr:`capacity` are not empty). With ``counts`` (the photon pass's per-photon stored
+        counts in the upper 16 bits, PassKernels.seg_count), ``n_keys`` is a number of photons:
+        photon j's keys are keys[j * slots + s] for s < counts[j * count_map[0] + count_map[1]] >> 16,
+        slots = ``slot_map[2]``, and nothing else is
+        read. ``slot_map`` = (every, base, slots): key j belongs to slot
+        ((j // slots) * every + base) * slots + j % slots (the Laplacian grid's compact keys);
+        every = 0: key j is slot j."""
         n_keys = int(n_keys)
-        n_out = min(n_keys, self.capacity)     # the keys that are not EMPTY_KEY fit the grid
+        slots = int(slot_map[2])
+        mode = 2 if counts is not None else 1
+        n_out = min(n_keys * (slots if counts is not None else 1), self.capacity)   # keys that can be stored
         d, sc = self.device, self.scratch
-        src_k, src_v, first = keys, sc.vals[1], 1
+        cnt = counts if counts is not None else self.count       # (a valid buffer; unread in mode 1)
+        extra = (cnt, np.uint32(slots), np.uint32(count_map[0]), np.uint32(count_map[1]))
+        src_k, src_v = keys, sc.vals[1]
         out = 0
         for shift, dmask in self.digits:
             ok, ov = sc.keys[out], sc.vals[out]
-            d.launch(self.k_hist, RADIX_CHUNKS, src_k, np.int32(first), np.uint32(n_keys), self.count,
+            d.launch(self.k_hist, RADIX_CHUNKS, src_k, np.int32(mode), np.uint32(n_keys), self.count, *extra,
                      np.uint32(shift), np.uint32(dmask), sc.hist, local=1)
             d.launch(self.k_scan, 1, sc.hist, np.uint32((dmask + 1) * RADIX_CHUNKS), self.count, local=1)
-            d.launch(self.k_scatter, RADIX_CHUNKS, src_k, src_v, np.int32(first), np.uint32(n_keys), self.count,
+            d.launch(self.k_scatter, RADIX_CHUNKS, src_k, src_v, np.int32(mode), np.uint32(n_keys), self.count, *extra,
                      np.uint32(shift), np.uint32(dmask), sc.hist, ok, ov, local=1)
-            src_k, src_v, first, out = ok, ov, 0, 1 - out
+            src_k, src_v, mode, out = ok, ov, 0, 1 - out
         d.launch(self.k_starts, n_out + 1, self.count, src_k, np.uint32(self.table_size), self.cell_start)
         if n_out:
             d.launch(self.k_permute, n_out, self.count, src_v, *(np.uint32(v) for v in slot_map),
-                     *_slot_source(src), self.params, np.uint32(self.stride),
-                     self.pos, self.flux, self.dir)
+                     *_slot_source(src), self.params, np.uint32(self.stride), self.pos, self.flux, self.dir)
 
     def read_count(self) -> int:
         return int(self.device.read(self.count, 1, np.uint32)[0])
@@ -262,7 +273,7 @@ class PassKernels:
         self.ph = dev.empty(3 * S * F4)          # slot s: pos, pow, dir at float4 3 s, 3 s + 1, 3 s + 2
         SL = -(-N // self.laplacian_every) * self.photon_slots        # slots of the Laplacian subset
         self.ph_key, self.ph_lkey = dev.empty(S * 4), dev.empty(SL * 4)
-        self.seg_count = dev.empty(N * 4)
+        self.seg_count = dev.empty(N * 4)       # per path: stored photons << 16 | ray segments
         self.r2_buf, self.rl2_buf = dev.empty(P * 4), dev.empty(P * 4)
         self.out_flux, self.out_lap = dev.empty(P * F4), dev.empty(P * F4)
         sdef = smoothing.defines(self.kernel, self.laplacian_kernel)
@@ -340,19 +351,20 @@ class PassKernels:
                  self.ph, self.ph_key, self.ph_lkey, self.seg_count)
         self._sync()
         t1 = self.times.add("photons", t0)
-        m = n * self.photon_slots
-        self.grid.build_device(self.ph_key, m, self.ph)
+        slots = self.photon_slots
+        self.grid.build_device(self.ph_key, n, self.ph, slot_map=(0, 0, slots), counts=self.seg_count)
         if self.laplacian:
             L = self.laplacian_every                 # paths with global index g % L == 0, from c0 * L on
             c0 = -(-index_offset // L)
             n_lap = max(0, (index_offset + n - 1) // L - c0 + 1)
-            self.lgrid.build_device(self.ph_lkey, n_lap * self.photon_slots, self.ph,
-                                    slot_map=(L, c0 * L - index_offset, self.photon_slots))
+            base = c0 * L - index_offset             # the launch's first such path
+            self.lgrid.build_device(self.ph_lkey, n_lap, self.ph, slot_map=(L, base, slots),
+                                    counts=self.seg_count, count_map=(L, base))
         stored = self.grid.read_count()
         t2 = self.times.add("grid", t1)
         self.times.stored += stored
         if self.count_segments:
-            self.times.segments += int(d.read(self.seg_count, n, np.uint32).sum(dtype=np.int64))
+            self.times.segments += int((d.read(self.seg_count, n, np.uint32) & 0xFFFF).sum(dtype=np.int64))
             self.times.add("photons", t2)
         return stored
 

@@ -50,7 +50,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_pass import (ROOT, STAGES, Runner, cpu_seconds, fmt_count, parse_count, parse_res,  # noqa: E402
-                        reset_peak_rss, rss_bytes)
+                        parse_sets, reset_peak_rss, rss_bytes)
 
 VARIANTS = {
     "estimate": {},
@@ -130,12 +130,12 @@ def run_config_isolated(*args, **kw) -> dict:
         return pool.apply(run_config, args, kw)
 
 
-def run_config(scene, res, photons, passes, variants, device=None, ceiling_photons=200_000) -> dict:
+def run_config(scene, res, photons, passes, variants, device=None, ceiling_photons=200_000, options=None) -> dict:
     reset_peak_rss()
     runners, rss_setup = {}, {}
     for name, opts in variants.items():
         before = rss_bytes()[0]
-        runners[name] = Runner(scene, res, photons, device, **opts)
+        runners[name] = Runner(scene, res, photons, device, **{**(options or {}), **opts})
         rss_setup[name] = rss_bytes()[0] - before
     for run in runners.values():
         run.step(keep=False)                                    # warm-up
@@ -221,6 +221,8 @@ def main(argv=None):
     ap.add_argument("--passes", type=int, default=None, help="timed passes per variant (default 5; quick 2)")
     ap.add_argument("--variants", default=",".join(VARIANTS), help=f"subset of {','.join(VARIANTS)}")
     ap.add_argument("--device", default=None)
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="a RenderOptions field for every variant, e.g. photon_slots=16 (pins options across versions)")
     ap.add_argument("--json", default=str(ROOT / "out" / "bench.json"))
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
@@ -232,6 +234,7 @@ def main(argv=None):
         raise SystemExit("--variants must include 'estimate'")
     scenes = [str(ROOT / s) if (ROOT / s).exists() else s for s in args.scenes.split(",")]
     info = machine_info(args.device)
+    info["options"] = parse_sets(args.set)
     dv = info["device"]
     print(f"machine: {info['cpu_model']}, {info['cores']} cores, load {info['loadavg_start'][0]:.2f}; "
           f"device: {dv['device']} ({dv['platform_version']}); PoCL {dv['pocl_version']}", flush=True)
@@ -240,7 +243,8 @@ def main(argv=None):
         for wh in res:
             for n in photons:
                 row = run_config_isolated(scene, wh, n, passes, variants, args.device,
-                                          ceiling_photons=100_000 if args.quick else 200_000)
+                                          ceiling_photons=100_000 if args.quick else 200_000,
+                                          options=parse_sets(args.set))
                 rows.append(row)
                 e = row["variants"]["estimate"]
                 print(f"  {row['scene']} {wh[0]}x{wh[1]} {fmt_count(n)}: {e['paths_per_second'] / 1e3:.0f}k paths/s, "

@@ -169,6 +169,21 @@ class Runner:
         return out
 
 
+def parse_sets(items) -> dict:
+    """--set KEY=VALUE render options (numbers parsed; for pinning options across code versions)."""
+    out = {}
+    for item in items or []:
+        k, v = item.split("=", 1)
+        for conv in (int, float):
+            try:
+                v = conv(v)
+                break
+            except ValueError:
+                pass
+        out[k] = v
+    return out
+
+
 def run_config(scene, res, photons, passes, device=None, **options) -> dict:
     run = Runner(scene, res, photons, device, **options)
     run.step(keep=False)                       # warm-up: kernel builds, first-touch of buffers
@@ -246,7 +261,8 @@ def run_sweep(kind: str, args) -> list[dict]:
             for sub in sw["subdivisions"]:
                 path, tris = mesh_scene(Path(tmp), sub)
                 t0 = time.perf_counter()
-                row = run_config(path, res[0], photons[0], passes, args.device, estimate_error=not args.no_estimate)
+                row = run_config(path, res[0], photons[0], passes, args.device, estimate_error=not args.no_estimate,
+                                 **parse_sets(args.set))
                 row.update(triangles=tris + 10, x=tris + 10)       # + smallppm's 5 quads
                 rows.append(row)
                 print(f"  {tris + 10} triangles: {1e3 * row['pass_seconds']:.0f} ms/pass, setup "
@@ -254,7 +270,8 @@ def run_sweep(kind: str, args) -> list[dict]:
     else:
         for wh in res:
             for n in photons:
-                row = run_config(scene, wh, n, passes, args.device, estimate_error=not args.no_estimate)
+                row = run_config(scene, wh, n, passes, args.device, estimate_error=not args.no_estimate,
+                                 **parse_sets(args.set))
                 row["x"] = n if kind == "photons" else wh[0] * wh[1]
                 rows.append(row)
                 print(f"  {wh[0]}x{wh[1]} {fmt_count(n)}: {1e3 * row['pass_seconds']:.0f} ms/pass, "
@@ -310,6 +327,7 @@ def main(argv=None):
     ap.add_argument("--no-estimate", action="store_true", help="RenderOptions(estimate_error=False)")
     ap.add_argument("--device", default=None)
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="a RenderOptions field, e.g. photon_slots=16")
     ap.add_argument("--scaling", choices=sorted(SWEEPS), default=None, help="run a scaling sweep on smallppm")
     ap.add_argument("--plot", default=None, help="with --scaling: write a chart (PNG) here")
     args = ap.parse_args(argv)
@@ -335,7 +353,8 @@ def main(argv=None):
     for scene in scenes:
         for wh in res:
             for n in photons:
-                row = run_config(scene, wh, n, passes, args.device, estimate_error=not args.no_estimate)
+                row = run_config(scene, wh, n, passes, args.device, estimate_error=not args.no_estimate,
+                                 **parse_sets(args.set))
                 rows.append(row)
                 print(f"  {row['scene']} {wh[0]}x{wh[1]} {fmt_count(n)}: {1e3 * row['pass_seconds']:.0f} ms/pass, "
                       f"{row['paths_per_second'] / 1e3:.0f}k paths/s", flush=True)
