@@ -58,7 +58,7 @@ class RenderOptions:
     metric: str = "mean"
     channel: str = "luminance"
     min_passes: int = 4                 # no termination before this many passes
-    photon_slots: int = 16               # diffuse hits stored per path (6 lost 2 % of a Cornell box)
+    photon_slots: int = 12               # diffuse hits stored per path (6 lost 2 % of a Cornell box, 12 ~0.06 %)
     eye_depth: int = 16
     photon_depth: int = 32               # bounces per photon path, specular included
     probes: list | None = None          # [(x, y), ...] pixels logged every pass
