@@ -70,6 +70,7 @@ def cmd_render(args) -> int:
     from .render import Renderer, RenderOptions
 
     out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)      # the README's `-o out/x.exr` on a fresh clone
     exr, png, log_path, ckpt = _outputs(out)
     if args.checkpoint:
         ckpt = Path(args.checkpoint)

@@ -40,7 +40,7 @@ def test_render_writes_image_layers_log_and_metadata(tmp_path, capsys):
 
 
 def test_render_stops_at_error_target(tmp_path, capsys):
-    out = tmp_path / "t.exr"
+    out = tmp_path / "new-folder" / "t.exr"          # the output folder is created
     rc = main(["render", "scenes/point-plane.toml", "-o", str(out), "--passes", "100", "--photons-per-pass", "20000",
                "--resolution", "24x24", "--error", "0.1", "--relative", "--confidence", "0.9", "-q"])
     assert rc == 0
