@@ -9,9 +9,8 @@
  *   radix_scatter  each work-item moves its chunk's elements in order to those positions.
  * Ranks are sequential within a chunk and chunks are ordered, so the sort is stable and involves no
  * atomics and no timing. The first pass reads the photon pass's keys -- only each photon's stored
- * ones, given its count, or every key skipping EMPTY_KEY -- and makes (key, key index) pairs; the
- * count of stored photons stays on the device. Key index = slot index, except for the Laplacian
- * grid's compact keys, which key_slot maps back.
+ * ones, given its count, or every key skipping EMPTY_KEY -- and makes (key, slot) pairs; the
+ * count of stored photons stays on the device.
  *   grid_starts    cell_start[h] = first sorted position with key >= h (T + 1 entries);
  *   permute_photons copies the photons (slot order, any interleaving) into sorted order as
  *                  structure-of-arrays planes:
@@ -64,18 +63,24 @@ inline uint chunk_lo(uint n, int c, int chunks) { return (uint)(((ulong)n * (ulo
 /* The input of a radix pass, by `mode`:
  *   0  a later pass: n_dev[0] dense keys, values alongside;
  *   1  a first pass over n_first keys, skipping EMPTY_KEY; the value is the key's index;
- *   2  a first pass over n_first photons: photon j's keys are keys[j * slots + s] for
- *      s < counts[j * count_every + count_base] >> 16 (the photon pass's stored counts, by photon;
- *      count_every/base pick the Laplacian subset's paths; the rest of a photon's slots are not
- *      read); the value is the key's index.
- * Chunks are contiguous ranges of keys (modes 0, 1) or of photons (mode 2). */
+ *   2  a first pass over n_first photons (the photon pass's slot-major layout): photon j is path
+ *      g = j * count_every + count_base of the launch, its k-th key is keys[k * key_stride + j]
+ *      for k < counts[g] >> 16 (the stored count; nothing else is read), and the value is its
+ *      slot, k * slot_stride + g.
+ * Chunks are contiguous ranges of keys (modes 0, 1) or of photons (mode 2); photon j's keys come
+ * in order k, so the sort's order is (key, photon, k) in every mode. */
 #define RADIX_FOR_EACH(BODY)                                                                     \
     const uint n = mode ? n_first : n_dev[0];                                                    \
     const uint lo = chunk_lo(n, c, chunks), hi = chunk_lo(n, c + 1, chunks);                     \
     if (mode == 2) {                                                                             \
         for (uint j = lo; j < hi; ++j) {                                                         \
-            const uint m = counts[j * count_every + count_base] >> 16;                           \
-            for (uint s = 0; s < m; ++s) { const uint i = j * slots + s; const uint k = keys[i]; BODY } \
+            const uint g = j * count_every + count_base;                                         \
+            const uint m = counts[g] >> 16;                                                      \
+            for (uint s = 0; s < m; ++s) {                                                       \
+                const uint k = keys[s * key_stride + j];                                         \
+                const uint i = s * slot_stride + g;                                              \
+                BODY                                                                             \
+            }                                                                                    \
         }                                                                                        \
     } else {                                                                                     \
         for (uint i = lo; i < hi; ++i) {                                                         \
@@ -86,8 +91,8 @@ inline uint chunk_lo(uint n, int c, int chunks) { return (uint)(((ulong)n * (ulo
     }
 
 __kernel void radix_hist(const int chunks, __global const uint* keys, const int mode, const uint n_first,
-                         __global const uint* n_dev, __global const uint* counts, const uint slots,
-                         const uint count_every, const uint count_base,
+                         __global const uint* n_dev, __global const uint* counts, const uint key_stride,
+                         const uint slot_stride, const uint count_every, const uint count_base,
                          const uint shift, const uint digit_mask, __global uint* hist)
 {
     const int c = get_global_id(0);
@@ -112,8 +117,8 @@ __kernel void radix_scan(const int one, __global uint* hist, const uint entries,
 
 __kernel void radix_scatter(const int chunks, __global const uint* keys, __global const uint* vals, const int mode,
                             const uint n_first, __global const uint* n_dev, __global const uint* counts,
-                            const uint slots, const uint count_every, const uint count_base,
-                            const uint shift, const uint digit_mask,
+                            const uint key_stride, const uint slot_stride, const uint count_every,
+                            const uint count_base, const uint shift, const uint digit_mask,
                             __global const uint* hist, __global uint* keys_out, __global uint* vals_out)
 {
     const int c = get_global_id(0);
@@ -135,15 +140,8 @@ __kernel void grid_starts(const int n_max, __global const uint* n_dev, __global 
     for (uint h = from; h <= to; ++h) cell_start[h] = i;
 }
 
-/* The slot of key index j: j itself, or with map_every > 0 (keys of every map_every-th path, stored
- * compactly, `slots` per path) ((j / slots) * map_every + map_base) * slots + j % slots. */
-inline uint key_slot(uint j, uint map_every, uint map_base, uint slots) {
-    return map_every ? ((j / slots) * map_every + map_base) * slots + j % slots : j;
-}
-
 /* slot s of the photon data: pos[s * src_stride + o_pos], pw[s * src_stride + o_pow], ... */
 __kernel void permute_photons(const int n_max, __global const uint* n_dev, __global const uint* order,
-                              const uint map_every, const uint map_base, const uint slots,
                               __global const float4* pos, __global const float4* pw, __global const float4* dir,
                               const uint src_stride, const uint o_pos, const uint o_pow, const uint o_dir,
                               const float4 grid, const uint stride,
@@ -151,10 +149,10 @@ __kernel void permute_photons(const int n_max, __global const uint* n_dev, __glo
 {
     const uint i = (uint)get_global_id(0);
     if ((int)i >= n_max || i >= n_dev[0]) return;
-    const uint s = key_slot(order[i], map_every, map_base, slots) * src_stride;
+    const uint s = order[i] * src_stride;
 #if defined(__clang__)
     if (i + PERMUTE_PREFETCH < n_dev[0]) {      /* the reads are random: start later ones early */
-        const uint s2 = key_slot(order[i + PERMUTE_PREFETCH], map_every, map_base, slots) * src_stride;
+        const uint s2 = order[i + PERMUTE_PREFETCH] * src_stride;
         __builtin_prefetch(&pos[s2 + o_pos]);
         __builtin_prefetch(&pos[s2 + o_pos + 2u]);
     }

@@ -1,20 +1,23 @@
 /* Photon pass: photons leave the lights in proportion to power, bounce through diffuse (cosine,
  * Russian roulette on the albedo), mirror and glass surfaces, and are stored at every diffuse hit.
  *
- * Photon i owns the fixed slots [i*slots, (i+1)*slots): no atomics, so a seed reproduces a pass
- * exactly. Slot s is three float4 at ph[3 s ...]: position, flux (rgb), direction (towards where the
- * photon came from); interleaved so that the grid build's gather of a photon touches one or two
- * cache lines, not three. Each used slot also gets its radiance-grid key in ph_key, and
+ * Photon i owns a fixed slot in each of `slots` planes: its k-th stored photon is slot
+ * k * slot_stride + i (no atomics, so a seed reproduces a pass exactly; slot-major, so the photons
+ * actually stored, mostly in the first planes, are dense in memory and a work-group's writes are
+ * contiguous). Slot s is three float4 at ph[3 s ...]: position, flux (rgb), direction (towards
+ * where the photon came from), interleaved so that the grid build's gather of a photon touches one
+ * or two cache lines. Each used slot gets its radiance-grid key at ph_key[slot], and
  * ph_info[i] >> 16 says how many of photon i's slots are used (the others are left as they were;
- * the grid build reads only the used ones): the radiance grid holds every photon. The Laplacian grid holds only the photons of every
- * lap_every-th path (global index, so the subset does not depend on the device split; the gather
- * scales their flux by lap_every); their keys go to ph_lkey compactly, the c-th such path of this
- * launch at [c*slots, (c+1)*slots) (PassKernels.photons maps them back to slots).
+ * the grid build reads only the used ones): the radiance grid holds every photon. The Laplacian
+ * grid holds only the photons of every lap_every-th path (global index, so the subset does not
+ * depend on the device split; the gather scales their flux by lap_every); the c-th such path of
+ * this launch puts its k-th key at ph_lkey[k * lap_stride + c].
  * Every photon of a pass carries total_power / n_total (for emitters picked by power this is the
  * unbiased flux); index_offset lets several devices share one pass.
  * ph_info[i] & 0xffff: the ray segments (closest-hit queries) photon i traced, for throughput
- * figures (one uint per photon with the stored count, no atomics). Built with PPM_DUMP_RAYS, the kernel also writes every
- * segment's origin and direction (benchmarks: the same rays for another intersector).
+ * figures (one uint per photon with the stored count, no atomics). Built with PPM_DUMP_RAYS, the
+ * kernel also writes every segment's origin and direction (benchmarks: the same rays for another
+ * intersector).
  */
 #include "types.h"
 #include "rng.h"
@@ -59,7 +62,8 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
                             __global const float4* emitters, __global const float* cdf, const int n_emitters,
                             const float total_scalar, const float inv_n_total,
                             const uint seed, const uint pass, const uint index_offset,
-                            const int max_depth, const int slots, const float eps,
+                            const int max_depth, const int slots, const uint slot_stride, const uint lap_stride,
+                            const float eps,
                             const float4 grid, const float4 lgrid, const uint mask, const int lap_every,
                             __global float4* ph,
                             __global uint* ph_key, __global uint* ph_lkey, __global uint* ph_info
@@ -76,11 +80,10 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
     emit(emitters, e, total_scalar, inv_n_total, &rng, eps, &o, &d, &flux);
 
     int stored = 0, segments = 0;
-    const int base = gid * slots;
     const uint g = index_offset + (uint)gid;
     const int in_lap = (g % (uint)lap_every) == 0u;
     /* this launch's first Laplacian path has global index ceil(index_offset / lap_every) * lap_every */
-    const int lbase = (int)((g / (uint)lap_every) - (index_offset + (uint)lap_every - 1u) / (uint)lap_every) * slots;
+    const uint lap_c = (g / (uint)lap_every) - (index_offset + (uint)lap_every - 1u) / (uint)lap_every;
     for (int depth = 0; depth < max_depth && stored < slots; ++depth) {
         Hit hit;
 #ifdef PPM_DUMP_RAYS
@@ -95,12 +98,12 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
         const int kind = (int)m.color.w;
         const float3 nf = dot(ng, d) < 0.0f ? ng : -ng;
         if (kind == MAT_DIFFUSE) {
-            const int s = base + stored;
+            const uint s = (uint)stored * slot_stride + (uint)gid;
             ph[3 * s] = (float4)(p, 0.0f);
             ph[3 * s + 1] = (float4)(flux, 0.0f);
             ph[3 * s + 2] = (float4)(-d, 0.0f);
             ph_key[s] = grid_hash(grid_cell(p, grid), mask);
-            if (in_lap) ph_lkey[lbase + stored] = grid_hash(grid_cell(p, lgrid), mask);
+            if (in_lap) ph_lkey[(uint)stored * lap_stride + lap_c] = grid_hash(grid_cell(p, lgrid), mask);
             stored += 1;
             const float q = fmin(1.0f, max3(m.color.xyz));
             if (rng_next(&rng) >= q) break;             /* Russian roulette */

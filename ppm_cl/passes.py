@@ -162,28 +162,26 @@ class PhotonGrid:
         cell = float(max(2.0 * radius, 1e-6))
         self.params = np.array([*(origin - cell), cell], np.float32)
 
-    def build_device(self, keys: cl.Buffer, n_keys: int, src, slot_map: tuple[int, int, int] = (0, 0, 1),
-                     counts: cl.Buffer | None = None, count_map: tuple[int, int] = (1, 0)) -> None:
+    def build_device(self, keys: cl.Buffer, n_keys: int, src, counts: cl.Buffer | None = None,
+                     key_stride: int = 0, slot_stride: int = 0, count_map: tuple[int, int] = (1, 0)) -> None:
         """Enqueue the build from the photon pass's keys on the device and its photon data ``src``
         (three float4 buffers (pos, pow, dir), or one buffer of interleaved slots, see
-        :func:`_slot_source`); nothing is waited for. The photon count ends up in :attr:`count`
-        (:meth:`read_count`).
+        :func:`_slot_source`), both indexed by slot; nothing is waited for. The photon count ends
+        up in :attr:`count` (:meth:`read_count`).
 
-        Without ``counts``, ``n_keys`` keys are read and EMPTY_KEY ones skipped (at most
-        :attr:`capacity` are not empty). With ``counts`` (the photon pass's per-photon stored
-        counts in the upper 16 bits, PassKernels.seg_count), ``n_keys`` is a number of photons:
-        photon j's keys are keys[j * slots + s] for s < counts[j * count_map[0] + count_map[1]] >> 16,
-        slots = ``slot_map[2]``, and nothing else is
-        read. ``slot_map`` = (every, base, slots): key j belongs to slot
-        ((j // slots) * every + base) * slots + j % slots (the Laplacian grid's compact keys);
-        every = 0: key j is slot j."""
+        Without ``counts``, ``n_keys`` keys are read, key i belongs to slot i, and EMPTY_KEY ones are
+        skipped (at most :attr:`capacity` are not empty). With ``counts`` (PassKernels.seg_count:
+        the stored count of each path in the upper 16 bits), ``n_keys`` is a number of photons in
+        the photon pass's slot-major layout: photon j is path g = j * count_map[0] + count_map[1],
+        its k-th key is keys[k * key_stride + j] for k < counts[g] >> 16, it belongs to slot
+        k * slot_stride + g, and nothing else is read."""
         n_keys = int(n_keys)
-        slots = int(slot_map[2])
         mode = 2 if counts is not None else 1
-        n_out = min(n_keys * (slots if counts is not None else 1), self.capacity)   # keys that can be stored
         d, sc = self.device, self.scratch
+        per_key = self.capacity // max(int(key_stride), 1) if counts is not None else 1   # (slots per photon)
+        n_out = min(n_keys * per_key, self.capacity)     # at most this many photons get stored
         cnt = counts if counts is not None else self.count       # (a valid buffer; unread in mode 1)
-        extra = (cnt, np.uint32(slots), np.uint32(count_map[0]), np.uint32(count_map[1]))
+        extra = (cnt, np.uint32(key_stride), np.uint32(slot_stride), np.uint32(count_map[0]), np.uint32(count_map[1]))
         src_k, src_v = keys, sc.vals[1]
         out = 0
         for shift, dmask in self.digits:
@@ -196,8 +194,8 @@ class PhotonGrid:
             src_k, src_v, mode, out = ok, ov, 0, 1 - out
         d.launch(self.k_starts, n_out + 1, self.count, src_k, np.uint32(self.table_size), self.cell_start)
         if n_out:
-            d.launch(self.k_permute, n_out, self.count, src_v, *(np.uint32(v) for v in slot_map),
-                     *_slot_source(src), self.params, np.uint32(self.stride), self.pos, self.flux, self.dir)
+            d.launch(self.k_permute, n_out, self.count, src_v, *_slot_source(src), self.params, np.uint32(self.stride),
+                     self.pos, self.flux, self.dir)
 
     def read_count(self) -> int:
         return int(self.device.read(self.count, 1, np.uint32)[0])
@@ -270,8 +268,9 @@ class PassKernels:
         table = next_pow2(2 * N)
         self.mask = np.uint32(table - 1)
         self.hp_pos, self.hp_nrm, self.hp_wgt, self.direct = (dev.empty(P * F4) for _ in range(4))
-        self.ph = dev.empty(3 * S * F4)          # slot s: pos, pow, dir at float4 3 s, 3 s + 1, 3 s + 2
-        SL = -(-N // self.laplacian_every) * self.photon_slots        # slots of the Laplacian subset
+        self.ph = dev.empty(3 * S * F4)          # slot s (k-th photon of path i: k N + i): float4 3s .. 3s + 2
+        self.lap_photons = -(-N // self.laplacian_every)               # paths of the Laplacian subset
+        SL = self.lap_photons * self.photon_slots
         self.ph_key, self.ph_lkey = dev.empty(S * 4), dev.empty(SL * 4)
         self.seg_count = dev.empty(N * 4)       # per path: stored photons << 16 | ray segments
         self.r2_buf, self.rl2_buf = dev.empty(P * 4), dev.empty(P * 4)
@@ -346,20 +345,21 @@ class PassKernels:
         d.launch(self.k_photons, n, *ds.scene_args, ds.materials, ds.prim_mat, ds.emitters, ds.emitter_cdf,
                  np.int32(ds.n_emitters), np.float32(self.total_scalar_power), np.float32(1.0 / n_total),
                  np.uint32(seed), np.uint32(pass_index), np.uint32(index_offset),
-                 np.int32(self.photon_depth), np.int32(self.photon_slots), self.eps,
+                 np.int32(self.photon_depth), np.int32(self.photon_slots), np.uint32(self.photons_per_pass),
+                 np.uint32(self.lap_photons), self.eps,
                  self.grid.params, self.lgrid.params, self.mask, np.int32(self.laplacian_every),
                  self.ph, self.ph_key, self.ph_lkey, self.seg_count)
         self._sync()
         t1 = self.times.add("photons", t0)
-        slots = self.photon_slots
-        self.grid.build_device(self.ph_key, n, self.ph, slot_map=(0, 0, slots), counts=self.seg_count)
+        N, NL = self.photons_per_pass, self.lap_photons
+        self.grid.build_device(self.ph_key, n, self.ph, counts=self.seg_count, key_stride=N, slot_stride=N)
         if self.laplacian:
             L = self.laplacian_every                 # paths with global index g % L == 0, from c0 * L on
             c0 = -(-index_offset // L)
             n_lap = max(0, (index_offset + n - 1) // L - c0 + 1)
             base = c0 * L - index_offset             # the launch's first such path
-            self.lgrid.build_device(self.ph_lkey, n_lap, self.ph, slot_map=(L, base, slots),
-                                    counts=self.seg_count, count_map=(L, base))
+            self.lgrid.build_device(self.ph_lkey, n_lap, self.ph, counts=self.seg_count, key_stride=NL,
+                                    slot_stride=N, count_map=(L, base))
         stored = self.grid.read_count()
         t2 = self.times.add("grid", t1)
         self.times.stored += stored
@@ -380,7 +380,8 @@ class PassKernels:
         d.launch(k, n, *ds.scene_args, ds.materials, ds.prim_mat, ds.emitters, ds.emitter_cdf,
                  np.int32(ds.n_emitters), np.float32(self.total_scalar_power), np.float32(1.0 / self.photons_per_pass),
                  np.uint32(seed), np.uint32(pass_index), np.uint32(0),
-                 np.int32(self.photon_depth), np.int32(self.photon_slots), self.eps,
+                 np.int32(self.photon_depth), np.int32(self.photon_slots), np.uint32(self.photons_per_pass),
+                 np.uint32(self.lap_photons), self.eps,
                  self.grid.params, self.lgrid.params, self.mask, np.int32(self.laplacian_every),
                  self.ph, self.ph_key, self.ph_lkey, self.seg_count, ro, rd)
         o = d.read(ro, (n * self.photon_depth, 4), np.float32)

@@ -31,9 +31,8 @@ cores), the OpenCL device and the PoCL version.
     python scripts/bench.py            # 2 scenes x 512x384, 1024x768 x 200k, 500k, 1M, 2M photons
     python scripts/bench.py --quick    # 2 scenes x 512x384 x 200k, 1M; about 2 minutes
 
-The machine may be shared: wall-clock rates fall when other work runs, CPU-second rates much less.
-"idle 2-core projection" = photons / (device-stage CPU / cores + host and other CPU), the wall time
-a pass would take on an otherwise idle machine if the device stages scale over the cores.
+The machine may be shared: wall-clock rates fall when other work runs, CPU-second rates much less
+(the process CPU includes PoCL's worker threads while they wait, so those understate efficiency).
 """
 from __future__ import annotations
 
@@ -152,11 +151,9 @@ def run_config(scene, res, photons, passes, variants, device=None, ceiling_photo
         s = run.summary()
         s["device_bytes"] = run.device_bytes
         s["rss_setup_bytes"] = rss_setup[name]
-        cpu_dev = sum(float(np.median([rr["cpu_" + st] for rr in run.records])) for st in ("eye", "trace", "grid", "gather"))
-        cpu_host = max(float(np.median([rr["cpu"] for rr in run.records])) - cpu_dev, 0.0)
-        cores = os.cpu_count() or 1
-        s["cpu_device_seconds"], s["cpu_host_seconds"] = cpu_dev, cpu_host
-        s["idle_projection_paths_per_second"] = photons / (cpu_dev / cores + cpu_host) if run.has_stage_cpu else None
+        if run.has_stage_cpu:
+            s["stage_cpu_seconds"] = {st: float(np.median([rr["cpu_" + st] for rr in run.records]))
+                                      for st in ("eye", "trace", "grid", "gather")}
         out["variants"][name] = s
     est, base = out["variants"]["estimate"], out["variants"].get("no-estimate")
     if base:
@@ -176,7 +173,7 @@ def run_config(scene, res, photons, passes, variants, device=None, ceiling_photo
 
 def print_tables(rows, file=sys.stdout):
     cols = ["scene", "res", "photons", "variant", "pass ms", *[f"{s}" for s in STAGES], "kpaths/s", "kpaths/cpu-s",
-            "idle-2c kpaths/s", "Mseg/s", "MB dev", "overhead"]
+            "cores", "Mseg/s", "MB dev", "overhead"]
     print("| " + " | ".join(cols) + " |", file=file)
     print("|" + "|".join("-" * (len(c) + 2) for c in cols) + "|", file=file)
     for row in rows:
@@ -188,7 +185,7 @@ def print_tables(rows, file=sys.stdout):
             vals = [row["scene"], "x".join(map(str, row["resolution"])), fmt_count(row["photons_per_pass"]), name,
                     f"{1e3 * s['pass_seconds']:.0f}", *[f"{1e3 * st[x]:.0f}" for x in STAGES],
                     f"{s['paths_per_second'] / 1e3:.0f}", f"{s['paths_per_cpu_second'] / 1e3:.0f}",
-                    "-" if s["idle_projection_paths_per_second"] is None else f"{s['idle_projection_paths_per_second'] / 1e3:.0f}",
+                    f"{s['cores_busy']:.2f}",
                     "-" if not s["segments_per_second"] else f"{s['segments_per_second'] / 1e6:.2f}",
                     f"{s['device_bytes'] / 2**20:.0f}", ov]
             print("| " + " | ".join(v.rjust(len(c)) for v, c in zip(vals, cols)) + " |", file=file)
