@@ -4,7 +4,7 @@ Two radius schedules for the radiance estimate:
 
 * ``ppm`` (Hachisuka, Ogaki, Jensen 2008), per hitpoint and data dependent:
   ``N' = N + alpha M``, ``R'^2 = R^2 (N + alpha M) / (N + M)``, ``tau' = (tau + Phi_M) R'^2 / R^2``,
-  image ``L = tau / (R^2 N_e,total)`` (the kernel is normalised, so no pi).
+  image ``L = tau / (R^2 i)`` after i passes (the kernel is normalised, so no pi; see below).
 * ``pppm`` (Knaus and Zwicker 2011), a global sequence ``R_j^2 = R_1^2 prod_{k<j} (k + alpha)/(k + 1)``;
   the image is the plain average of independent per-pass estimates.
 
@@ -17,9 +17,7 @@ fall (see docs/error-framework.md). Per pass j and pixel we form
 
 where each photon's flux Phi already carries the 1/N_e,j of its pass (the photon kernel divides
 the lights' power by the photons emitted), so the classic ``tau / (R^2 N_e,total)`` becomes
-``tau / (R^2 i)`` after i passes of equal size.
-
-and keep the running sums the error bound needs (``sum L``, ``sum L^2``, ``sum R^2 L``, ``sum R^2``,
+``tau / (R^2 i)`` after i passes of equal size. We keep the running sums the error bound needs (``sum L``, ``sum L^2``, ``sum R^2 L``, ``sum R^2``,
 ``sum R^4``, ``sum DL``, ``sum DL^2``, and with ``q_j = R_j^2 DL_j``: ``sum q``, ``sum q^2``,
 ``sum L q``). Memory is fixed: nothing grows with the number of passes.
 """

@@ -12,7 +12,6 @@ About 15 s on 2 cores.
 """
 from __future__ import annotations
 
-import numpy as np
 import pytest
 from scipy import ndimage
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ppm_cl.analytic import point_plane_radiance
 from ppm_cl.render import Renderer
 from ppm_cl.scene.format import load_scene
 
@@ -23,8 +24,7 @@ def point_plane_truth(r: Renderer) -> np.ndarray:
     px, py = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
     d = f + (2 * px / W - 1)[..., None] * rt * tx + (1 - 2 * py / H)[..., None] * u * ty
     p = cam.position + (-cam.position[1] / d[..., 1])[..., None] * d
-    r2 = (p[..., 0] ** 2 + p[..., 2] ** 2).ravel()
-    return 0.5 / np.pi * 10.0 / (1.0 + r2) ** 1.5
+    return point_plane_radiance(np.hypot(p[..., 0], p[..., 2]).ravel())
 
 
 def run(scene=SCENE, passes=16, **kw):

@@ -309,11 +309,16 @@ BROKEN_OBJ = {
 }
 
 
+def mesh_scene(tmp_path, case: str, text: str):
+    """A scene whose one mesh is the OBJ ``text``, written as ``case.obj``."""
+    (tmp_path / f"{case}.obj").write_text(text, encoding="latin-1")
+    return write_scene(tmp_path, case, MESH_SCENE.format(m="white", f=f"{case}.obj"))
+
+
 @pytest.mark.parametrize("case", list(BAD_OBJ))
 def test_mesh_bad_triangles_dropped_with_warning(tmp_path, case):
     text, expect = BAD_OBJ[case]
-    (tmp_path / f"{case}.obj").write_text(text, encoding="latin-1")
-    p = write_scene(tmp_path, case, MESH_SCENE.format(m="white", f=f"{case}.obj"))
+    p = mesh_scene(tmp_path, case, text)
     with pytest.warns(SceneWarning, match=expect) as w:
         load_scene(p)
     assert str(p) in str(w[0].message) and f"{case}.obj" in str(w[0].message)
@@ -326,8 +331,7 @@ def test_mesh_bad_triangles_dropped_with_warning(tmp_path, case):
 @pytest.mark.parametrize("case", list(BROKEN_OBJ))
 def test_mesh_unusable_is_scene_error(tmp_path, case):
     text, expect = BROKEN_OBJ[case]
-    (tmp_path / f"{case}.obj").write_text(text, encoding="latin-1")
-    p = write_scene(tmp_path, case, MESH_SCENE.format(m="white", f=f"{case}.obj"))
+    p = mesh_scene(tmp_path, case, text)
     with pytest.raises(SceneError, match=expect) as e:
         load_scene(p)
     assert str(p) in str(e.value) and f'"{case}.obj"' in str(e.value)
