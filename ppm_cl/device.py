@@ -13,6 +13,8 @@ platforms (a system one and the one from ``pocl-binary-distribution``) can be vi
 """
 from __future__ import annotations
 
+from .errors import PpmClError
+
 import os
 import re
 from dataclasses import dataclass, field
@@ -28,7 +30,7 @@ BUILD_OPTIONS = ["-cl-std=CL1.2"]
 LOCAL_SIZE = 64
 
 
-class DeviceError(RuntimeError):
+class DeviceError(PpmClError, RuntimeError):
     """A device could not be found, or a program could not be built."""
 
 

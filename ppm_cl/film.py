@@ -34,6 +34,8 @@ the previous image. Problems are reported as :class:`FilmError`, naming the path
 """
 from __future__ import annotations
 
+from .errors import PpmClError
+
 import json
 import math
 import os
@@ -55,7 +57,7 @@ RGB = ("R", "G", "B")
 RGB_LAYER = "rgb"
 
 
-class FilmError(RuntimeError):
+class FilmError(PpmClError, RuntimeError):
     """An image or log could not be written or read; the message names the path."""
 
     def __init__(self, path: os.PathLike | str, problem: str):

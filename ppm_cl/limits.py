@@ -34,6 +34,8 @@ the sort, and the float64 progressive state, ~800 B per pixel at the peak of a p
 """
 from __future__ import annotations
 
+from .errors import PpmClError
+
 import os
 from dataclasses import dataclass, field
 from typing import Any, Mapping
@@ -46,7 +48,7 @@ INT32_MAX = 2**31 - 1
 LOCAL_PAD = 1024        # launches pad the global size to a multiple of the local size (<= this)
 
 
-class ResourceError(ValueError):
+class ResourceError(PpmClError, ValueError):
     """A render does not fit the device; the message has the numbers."""
 
 

@@ -17,6 +17,8 @@ display is needed. Problems with the input are reported as :class:`PlotError`.
 """
 from __future__ import annotations
 
+from .errors import PpmClError
+
 import math
 import os
 from collections.abc import Iterable, Mapping, Sequence
@@ -38,7 +40,7 @@ DPI = 120
 _EST, _BIAS, _NOISE, _ACTUAL, _BOUND = "tab:blue", "tab:orange", "tab:purple", "tab:red", "tab:green"
 
 
-class PlotError(RuntimeError):
+class PlotError(PpmClError, RuntimeError):
     """The log (or reference) cannot be plotted; the message names the path."""
 
     def __init__(self, path: os.PathLike | str, problem: str):

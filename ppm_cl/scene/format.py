@@ -16,6 +16,8 @@ Mesh triangles that are degenerate are dropped with a :class:`SceneWarning` that
 """
 from __future__ import annotations
 
+from ..errors import PpmClError
+
 import difflib
 import json
 import math
@@ -65,7 +67,7 @@ _REQUIRED = object()
 
 # --- errors ------------------------------------------------------------------------------------
 
-class SceneError(ValueError):
+class SceneError(PpmClError, ValueError):
     """A scene file that cannot be loaded. ``file``, ``table``, ``field`` and ``value`` locate the
     problem (``None`` where they do not apply; a missing field has no value)."""
 
