@@ -28,7 +28,11 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
-SCHEDULES = ("ppm", "pppm")
+#: The radius schedules: "global" (Knaus & Zwicker 2011: one radius sequence R_j^2 = R_1^2 prod
+#: (k + alpha)/(k + 1), so passes are independent) and "per-pixel" (Hachisuka et al. 2008: each
+#: hitpoint shrinks its own radius by its photon count). "pppm" and "ppm" are the older spellings.
+SCHEDULES = ("global", "per-pixel")
+SCHEDULE_ALIASES = {"pppm": "global", "ppm": "per-pixel"}
 
 
 def with_luminance(rgb: np.ndarray) -> np.ndarray:
@@ -93,8 +97,9 @@ class ProgressiveState:
 class Progressive:
     """Applies the radius schedules and accumulates the per-pass statistics."""
 
-    def __init__(self, state: ProgressiveState, schedule: str = "pppm", alpha: float = 2 / 3,
+    def __init__(self, state: ProgressiveState, schedule: str = "global", alpha: float = 2 / 3,
                  alpha_laplacian: float = 0.8):
+        schedule = SCHEDULE_ALIASES.get(schedule, schedule)
         if schedule not in SCHEDULES:
             raise ValueError(f"radius schedule {schedule!r}: choose one of {SCHEDULES}")
         if not 0.0 < alpha < 1.0:
@@ -123,7 +128,7 @@ class Progressive:
     def radii(self) -> tuple[np.ndarray, np.ndarray]:
         s = self.state
         j = s.passes + 1
-        if self.schedule == "pppm":
+        if self.schedule == "global":
             r2 = s.r1_sq * schedule_factor(j, self.alpha)
         else:
             r2 = s.r_sq
@@ -155,7 +160,7 @@ class Progressive:
         s.s_count += count
         s.n_valid += valid
         s.direct_sum += direct
-        if self.schedule == "ppm":
+        if self.schedule == "per-pixel":
             M = np.asarray(count, np.float64)
             n_new = s.n_acc + self.alpha * M
             ratio = np.where(s.n_acc + M > 0, n_new / np.maximum(s.n_acc + M, 1e-300), 1.0)
@@ -182,7 +187,7 @@ class Progressive:
         """(P, 4) current radiance estimate (RGB + luminance; (P, 1) luminance in a luminance view)."""
         s = self.state
         i = max(s.passes, 1)
-        if self.schedule == "pppm":
+        if self.schedule == "global":
             return s.s_l / i
         rgb = s.tau / (s.r_sq[:, None] * i) + s.direct_sum / i
         return (rgb @ LUMA)[:, None] if self.luminance_only else with_luminance(rgb)

@@ -33,7 +33,7 @@ from .types import AreaLight, Camera, Material, PointLight, Scene, SpotLight
 
 # --- the schema --------------------------------------------------------------------------------
 
-TOP_LEVEL = ("name", "camera", "materials", "shapes", "lights")
+TOP_LEVEL = ("name", "camera", "materials", "shapes", "lights", "render")
 CAMERA_FIELDS = ("position", "look_at", "up", "fov", "resolution")
 MATERIAL_FIELDS = {
     "diffuse": ("type", "albedo"),
@@ -529,4 +529,7 @@ def load_scene(path, resolution=None) -> Scene:
         raise SceneError(file, "lights", None, None, "the scene has no light: add at least one [[lights]] table")
     for message in b.warnings:
         warnings.warn(message, SceneWarning, stacklevel=2)
-    return b.scene(file, camera, name)
+    scene = b.scene(file, camera, name)
+    if top.has("render"):      # render settings: checked by name and type in ppm_cl.options
+        scene.render_settings = dict(top.sub_table("render", "render").data)
+    return scene

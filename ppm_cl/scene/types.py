@@ -94,6 +94,7 @@ class Scene:
     sphere_mat: np.ndarray         # (S,) int32
     lights: list = field(default_factory=list)
     name: str = ""
+    render_settings: dict = field(default_factory=dict)   # the scene file's [render] table, unchecked
 
     # --- flat arrays for the device -------------------------------------------------
     @property
