@@ -1,40 +1,12 @@
-"""The command line: ``ppm-cl devices | render | plot``."""
+"""The command line: ``ppm-cl devices | render | plot``. It parses and calls; the work is in
+:mod:`.run` (render, resume), :mod:`.device` (devices) and :mod:`.plot` (plot). The render
+options' flags are generated from the option table (:mod:`.options`)."""
 from __future__ import annotations
 
 import argparse
-import math
 import sys
-from pathlib import Path
 
-from tqdm import tqdm
-
-
-def _resolution(s: str):
-    try:
-        w, h = (int(v) for v in s.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"resolution {s!r}: expected WxH, e.g. 512x384") from None
-    if not (1 <= w <= 16384 and 1 <= h <= 16384):
-        raise argparse.ArgumentTypeError(f"resolution {s!r}: each side must be 1..16384")
-    return w, h
-
-
-def _non_negative(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        v = -1
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"{s!r}: expected a whole number >= 0")
-    return v
-
-
-def _probe(s: str):
-    try:
-        x, y = (int(v) for v in s.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"probe {s!r}: expected X,Y pixel coordinates") from None
-    return x, y
+from .options import add_arguments
 
 
 def cmd_devices(args) -> int:
@@ -59,85 +31,38 @@ def cmd_devices(args) -> int:
     return 0
 
 
-def _outputs(out: Path):
-    return out, out.with_suffix(".png"), out.with_suffix(".jsonl"), out.with_suffix(".ckpt.npz")
+RUN_ARGS = ("output", "scene", "resume", "device", "checkpoint", "reference", "quiet", "func", "command")
 
 
 def cmd_render(args) -> int:
-    import numpy as np
-
-    from .film import JsonlLog, read_exr, write_exr, write_png
-    from .render import Renderer, RenderOptions
-
-    out = Path(args.output)
-    out.parent.mkdir(parents=True, exist_ok=True)      # the README's `-o out/x.exr` on a fresh clone
-    exr, png, log_path, ckpt = _outputs(out)
-    if args.checkpoint:
-        ckpt = Path(args.checkpoint)
-    overrides = {k: getattr(args, k) for k in (
-        "passes", "photons_per_pass", "max_time", "mode", "radius_schedule", "alpha", "alpha_laplacian",
-        "kernel", "laplacian_kernel", "radius", "seed", "confidence", "error", "metric", "channel",
-        "min_passes") if getattr(args, k) is not None}
-    if args.relative:
-        overrides["relative"] = True
-    if args.probe:
-        overrides["probes"] = args.probe
+    from . import run
+    options = {k: v for k, v in vars(args).items() if k not in RUN_ARGS}
+    common = dict(device=args.device, checkpoint=args.checkpoint, reference=args.reference,
+                  progress=not args.quiet, handle_signals=True)
     if args.resume:
-        r = Renderer.resume(args.resume, device=args.device, **overrides)
+        if args.scene is not None:
+            raise SystemExit(f"ppm-cl render: --resume {args.resume} continues the checkpoint's own scene; "
+                             f"leave out the scene argument ({args.scene})")
+        res = run.resume(args.resume, args.output, **common, **options)
     else:
         if args.scene is None:
             raise SystemExit("ppm-cl render: a SCENE is needed (or --resume CHECKPOINT)")
-        if args.resolution:
-            overrides["resolution"] = args.resolution
-        r = Renderer(args.scene, RenderOptions(**overrides), args.device)
-    if args.reference:
-        layers, _ = read_exr(args.reference, required=("rgb",))
-        r.reference = layers["rgb"].astype(np.float64)
-    o = r.options
-    if args.resume and log_path.is_file():
-        # after a crash between checkpoints the log is ahead of the checkpoint: drop what it will redo
-        from .film import read_jsonl
-        recs = read_jsonl(log_path)
-        if any(rec.get("pass", 0) > r.state.passes for rec in recs):
-            with JsonlLog(log_path) as fresh:
-                for rec in recs:
-                    if "header" in rec or rec.get("pass", 0) <= r.state.passes:
-                        fresh.write(rec)
-    log = JsonlLog(log_path, append=bool(args.resume))
-    if not args.resume or log_path.stat().st_size == 0:
-        log.write({"header": r.metadata()})
-    bar = tqdm(total=o.pass_cap if math.isfinite(o.pass_cap) else None, initial=r.state.passes, unit="pass", disable=args.quiet, dynamic_ncols=True)
-
-    def on_pass(rend, rec):
-        log.write(rec)
-        bar.update(1)
-        err = rec["error"][o.metric]
-        post = {"err": f"{err:.3g}" if err == err else "-"}
-        if o.error is not None:
-            post["target"] = f"{o.error:.3g}"
-            eta = rend.predicted_seconds(o.error)
-            if eta is not None:
-                post["eta"] = f"{eta:.0f}s"
-        bar.set_postfix(post)
-
-    reason = r.run(on_pass=on_pass, checkpoint=ckpt, checkpoint_every=args.checkpoint_every,
-                   handle_signals=True)
-    bar.close()
-    log.close()
-    est = r.estimate()
-    meta = {**r.metadata(), "stop_reason": reason}
-    write_exr(exr, r.layers(est), meta)
-    write_png(png, r.image(est), exposure=args.exposure)
-    r.save_checkpoint(ckpt)
-    err = r.current_error(est)
-    print(f"{reason}: {r.state.passes} passes, {r.state.emitted} photons, {r.elapsed:.1f} s, "
-          f"estimated {o.metric} {'relative ' if o.relative else ''}error {err:.4g} "
-          f"at {o.confidence:.0%} confidence -> {exr}, {png}, {log_path}, checkpoint {ckpt}", file=sys.stderr)
-    if reason.startswith("interrupted"):
-        print(f"interrupted by {reason.split(':')[1]}: resume with `ppm-cl render --resume {ckpt} -o {exr}`",
-              file=sys.stderr)
-        return 130 if reason.endswith("SIGINT") else 143
-    return 0
+        res = run.render(args.scene, args.output, **common, **options)
+    o = res.info["options"]
+    est = res.estimate
+    err = est.summary("bound", o["channel"], o["relative"])[o["metric"]] if res.passes >= 2 else float("nan")
+    wrote = ", ".join(str(p) for p in res.files.values())
+    print(f"{res.stop_reason}: {res.passes} passes, {res.photons} photons, {res.seconds:.1f} s, "
+          f"estimated {o['metric']} {'relative ' if o['relative'] else ''}error {err:.4g} "
+          f"at {o['confidence']:.0%} confidence -> {wrote}", file=sys.stderr)
+    for name, why in res.failed.items():
+        print(f"ppm-cl: could not write the {name}: {why}", file=sys.stderr)
+    if res.stop_reason.startswith("interrupted"):
+        ck = res.files.get("checkpoint")
+        print(f"interrupted by {res.stop_reason.split(':')[1]}: resume with "
+              f"`ppm-cl render --resume {ck} -o {res.files.get('exr')}`", file=sys.stderr)
+        return 130 if res.stop_reason.endswith("SIGINT") else 143
+    return 1 if res.failed else 0
 
 
 def cmd_plot(args) -> int:
@@ -147,68 +72,54 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def _probe(s: str):
+    from .options import check_value
+    return check_value("probes", [s], "--probe")[0]
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ppm-cl", description="Progressive photon mapping on OpenCL with error bounds")
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("devices", help="list OpenCL platforms and devices")
     d.set_defaults(func=cmd_devices)
 
-    r = sub.add_parser("render", help="render a scene")
+    r = sub.add_parser("render", help="render a scene",
+                       description="Render a scene. Options come from the defaults, then the scene file's [render] "
+                                   "table, then these flags.")
     r.add_argument("scene", nargs="?", help="scene .toml")
-    r.add_argument("-o", "--output", required=True, help="output .exr (a .png, .json, .jsonl and .ckpt.npz go beside it)")
-    r.add_argument("--passes", type=int, help="cap on passes (default 64; no cap with --error)")
-    r.add_argument("--photons-per-pass", type=int)
-    r.add_argument("--max-time", type=float, help="cap in seconds")
-    r.add_argument("--resolution", type=_resolution, help="WxH, overrides the scene")
-    r.add_argument("--mode", choices=["ppm", "sppm"])
-    r.add_argument("--radius-schedule", choices=["ppm", "pppm"])
-    r.add_argument("--alpha", type=float)
-    r.add_argument("--alpha-laplacian", type=float)
-    r.add_argument("--kernel", help="radiance kernel: box, epanechnikov, biweight, triweight, smoothstep")
-    r.add_argument("--laplacian-kernel", help="biweight, triweight or smoothstep")
-    r.add_argument("--radius", type=float, help="initial radius in scene units")
-    r.add_argument("--seed", type=int)
+    r.add_argument("-o", "--output", required=True,
+                   help="NAME or NAME.exr: writes NAME.exr, NAME.json, NAME.png, NAME.jsonl and NAME.ckpt.npz")
     r.add_argument("--device", help="pocl, P:D, all, a name substring (default: $PPM_CL_DEVICE or PoCL CPU)")
-    r.add_argument("--error", type=float, help="stop when the estimated image error reaches this")
-    r.add_argument("--relative", action="store_true", help="error relative to each pixel's radiance")
-    r.add_argument("--metric", choices=["mean", "median", "p95", "max"], help="image aggregate (default mean)")
-    r.add_argument("--channel", choices=["luminance", "rgb"], help="per-pixel error of (default) luminance or the worst RGB channel")
-    r.add_argument("--confidence", type=float, help="1 - beta of the bound (default 0.9)")
-    r.add_argument("--min-passes", type=int)
-    r.add_argument("--probe", type=_probe, action="append", help="X,Y pixel logged every pass (repeatable)")
-    r.add_argument("--reference", help="reference EXR: the log gets the actual error per pass")
-    r.add_argument("--exposure", type=float, default=0.0, help="PNG exposure in stops")
-    r.add_argument("--resume", help="continue from a checkpoint")
-    r.add_argument("--checkpoint", help="checkpoint path (default OUT.ckpt.npz)")
-    r.add_argument("--checkpoint-every", type=_non_negative, default=8, help="passes between checkpoints (0: only at the end)")
-    r.add_argument("-q", "--quiet", action="store_true")
+    r.add_argument("--resume", metavar="CHECKPOINT", help="continue from a checkpoint")
+    r.add_argument("--checkpoint", help="checkpoint path (default NAME.ckpt.npz)")
+    r.add_argument("--reference", help="reference EXR (linear, same size): the log gets the actual error per pass")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_arguments(r)
     r.set_defaults(func=cmd_render)
 
     pl = sub.add_parser("plot", help="plot a render log: estimated (and actual) error against photons")
     pl.add_argument("log")
-    pl.add_argument("-o", "--output")
+    pl.add_argument("-o", "--output", help="PNG (default NAME-error.png beside NAME.jsonl)")
     pl.add_argument("--reference")
-    pl.add_argument("--probe", type=_probe, action="append")
+    pl.add_argument("--probe", type=_probe, action="append", metavar="X,Y")
     pl.set_defaults(func=cmd_plot)
     return p
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from .device import DeviceError
-    from .film import FilmError
-    from .scene.format import SceneError
+    from .errors import PpmClError
     try:
         return args.func(args)
     except KeyboardInterrupt:  # before the pass loop installed its handler, or after it ended
         print("ppm-cl: interrupted (outside the pass loop: nothing new to save)", file=sys.stderr)
         return 130
-    except (SceneError, DeviceError, FilmError, ValueError) as err:
+    except (PpmClError, ValueError) as err:
         print(f"ppm-cl: {err}", file=sys.stderr)
         return 2
-    except RuntimeError as err:  # PlotError and friends name their file
-        print(f"ppm-cl: {err}", file=sys.stderr)
-        return 2
+    except OSError as err:       # an I/O error the checks before the render could not foresee
+        print(f"ppm-cl: {err.filename or ''}: {err.strerror or err}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

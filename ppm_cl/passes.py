@@ -242,7 +242,7 @@ class PassKernels:
     width: int
     height: int
     photons_per_pass: int
-    kernel: smoothing.Kernel
+    radiance_kernel: smoothing.Kernel
     laplacian_kernel: smoothing.Kernel
     photon_slots: int = 6
     eye_depth: int = 16
@@ -275,7 +275,7 @@ class PassKernels:
         self.seg_count = dev.empty(N * 4)       # per path: stored photons << 16 | ray segments
         self.r2_buf, self.rl2_buf = dev.empty(P * 4), dev.empty(P * 4)
         self.out_flux, self.out_lap = dev.empty(P * F4), dev.empty(P * F4)
-        sdef = smoothing.defines(self.kernel, self.laplacian_kernel)
+        sdef = smoothing.defines(self.radiance_kernel, self.laplacian_kernel)
         self.k_eye = dev.kernel("eye.cl", "eye_pass")
         self.k_photons = dev.kernel("photons.cl", "trace_photons")
         # the gather walks the image in 8 x 8 tiles (better cache reuse than rows; same sums)

@@ -287,13 +287,14 @@ def plot_log(log_path: os.PathLike | str, out_png: os.PathLike | str | None = No
              probes: Iterable[Sequence[int]] | None = None) -> Path:
     """Plot a render log to a PNG and return its path.
 
-    ``out_png`` defaults to the log path with a ``.png`` suffix. ``reference`` is an EXR with
+    ``out_png`` defaults to ``NAME-error.png`` beside ``NAME.jsonl`` (not ``NAME.png``: that is
+    the render's preview). ``reference`` is an EXR with
     an ``rgb`` layer (as written by :func:`ppm_cl.film.write_exr`), used for the probes' actual
     error. ``probes`` picks probe pixels as (x, y) pairs; by default the first
     :data:`MAX_PROBES` of the log are drawn.
     """
     log_path = Path(log_path)
-    out_png = Path(out_png) if out_png is not None else log_path.with_suffix(".png")
+    out_png = Path(out_png) if out_png is not None else log_path.with_name(log_path.stem + "-error.png")
     header, records = load_log(log_path)
 
     pixels = _select_probes(log_path, _probe_pixels(records), probes)

@@ -107,7 +107,7 @@ def evaluate(r: Renderer, L, se, passes: int) -> list[dict]:
     rows = []
     for smp in SAMPLES:
         for c in CONFIDENCES:
-            e = estimate(r.progressive, r.kernel.k2, c, smp, getattr(r, "photon_bound", None))
+            e = estimate(r.progressive, r.radiance_kernel.k2, c, smp, r.photon_bound)
             cov = e.covered
             Y, B, N, bound = e.radiance[cov, 3], e.bias[cov, 3], e.noise[cov, 3], e.bound[cov, 3]
             Lc = L[cov]
@@ -295,9 +295,9 @@ def run_fail(args):
                 if j not in checks:
                     continue
                 for c in (0.9, 0.99):
-                    e = estimate(r.progressive, r.kernel.k2, c, "paired", getattr(r, "photon_bound", None))
+                    e = estimate(r.progressive, r.radiance_kernel.k2, c, "paired", r.photon_bound)
                     miss = D.misses(e, L, Lerr)
-                    sus = D.suspect(r.progressive, e, r.kernel.k2, (H, W))
+                    sus = D.suspect(r.progressive, e, r.radiance_kernel.k2, (H, W))
                     for flag_name, flag in (("flagged()", e.flagged()), ("suspect()", sus)):
                         sc = D.score(flag, miss, e.covered)
                         inb, offb = band & e.covered, ~band & e.covered

@@ -54,6 +54,7 @@ sys.path.insert(0, str(ROOT))
 
 from ppm_cl import analytic  # noqa: E402
 from ppm_cl.render import Renderer  # noqa: E402
+from ppm_cl.run import loop  # noqa: E402
 from ppm_cl.scene.format import load_scene  # noqa: E402
 
 RES = {"cornell-diffuse": (64, 48), "point-plane": (64, 64)}
@@ -135,7 +136,7 @@ def run_termination(scene_path, res, L, photons, max_passes, abs_scale):
             target = T if relative else T * abs_scale
             r = Renderer(scene_path, passes=max_passes, photons_per_pass=photons, resolution=res, seed=7,
                          error=target, relative=relative, **SLOTS)
-            reason = r.run()
+            reason = loop(r)
             Y = r.progressive.radiance()[:, 3]
             rmse, rel, mae = errors(Y, L, r.state.n_valid > 0)
             actual = rel if relative else mae

@@ -45,14 +45,16 @@ print(json.dumps([[p.name.strip(), d.name.strip()] for _, _, p, d in list_device
 RENDER = textwrap.dedent("""
     import json, sys
     import numpy as np
+    from ppm_cl.outputs import layers
     from ppm_cl.render import Renderer
+    from ppm_cl.run import loop
     spec, out, seeds = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
     res = {}
     for k, seed in enumerate(seeds):
         r = Renderer("scenes/point-plane.toml", device=spec, resolution=(32, 32), passes=8,
                      photons_per_pass=20000, seed=seed, radius=0.2, confidence=%r)
-        r.run()
-        for name, a in r.layers().items():
+        loop(r)
+        for name, a in layers(r).items():
             res[f"{k}/{name}"] = a
         res[f"{k}/device"] = np.array(r.device.info["device"])
     np.savez(out, **res)

@@ -40,7 +40,7 @@ def shadow():
 def test_the_bound_fails_at_the_edge_and_holds_away_from_it(shadow):
     """The premise: outside the 99 % bound are many edge pixels and about 1 % of smooth ones."""
     r, L, Lerr, band, far = shadow
-    e = estimate(r.progressive, r.kernel.k2, 0.99, photon_bound=getattr(r, "photon_bound", None))
+    e = estimate(r.progressive, r.radiance_kernel.k2, 0.99, photon_bound=r.photon_bound)
     miss = D.misses(e, L, Lerr)
     cov = e.covered
     assert miss[band & cov].mean() > 0.06          # measured 0.10-0.11 (nominal 0.01)
@@ -51,8 +51,8 @@ def test_suspect_concentrates_at_the_shadow_edge(shadow):
     """diagnostics.suspect(): flags most of the edge band, few smooth pixels, and most of the
     pixels whose error is outside the 99 % bound; outside the mask the 99 % bound holds."""
     r, L, Lerr, band, far = shadow
-    e = estimate(r.progressive, r.kernel.k2, 0.99, photon_bound=getattr(r, "photon_bound", None))
-    sus = D.suspect(r.progressive, e, r.kernel.k2, (RES[1], RES[0]))
+    e = estimate(r.progressive, r.radiance_kernel.k2, 0.99, photon_bound=r.photon_bound)
+    sus = D.suspect(r.progressive, e, r.radiance_kernel.k2, (RES[1], RES[0]))
     cov = e.covered
     in_band, smooth = sus[band & cov].mean(), sus[far & cov].mean()
     assert in_band > 0.5, in_band                  # measured 0.75-0.79
@@ -69,7 +69,7 @@ def test_suspect_is_quiet_on_a_smooth_scene():
     for _ in range(PASSES):
         r.step()
     e = r.estimate()
-    assert D.suspect(r.progressive, e, r.kernel.k2, (RES[1], RES[0])).mean() < 0.05   # seeds 1-6: 0.002-0.017
+    assert D.suspect(r.progressive, e, r.radiance_kernel.k2, (RES[1], RES[0])).mean() < 0.05   # seeds 1-6: 0.002-0.017
 
 
 def test_flagged_concentrates_at_the_shadow_edge(shadow):

@@ -65,7 +65,7 @@ def test_plot_with_reference_and_default_output(tmp_path):
     reference = tmp_path / "ref.exr"
     write_exr(reference, {"rgb": np.broadcast_to(REF_VALUE, (4, 8, 3)).copy()}, {"spp": 1024})
     out = plot_log(log, reference=reference, probes=[(5, 3)])
-    assert out == tmp_path / "render.png" and out.stat().st_size > 5000
+    assert out == tmp_path / "render-error.png" and out.stat().st_size > 5000   # not the preview render.png
 
 
 def test_plot_minimal_log(tmp_path):

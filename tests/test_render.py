@@ -10,6 +10,7 @@ import pytest
 
 from ppm_cl.analytic import point_plane_radiance
 from ppm_cl.render import Renderer
+from ppm_cl.run import loop
 from ppm_cl.scene.format import load_scene
 
 SCENE = "scenes/point-plane.toml"
@@ -31,7 +32,7 @@ def run(scene=SCENE, passes=16, **kw):
     kw.setdefault("photons_per_pass", 50_000)
     kw.setdefault("resolution", (64, 64))
     r = Renderer(scene, passes=passes, **kw)
-    r.run()
+    loop(r)
     return r, r.estimate()
 
 
@@ -91,7 +92,7 @@ def test_same_seed_same_image_and_different_seed_differs():
 def test_termination_at_target():
     r = Renderer(SCENE, passes=200, photons_per_pass=20_000, resolution=(32, 32), error=0.08,
                  relative=True, seed=2)
-    reason = r.run()
+    reason = loop(r)
     assert reason == "error"
     assert r.log[-1]["error"]["mean"] <= 0.08
     assert r.log[-2]["error"]["mean"] > 0.08 or r.state.passes == r.options.min_passes
@@ -126,7 +127,7 @@ ior = 1.5
 
 def _stored_flux(scene_path, n=50_000):
     r = Renderer(scene_path, passes=1, photons_per_pass=n, radius=0.1)
-    k = r.passes
+    k = r.pass_kernels
     stored = k.photons(1, 1)
     pw = k.device.read(k.grid.pow, (k.photons_per_pass * k.photon_slots, 4), np.float32)[:stored, :3]
     return r.scene.total_power(), pw.astype(np.float64).sum(axis=0), stored
@@ -199,7 +200,7 @@ def test_default_radius_follows_photon_density():
 def test_scene_loads_for_render_smoke():
     s = load_scene("scenes/cornell-caustics.toml", resolution=(32, 24))
     r = Renderer(s, passes=2, photons_per_pass=10_000)
-    r.run()
+    loop(r)
     img = r.image()
     assert img.shape == (24, 32, 3) and np.isfinite(img).all() and img.mean() > 0
 
@@ -211,5 +212,5 @@ def test_split_pass_across_two_devices_matches_one_device():
     kw = dict(passes=3, photons_per_pass=20_001, resolution=(32, 32), seed=9, radius=0.08)
     one, _ = run(device="pocl", **kw)
     two, _ = run(device="pocl,pocl", **kw)
-    assert two.shares == [10_001, 10_000] and len(two.devices) == 2
+    assert two.group.shares == [10_001, 10_000] and len(two.devices) == 2
     np.testing.assert_allclose(two.image(), one.image(), rtol=1e-5, atol=1e-7)

@@ -13,8 +13,6 @@
 """
 from __future__ import annotations
 
-import importlib
-import inspect
 import io
 import json
 import os
@@ -29,7 +27,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ppm_cl import checkpoint
 from ppm_cl.film import read_exr, read_jsonl
+from ppm_cl.outputs import layers
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = "scenes/point-plane.toml"
@@ -130,12 +130,12 @@ def test_checkpoint_crash_mid_write_keeps_previous(tmp_path, small_renderer, mon
     r = small_renderer
     ck = tmp_path / "c.ckpt.npz"
     r.step(), r.step()
-    r.save_checkpoint(ck)
+    checkpoint.save(r, ck)
     good = ck.read_bytes()
     saved = {k: np.copy(v) for k, v in r.state.arrays().items()}
     r.step()
 
-    real = np.savez
+    real = np.savez_compressed
 
     def dying_savez(f, *a, **kw):        # writes a real partial archive, then "crashes"
         buf = io.BytesIO()
@@ -143,43 +143,42 @@ def test_checkpoint_crash_mid_write_keeps_previous(tmp_path, small_renderer, mon
         f.write(buf.getvalue()[: len(buf.getvalue()) // 2])
         raise OSError(28, "No space left on device (simulated)")
 
-    monkeypatch.setattr(np, "savez", dying_savez)
+    monkeypatch.setattr(np, "savez_compressed", dying_savez)
     with pytest.raises(OSError, match="simulated"):
-        r.save_checkpoint(ck)
+        checkpoint.save(r, ck)
     monkeypatch.undo()
     assert ck.read_bytes() == good                       # the previous checkpoint is untouched
-    back = Renderer.resume(ck, device=r.device)
+    back = checkpoint.load(ck, device=r.device)
     assert back.state.passes == 2
     for k, v in saved.items():
         assert np.array_equal(back.state.arrays()[k], v), k
-    # the half-written temporary is left behind (harmless: the next save overwrites it) and the
-    # next successful save replaces the checkpoint
-    r.save_checkpoint(ck)
-    assert Renderer.resume(ck, device=r.device).state.passes == 3
+    assert not list(tmp_path.glob(".*.tmp"))               # the half-written temporary is removed
+    # and the next successful save replaces the checkpoint
+    checkpoint.save(r, ck)
+    assert checkpoint.load(ck, device=r.device).state.passes == 3
 
 
 def test_checkpoint_killed_mid_write_keeps_previous(tmp_path):
-    """A process killed (SIGKILL) inside np.savez: the real thing, not a monkeypatch."""
+    """A process killed (SIGKILL) inside np.savez_compressed: the real thing, not a monkeypatch."""
     ck = tmp_path / "c.ckpt.npz"
     script = f"""
 import os, signal, numpy as np
+from ppm_cl import checkpoint
 from ppm_cl.render import Renderer
 r = Renderer({str(ROOT / SCENE)!r}, resolution=(16, 16), photons_per_pass=2000, seed=4)
 r.step()
-r.save_checkpoint({str(ck)!r})
-real = np.savez
+checkpoint.save(r, {str(ck)!r})
 def savez(f, *a, **kw):
     f.write(b"PK\\x03\\x04 partial")
     f.flush()
     os.kill(os.getpid(), signal.SIGKILL)
-np.savez = savez
+np.savez_compressed = savez
 r.step()
-r.save_checkpoint({str(ck)!r})
+checkpoint.save(r, {str(ck)!r})
 """
     p = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == -signal.SIGKILL, p.stderr
-    from ppm_cl.render import Renderer
-    assert Renderer.resume(ck).state.passes == 1
+    assert checkpoint.load(ck).state.passes == 1
 
 
 # --- (c) bad checkpoints -------------------------------------------------------------------
@@ -231,31 +230,21 @@ def _corrupt(tmp_path, good: Path) -> dict[str, Path]:
 def bad_checkpoints(tmp_path_factory, small_renderer):
     d = tmp_path_factory.mktemp("bad")
     good = d / "good.ckpt.npz"
-    small_renderer.save_checkpoint(good)
+    checkpoint.save(small_renderer, good)
     return _corrupt(d, good)
 
 
 CASES = ["missing", "truncated", "garbage", "empty", "directory", "no_state", "bad_meta", "no_options",
          "wrong_resolution", "bad_crc", "not_a_checkpoint"]
-# Renderer.resume lets zipfile.BadZipFile, EOFError and KeyError through (tracebacks, exit 1) and
-# does not compare the state's pixel count with the image: the report has the patch for render.py.
-# These cases are expected to fail until it is applied (detected from the source, so no edit here).
-RESUME_FIXED = "BadZipFile" in inspect.getsource(importlib.import_module("ppm_cl.render").Renderer.resume)
-NEEDS_FIX = {"truncated", "empty", "no_state", "no_options", "wrong_resolution", "bad_crc"}
-pending = pytest.mark.xfail(not RESUME_FIXED, strict=True,
-                            reason="render.py Renderer.resume: catch BadZipFile/EOFError/KeyError, check the pixel count")
-
-
-@pytest.mark.parametrize("case", [pytest.param(c, marks=pending) if c in NEEDS_FIX else c for c in CASES])
+@pytest.mark.parametrize("case", CASES)
 def test_bad_checkpoint_python_error_names_file(bad_checkpoints, small_renderer, case):
-    from ppm_cl.render import Renderer
+    from ppm_cl import checkpoint
     path = bad_checkpoints[case]
     with pytest.raises(ValueError) as e:
-        Renderer.resume(path, device=small_renderer.device)
+        checkpoint.load(path, device=small_renderer.device)
     assert str(path) in str(e.value)
 
 
-@pending
 def test_bad_checkpoint_cli(bad_checkpoints, tmp_path):
     """Exit status 2 and one line naming the file, for every bad checkpoint (one process: fast)."""
     script = f"""
@@ -301,15 +290,15 @@ def test_resume_bit_identical_every_mode(tmp_path, device, mode, schedule, extra
     b = Renderer(ROOT / SCENE, device=device, **kw)
     for _ in range(3):
         b.step()
-    b.save_checkpoint(tmp_path / "c.ckpt.npz")
-    c = Renderer.resume(tmp_path / "c.ckpt.npz", device=device)
+    checkpoint.save(b, tmp_path / "c.ckpt.npz")
+    c = checkpoint.load(tmp_path / "c.ckpt.npz", device=device)
     assert c.options == b.options
     for _ in range(3):
         c.step()
     for k, v in a.state.arrays().items():
         assert np.array_equal(v, c.state.arrays()[k]), k
     if kw.get("estimate_error", True):
-        la, lc = a.layers(), c.layers()
+        la, lc = layers(a), layers(c)
         for name in la:
             assert np.array_equal(la[name], lc[name], equal_nan=True), name
 
@@ -338,12 +327,6 @@ def test_resume_after_crash_between_checkpoints_does_not_duplicate_log(tmp_path)
 
 
 MULTI_ENV = {**{k: v for k, v in os.environ.items() if k != "PPM_CL_DEVICE"}, "POCL_DEVICES": "pthread basic"}
-DEVICE_RECORDED = "device" in inspect.getsource(importlib.import_module("ppm_cl.render").Renderer.save_checkpoint)
-
-
-@pytest.mark.xfail(not DEVICE_RECORDED, strict=True,
-                   reason="render.py: the checkpoint does not record the devices, so a '--device all' render resumed "
-                          "without --device continues on one device and differs in the last bit")
 def test_resume_multi_device_render_without_device_flag(tmp_path):
     def cli_env(*args):
         return subprocess.run([sys.executable, "-m", "ppm_cl.cli", "render", *args], cwd=ROOT, env=MULTI_ENV,

@@ -6,7 +6,6 @@ these cases).
 from __future__ import annotations
 
 import importlib
-import inspect
 import subprocess
 import sys
 import textwrap
@@ -20,15 +19,15 @@ import pytest
 from ppm_cl import smoothing
 from ppm_cl.device import Device, DeviceError
 from ppm_cl.limits import ResourceError, check_resources, max_photons_per_pass, resources
+from ppm_cl import outputs
 from ppm_cl.render import Renderer
 from ppm_cl.scene.format import SceneError, SceneWarning, load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 RENDER = importlib.import_module("ppm_cl.render")     # the module (ppm_cl.render is also the function)
-WIRED = "check_resources" in inspect.getsource(RENDER)
-# layers that must be finite once the bound exists (noise_bias_ratio is noise/|bias|: 0/0 = NaN by design)
-FINITE_LAYERS = ("rgb", "error", "error_Y", "bias", "noise", "bias_Y", "noise_Y", "laplacian", "radius",
-                 "laplacian_radius", "photons", "flagged")
+# layers that must be finite once the bound exists: all of them (noise_bias_ratio's 0/0 is written as 0)
+FINITE_LAYERS = ("rgb", "error", "error_Y", "bias", "noise", "bias_Y", "noise_Y", "noise_bias_ratio", "laplacian",
+                 "radius", "laplacian_radius", "photons", "flagged")
 
 
 def render(path, passes=4, **kw):
@@ -36,7 +35,7 @@ def render(path, passes=4, **kw):
     kw.setdefault("seed", 3)
     r = Renderer(path, passes=passes, **kw)
     recs = [r.step() for _ in range(passes)]
-    return r, r.layers(), recs
+    return r, outputs.layers(r), recs
 
 
 def assert_finite(layers, recs=()):
@@ -127,8 +126,6 @@ def test_resources_match_passkernels_allocations(device, monkeypatch):
     assert sum(upload) <= with_scene.total - est.total          # BVH nodes are bounded by 2n - 1
 
 
-@pytest.mark.xfail(not WIRED, strict=True, reason="lead: call ppm_cl.limits.check_resources in Renderer.__init__ "
-                                                   "before PassKernels (see the robustness report)")
 def test_renderer_checks_before_allocating(device, monkeypatch):
     def no_alloc(*a, **kw):
         raise AssertionError("PassKernels was built (buffers allocated) before the resource check")
@@ -137,7 +134,6 @@ def test_renderer_checks_before_allocating(device, monkeypatch):
         Renderer(ROOT / "scenes/point-plane.toml", device=device, resolution=(64, 64), photons_per_pass=400_000_000)
 
 
-@pytest.mark.skipif(not WIRED, reason="only safe once the check runs before allocation")
 def test_cli_resource_error_exit_2(tmp_path):
     p = subprocess.run([sys.executable, "-m", "ppm_cl.cli", "render", "scenes/point-plane.toml", "-o",
                         str(tmp_path / "x.exr"), "--photons-per-pass", "400000000", "--resolution", "64x64", "-q"],
@@ -212,7 +208,7 @@ def test_light_leaks_only_at_edges_of_closed_white_box(tmp_path):
     r, layers, recs = render(p, photons_per_pass=20_000, resolution=(32, 32), mode="ppm")
     assert_finite(layers, recs)
     P = r.width * r.height
-    pos = r.device.read(r.passes.hp_pos, (P, 4), np.float32)[:, :3].astype(np.float64)
+    pos = r.device.read(r.pass_kernels.hp_pos, (P, 4), np.float32)[:, :3].astype(np.float64)
     lo, hi = np.array([-1, -0.5, -1]), np.array([1, 1.5, 1])
     d = np.sort(np.minimum(np.abs(pos - lo), np.abs(pos - hi)), axis=1)
     edge = d[:, 1]                                   # on a face d[:, 0] = 0; d[:, 1] is the distance to an edge
@@ -399,11 +395,6 @@ def test_extreme_radius_is_finite(radius):
     assert_finite(layers, recs)
 
 
-SEED_CHECKED = 'bad("seed"' in inspect.getsource(RENDER.RenderOptions.validate)
-
-
-@pytest.mark.xfail(not SEED_CHECKED, strict=True, reason="render.py RenderOptions.validate does not check the seed: "
-                                                        "np.uint32(seed) raises OverflowError in the first pass")
 @pytest.mark.parametrize("seed", [-1, 2**32])
 def test_seed_out_of_range_is_a_clear_error(seed):
     with pytest.raises(ValueError, match="seed"):

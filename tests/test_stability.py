@@ -25,6 +25,7 @@ from scipy import stats
 from ppm_cl import smoothing
 from ppm_cl.passes import PhotonGrid
 from ppm_cl.progressive import Progressive, ProgressiveState, schedule_factor
+from ppm_cl.outputs import layers
 from ppm_cl.render import Renderer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,7 +34,7 @@ LAYERS = ("rgb", "error", "error_Y", "bias", "noise", "laplacian", "radius", "la
 
 
 def finite_layers(r):
-    L = r.layers()
+    L = layers(r)
     for name in LAYERS:
         assert np.all(np.isfinite(L[name])), (r.state.passes, name)
     return L
@@ -201,7 +202,7 @@ def test_student_t_bound_starts_at_two_passes():
     assert np.isnan(est.t_quantile) and np.all(np.isnan(est.bound)) and np.all(np.isnan(est.noise))
     assert all(math.isnan(v) for v in rec["error"].values() if isinstance(v, float))
     assert np.all(np.isfinite(est.bias[est.covered]))         # the bias exists from 1 pass
-    L1 = r.layers(est)
+    L1 = layers(r, est)
     assert np.all(np.isnan(L1["error"])) and np.all(np.isfinite(L1["rgb"]))
     r.step()
     est = r.estimate()

@@ -1,0 +1,361 @@
+"""Every render option, defined once: name, type, default, unit, choices and help.
+
+:class:`RenderOptions` *is* the table: each field is declared with :func:`option`, whose metadata
+the command line (:func:`add_arguments` generates argparse from it), the scene file's optional
+``[render]`` table (:func:`from_sources`) and Python keywords all read. Lower layers take their
+values from a ``RenderOptions`` and keep no defaults of their own.
+
+Precedence: the defaults below < the scene file's ``[render]`` table < command-line flags or
+Python keywords. An unknown name is an error with a "did you mean"; so is a value of the wrong
+type or outside its choices (as pbrt-v4 reports unused parameters, and Mitsuba 3 checks plugin
+parameters against their declaration). Older spellings keep working: ``kernel`` for
+``radiance_kernel``; the radius schedules ``pppm`` and ``ppm`` for ``global`` and ``per-pixel``.
+
+Each option says whether it may change when a render is resumed (``resume=True``: what ends the
+render or what is printed, such as the pass cap, the time cap, the error target and the
+checkpoint cadence); everything else shapes the estimate and must stay as the checkpoint has it.
+"""
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import MISSING, asdict, dataclass, field, fields
+from typing import Any, Callable
+
+from . import smoothing
+from .errors import PpmClError
+from .estimate import CHANNELS, METRICS, SAMPLES
+from .progressive import SCHEDULE_ALIASES, SCHEDULES
+
+MODES = ("sppm", "ppm")
+KERNELS = tuple(smoothing.KERNELS)
+MAX_SIDE = 16384
+
+
+class OptionError(PpmClError, ValueError):
+    """A render option with an unknown name, a wrong type or a value out of range."""
+
+
+# --- value kinds: (parse a string from the command line, check a typed value) -----------------
+
+def _resolution(v: Any) -> tuple[int, int] | str:
+    if isinstance(v, str):
+        try:
+            v = [int(s) for s in v.lower().split("x")]
+        except ValueError:
+            return "expected WxH, e.g. 512x384"
+    if not (isinstance(v, (list, tuple)) and len(v) == 2 and all(_is_int(s) for s in v)):
+        return "expected [width, height] (or WxH)"
+    w, h = int(v[0]), int(v[1])
+    if not (1 <= w <= MAX_SIDE and 1 <= h <= MAX_SIDE):
+        return f"each side must be 1..{MAX_SIDE}"
+    return w, h
+
+
+def _probe(v: Any) -> tuple[int, int] | str:
+    if isinstance(v, str):
+        try:
+            v = [int(s) for s in v.split(",")]
+        except ValueError:
+            return "expected X,Y pixel coordinates"
+    if not (isinstance(v, (list, tuple)) and len(v) == 2 and all(_is_int(s) for s in v)):
+        return "expected a pixel [x, y]"
+    x, y = int(v[0]), int(v[1])
+    if x < 0 or y < 0:
+        return "pixel coordinates are >= 0"
+    return x, y
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) or type(v).__module__ == "numpy" and float(v).is_integer()
+
+
+def _coerce(kind: str, v: Any) -> Any:
+    """``v`` as a value of ``kind``, or a string saying why it is not one."""
+    if kind == "int":
+        if isinstance(v, str):
+            try:
+                return int(v)
+            except ValueError:
+                return "expected a whole number"
+        return int(v) if _is_int(v) else "expected a whole number"
+    if kind == "float":
+        if isinstance(v, str):
+            try:
+                return float(v)
+            except ValueError:
+                return "expected a number"
+        if isinstance(v, bool) or not isinstance(v, (int, float)) and type(v).__module__ != "numpy":
+            return "expected a number"
+        return float(v)
+    if kind == "bool":
+        if isinstance(v, str) and v.lower() in ("true", "false", "1", "0", "yes", "no"):
+            return v.lower() in ("true", "1", "yes")
+        return v if isinstance(v, bool) else "expected true or false"
+    if kind == "str":
+        return v if isinstance(v, str) else "expected a string"
+    if kind == "resolution":
+        return _resolution(v)
+    if kind == "probes":
+        if not isinstance(v, (list, tuple)):
+            return "expected a list of pixels [[x, y], ...]"
+        out = [_probe(p) for p in v]
+        bad = [p for p in out if isinstance(p, str)]
+        return bad[0] if bad else out
+    raise AssertionError(kind)
+
+
+def option(default: Any, help: str, *, kind: str, unit: str | None = None, choices: tuple | None = None,
+           aliases: dict | None = None, resume: bool = False, check: Callable[[Any], str | None] | None = None,
+           old_names: tuple = (), flag: str | None = None, cli: bool = True, group: str = "render"):
+    """A :class:`RenderOptions` field with its table row in ``metadata``. ``check(value)`` returns
+    why a value is refused (or None); ``aliases`` maps accepted spellings to choices; ``resume``:
+    may differ from the checkpoint's value on ``--resume``."""
+    meta = dict(help=help, kind=kind, unit=unit, choices=choices, aliases=aliases or {}, resume=resume,
+                check=check, old_names=old_names, flag=flag, cli=cli, group=group)
+    if isinstance(default, list):
+        return field(default_factory=lambda: list(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _positive(v) -> str | None:
+    return None if v > 0 and math.isfinite(v) else "must be a finite number > 0"
+
+
+def _at_least(n):
+    return lambda v: None if v >= n else f"must be >= {n}"
+
+
+def _smooth(name: str) -> str | None:
+    try:
+        smoothing.get_kernel(name, for_laplacian=True)
+    except ValueError as err:
+        return str(err)
+    return None
+
+
+def _open_unit(v) -> str | None:
+    return None if 0 < v < 1 else "must be in (0, 1)"
+
+
+@dataclass
+class RenderOptions:
+    """The render's settings (see the module docstring; ``ppm-cl render --help`` prints this table)."""
+
+    # --- termination ---------------------------------------------------------------------------
+    passes: int | None = option(None, "cap on passes (default 64; no cap with an error target)", kind="int",
+                                unit="passes", resume=True, check=_at_least(1), group="termination")
+    max_time: float | None = option(None, "cap on the render's wall time", kind="float", unit="s", resume=True,
+                                    check=_positive, group="termination")
+    error: float | None = option(None, "stop when the estimated image error reaches this (default: no target)",
+                                 kind="float", unit="radiance (or relative with --relative)", resume=True,
+                                 check=_positive, group="termination")
+    relative: bool = option(False, "error relative to each pixel's radiance (floored at 1e-3 of the image mean)",
+                            kind="bool", resume=True, group="termination")
+    metric: str = option("mean", "image aggregate of the per-pixel bound that the target compares with",
+                         kind="str", choices=METRICS, resume=True, group="termination")
+    channel: str = option("luminance", "per-pixel error of the luminance or of the worst RGB channel",
+                          kind="str", choices=CHANNELS, resume=True, group="termination")
+    confidence: float = option(0.9, "confidence 1 - beta of the bound", kind="float", resume=True,
+                               check=_open_unit, group="termination")
+    min_passes: int = option(4, "no termination before this many passes", kind="int", unit="passes", resume=True,
+                             check=_at_least(0), group="termination")
+    # --- sampling ------------------------------------------------------------------------------
+    photons_per_pass: int = option(200_000, "photons emitted per pass", kind="int", unit="photons",
+                                   check=_at_least(1))
+    resolution: tuple[int, int] | None = option(None, "image size, overrides the scene's camera", kind="resolution",
+                                                unit="WxH pixels")
+    mode: str = option("sppm", "sppm: a new jittered eye ray every pass (pixel average); ppm: fixed hitpoints "
+                       "at the pixel centres", kind="str", choices=MODES)
+    seed: int = option(1, "random seed (the kernels' counter-based RNG key)", kind="int",
+                       check=lambda v: None if 0 <= v < 2**32 else
+                       "must be an integer in [0, 2**32 - 1] (the kernels' RNG key is 32-bit)")
+    photon_slots: int = option(12, "diffuse hits stored per photon path (6 lost 2 % of a Cornell box, 12 ~0.06 %)",
+                               kind="int", unit="hits", check=_at_least(1))
+    photon_depth: int = option(32, "bounces per photon path, specular included", kind="int", unit="bounces",
+                               check=_at_least(1))
+    eye_depth: int = option(16, "specular bounces of an eye ray before its diffuse hitpoint", kind="int",
+                            unit="bounces", check=_at_least(1))
+    # --- radii ---------------------------------------------------------------------------------
+    radius_schedule: str = option("global", "global: Knaus & Zwicker's radius sequence (independent passes); "
+                                  "per-pixel: Hachisuka et al. 2008", kind="str", choices=SCHEDULES,
+                                  aliases=SCHEDULE_ALIASES)
+    alpha: float = option(2.0 / 3.0, "radius schedule exponent alpha", kind="float", check=_open_unit)
+    radius: float | None = option(None, "initial radius (default: from radius_photons)", kind="float",
+                                  unit="scene units", check=_positive)
+    radius_photons: float = option(32.0, "default initial radius: this many photons of one pass per disc on average",
+                                   kind="float", unit="photons", check=_positive)
+    # --- the error estimate --------------------------------------------------------------------
+    radiance_kernel: str = option("biweight", "smoothing kernel of the radiance estimate", kind="str",
+                                  choices=KERNELS, old_names=("kernel",), flag="--kernel")
+    laplacian_kernel: str = option("biweight", "smoothing kernel of the Laplacian (smooth at its rim)", kind="str",
+                                   choices=KERNELS, check=lambda v: _smooth(v))
+    laplacian_radius_scale: float = option(3.0, "initial Laplacian radius / initial radius (calibrated: "
+                                           "docs/validation.md)", kind="float", unit="x radius", check=_positive)
+    alpha_laplacian: float = option(0.8, "the Laplacian radius' own schedule exponent", kind="float",
+                                    check=lambda v: None if 0 < v <= 1 else "must be in (0, 1]")
+    laplacian_every: int = option(8, "the Laplacian uses the photons of one path in this many", kind="int",
+                                  unit="paths", check=_at_least(1))
+    estimate_error: bool = option(True, "estimate the error (off: plain PPM, no Laplacian and no bound)", kind="bool")
+    samples: str = option("paired", "bias-corrected samples of the variance: each pass with its own Laplacian "
+                          "(paired) or the current one (pooled)", kind="str", choices=SAMPLES)
+    # --- outputs -------------------------------------------------------------------------------
+    probes: list | None = option(None, "pixels logged every pass", kind="probes", unit="X,Y", resume=True,
+                                 flag="--probe", group="output")
+    checkpoint_every: int = option(8, "passes between checkpoints (0: only at the end)", kind="int", unit="passes",
+                                   resume=True, check=_at_least(0), group="output")
+    exposure: float = option(0.0, "exposure of the PNG preview", kind="float", unit="stops", resume=True,
+                             check=lambda v: None if abs(v) <= 64 else "must be within +-64 stops", group="output")
+
+    @property
+    def pass_cap(self) -> float:
+        """``passes``, or 64 without an error target; with a target only ``max_time`` or an
+        explicit ``passes`` caps the render."""
+        if self.passes is not None:
+            return self.passes
+        return math.inf if self.error is not None else 64
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self, source: str = "render option") -> "RenderOptions":
+        """Coerce every value to its kind, map aliases, check it; raises :class:`OptionError`."""
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is not None:
+                object.__setattr__(self, f.name, check_value(f.name, v, source))
+        if self.error is not None and not self.estimate_error:
+            raise OptionError(f"{source} error = {self.error!r}: a target needs the error estimate "
+                              f"(estimate_error = true)")
+        return self
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def replace(self, **kw) -> "RenderOptions":
+        return RenderOptions(**{**self.as_dict(), **canonical_names(kw, "render option")})
+
+
+OPTIONS = {f.name: f for f in fields(RenderOptions)}
+OLD_NAMES = {old: f.name for f in OPTIONS.values() for old in f.metadata["old_names"]}
+
+
+def default(name: str) -> Any:
+    f = OPTIONS[name]
+    return f.default_factory() if f.default is MISSING else f.default
+
+
+def canonical_names(values: dict, source: str) -> dict:
+    """``values`` keyed by option names (old spellings mapped); an unknown name is an error."""
+    out = {}
+    for k, v in values.items():
+        name = OLD_NAMES.get(k, k)
+        if name not in OPTIONS:
+            hint = difflib.get_close_matches(k, list(OPTIONS) + list(OLD_NAMES), n=1)
+            raise OptionError(f"{source}: unknown option {k!r}" + (f" (did you mean {hint[0]!r}?)" if hint else "")
+                              + f"; options are {', '.join(OPTIONS)}")
+        out[name] = v
+    return out
+
+
+def check_value(name: str, value: Any, source: str = "render option") -> Any:
+    """``value`` coerced to option ``name``'s kind, aliases mapped; an error names the option,
+    the value and the source (a scene file's ``[render]`` table, the command line, Python)."""
+    m = OPTIONS[name].metadata
+
+    def bad(why):
+        raise OptionError(f"{source} {name} = {value!r}: {why}")
+    v = _coerce(m["kind"], value)
+    if isinstance(v, str) and m["kind"] != "str":
+        bad(v)
+    if m["kind"] == "str" and isinstance(v, str):
+        v = m["aliases"].get(v, v)
+        if m["choices"] and v not in m["choices"]:
+            hint = difflib.get_close_matches(v, m["choices"], n=1)
+            bad(f"choose one of {', '.join(m['choices'] + tuple(m['aliases']))}"
+                + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+    elif m["kind"] == "str":
+        bad("expected a string")
+    if m["check"] is not None and (why := m["check"](v)) is not None:
+        bad(why)
+    return v
+
+
+def from_sources(scene_settings: dict | None = None, scene_file: str | None = None, **keywords) -> RenderOptions:
+    """Defaults < the scene's ``[render]`` table < ``keywords`` (CLI flags or Python keywords)."""
+    values = {}
+    if scene_settings:
+        values.update(canonical_names(scene_settings, f"{scene_file}: [render]"))
+        for k, v in values.items():
+            values[k] = check_value(k, v, f"{scene_file}: [render] field")
+    values.update(canonical_names(keywords, "render option"))
+    return RenderOptions(**values)
+
+
+def resume_conflicts(recorded: dict, given: dict) -> list[str]:
+    """The options in ``given`` that may not change on resume and differ from ``recorded``."""
+    out = []
+    for name, v in canonical_names(given, "resume option").items():
+        if OPTIONS[name].metadata["resume"]:
+            continue
+        was = recorded.get(name, default(name))
+        now = check_value(name, v)
+        was = check_value(name, was) if was is not None else None
+        if now != was:
+            out.append(f"{name} (checkpoint: {was!r}, given: {now!r})")
+    return out
+
+
+# --- the command line, generated from the table ------------------------------------------------
+
+def flag_of(name: str) -> str:
+    return OPTIONS[name].metadata["flag"] or "--" + name.replace("_", "-")
+
+
+def _help(f) -> str:
+    m = f.metadata
+    d = default(f.name)
+    parts = [m["help"]]
+    if m["unit"]:
+        parts.append(f"[{m['unit']}]")
+    if m["choices"]:
+        parts.append("{" + "|".join(m["choices"]) + "}" + (f" (also {', '.join(m['aliases'])})" if m["aliases"] else ""))
+    parts.append(f"(default: {'none' if d is None else d})")
+    return " ".join(parts).replace("%", "%%")
+
+
+def add_arguments(parser) -> None:
+    """One flag per option, in groups; every flag's default is 'not given' (argparse.SUPPRESS),
+    so only what the user typed overrides the scene's ``[render]`` table or a checkpoint."""
+    import argparse
+    groups = {}
+    for f in OPTIONS.values():
+        m = f.metadata
+        if not m["cli"]:
+            continue
+        g = groups.get(m["group"]) or groups.setdefault(m["group"], parser.add_argument_group(f"{m['group']} options"))
+        flags = list(dict.fromkeys([flag_of(f.name), "--" + f.name.replace("_", "-")]))
+        kw = dict(dest=f.name, default=argparse.SUPPRESS, help=_help(f))
+        if m["kind"] == "bool":
+            g.add_argument(*flags, action=argparse.BooleanOptionalAction, **kw)
+        elif m["kind"] == "probes":
+            g.add_argument(*flags, action="append", type=_arg_type("probes", f.name), metavar="X,Y", **kw)
+        else:
+            g.add_argument(*flags, type=_arg_type(m["kind"], f.name), metavar=(m["unit"] or m["kind"]).split()[0].upper()
+                           if not m["choices"] else "{" + ",".join(m["choices"]) + "}", **kw)
+
+
+def _arg_type(kind: str, name: str):
+    import argparse
+
+    def parse(s: str):
+        v = _probe(s) if kind == "probes" else _coerce(kind, s)
+        if isinstance(v, str) and kind != "str":
+            raise argparse.ArgumentTypeError(f"{s!r}: {v}")
+        return v
+    parse.__name__ = name
+    return parse
+
+
+__all__ = ["RenderOptions", "OPTIONS", "OptionError", "from_sources", "check_value", "canonical_names",
+           "resume_conflicts", "add_arguments", "MODES", "SCHEDULES", "KERNELS", "METRICS", "CHANNELS", "SAMPLES"]

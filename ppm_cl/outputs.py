@@ -1,0 +1,189 @@
+"""What a render reports: the output files' paths, the EXR layers, the metadata, the per-pass log
+record, the actual error against a reference, and the ETA.
+
+:class:`OutputSet` turns ``-o NAME[.exr]`` into the set of files a render writes and checks
+every one of them *before* the first pass (folder creatable and writable, no folder in the way,
+a known extension), so that a render never runs to the end only to fail writing. The rest are
+pure functions of a :class:`~ppm_cl.render.Renderer` and its :class:`~ppm_cl.estimate.ErrorEstimate`;
+:mod:`.film` does the file formats.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .constants import LUMINANCE_WEIGHTS
+from .errors import PpmClError
+from .estimate import ErrorEstimate
+
+#: What ``-o`` may end in: the set is named by the stem, whichever of its members is given.
+SET_SUFFIXES = (".exr", ".png", ".json", ".jsonl")
+#: Image formats ppm-cl does not write: ``-o x.hdr`` is refused rather than guessed at.
+OTHER_FORMATS = (".hdr", ".pfm", ".tif", ".tiff", ".jpg", ".jpeg", ".npz", ".npy", ".txt", ".csv")
+
+#: The value written where a layer has no defined value (background pixels of
+#: ``noise_bias_ratio``): EXR readers and compositing tools choke on NaN.
+UNDEFINED = 0.0
+
+
+class OutputError(PpmClError, ValueError):
+    """An output path that cannot be written; raised before the first pass."""
+
+
+@dataclass(frozen=True)
+class OutputSet:
+    """The files of one render: ``NAME.exr`` (layers + header metadata), ``NAME.json`` (the same
+    metadata), ``NAME.png`` (preview), ``NAME.jsonl`` (the log), ``NAME.ckpt.npz`` (checkpoint)."""
+
+    exr: Path
+    png: Path
+    json: Path
+    jsonl: Path
+    checkpoint: Path
+
+    @classmethod
+    def for_output(cls, output: str | os.PathLike, checkpoint: str | os.PathLike | None = None) -> "OutputSet":
+        out = Path(output)
+        if out.suffix.lower() in SET_SUFFIXES:
+            stem = out.with_suffix("")
+        elif out.suffix.lower() not in OTHER_FORMATS:
+            stem = out                                   # NAME, or a NAME with dots in it
+        else:
+            raise OutputError(f"-o {output}: ppm-cl writes an OpenEXR image with a PNG preview, a JSON sidecar, a "
+                              f"JSON-lines log and a checkpoint; name them NAME or NAME.exr (not {out.suffix!r})")
+        if stem.name in ("", ".", ".."):
+            raise OutputError(f"-o {output}: needs a file name, not a folder")
+        named = lambda suffix: stem.with_name(stem.name + suffix)  # noqa: E731
+        ckpt = Path(checkpoint) if checkpoint is not None else named(".ckpt.npz")
+        return cls(named(".exr"), named(".png"), named(".json"), named(".jsonl"), ckpt)
+
+    @property
+    def files(self) -> dict[str, Path]:
+        return {k: Path(v) for k, v in asdict(self).items()}
+
+    def check(self) -> None:
+        """Create the folders and check that every file can be written, before any work."""
+        for what, path in self.files.items():
+            folder = path.parent
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as err:
+                raise OutputError(f"{what} {path}: cannot create the folder {folder} ({err.strerror or err})") from None
+            if path.is_dir():
+                raise OutputError(f"{what} {path}: is a folder")
+            try:
+                with tempfile.NamedTemporaryFile(dir=folder, prefix=f".{path.name}.", suffix=".probe"):
+                    pass
+            except OSError as err:
+                raise OutputError(f"{what} {path}: the folder {folder} is not writable ({err.strerror or err})") from None
+            if path.exists() and not os.access(path, os.W_OK):
+                raise OutputError(f"{what} {path}: exists and is not writable")
+
+    @property
+    def lock(self) -> Path:
+        return self.exr.with_name(self.exr.name + ".lock")
+
+
+# --- per pass ---------------------------------------------------------------------------------
+
+def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
+    """The log record of the pass just run: photons, time, radii, the bound's aggregates and its
+    bias and noise parts, the flagged share, probe pixels, stage times."""
+    o, st = r.options, r.state
+    valid = st.n_valid > 0
+    base = {"pass": st.passes, "photons": st.emitted, "time": r.elapsed,
+            "stage_seconds": {**r.group.stage_times(), "host": host}}
+    if est is None:
+        return base
+    summ = lambda w: est.summary(w, o.channel, o.relative)  # noqa: E731
+    err = summ("bound")
+    err.update(target=o.error, metric=o.metric, relative=o.relative, channel=o.channel)
+    return {
+        **base,
+        "mean_radius": float(np.sqrt(r2[valid]).mean()) if valid.any() else None,
+        "laplacian_radius": float(np.sqrt(rl2[valid]).mean()) if valid.any() else None,
+        "stored_photons": r.group.stored,
+        "error": err, "bias": summ("bias"), "noise": summ("noise"),
+        "flagged": float(est.flagged()[valid].mean()) if valid.any() else 0.0,   # unfiltered, cheap
+        "probes": probes(r),
+    }
+
+
+def probes(r) -> list:
+    pts = r.options.probes
+    if pts is None:
+        W, H = r.width, r.height
+        pts = [(W // 2, H // 2), (W // 4, 3 * H // 4), (3 * W // 4, H // 4)]
+    est = r.estimate(pixels=[int(y) * r.width + int(x) for x, y in pts])
+    return [{"x": int(x), "y": int(y), "L": est.radiance[n, :3].tolist(), "bound": est.bound[n, :3].tolist(),
+             "bias": est.bias[n, :3].tolist(), "noise": est.noise[n, :3].tolist()}
+            for n, (x, y) in enumerate(pts)]
+
+
+def actual_error(est: ErrorEstimate, reference: np.ndarray) -> dict:
+    """Mean absolute, RMS and mean relative luminance error against a reference (H, W, 3)."""
+    ref = np.asarray(reference, np.float64).reshape(-1, 3) @ np.asarray(LUMINANCE_WEIGHTS)
+    d = (est.radiance[:, -1] - ref)[est.covered]
+    floor = 1e-3 * np.abs(ref).mean()
+    return {"mean": float(np.abs(d).mean()), "rmse": float(np.sqrt((d * d).mean())),
+            "relative_mean": float((np.abs(d) / np.maximum(np.abs(ref[est.covered]), floor)).mean())}
+
+
+def predicted_seconds(log: list[dict], target: float, metric: str) -> float | None:
+    """Time to reach ``target`` from a least-squares fit of log(error) against log(photons)
+    over the second half of the passes so far (None while there are too few, or no decrease)."""
+    pts = [(rec["photons"], rec["error"][metric], rec["time"]) for rec in log
+           if "error" in rec and rec["error"][metric] and np.isfinite(rec["error"][metric])]
+    if len(pts) < 4:
+        return None
+    pts = pts[len(pts) // 2:]
+    x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+    if np.ptp(x) == 0:
+        return None
+    slope, icept = np.polyfit(x, y, 1)
+    if slope >= 0:
+        return None
+    need = math.exp((math.log(target) - icept) / slope)
+    rate = pts[-1][0] / max(pts[-1][2], 1e-9)
+    return max(0.0, (need - pts[-1][0]) / rate)
+
+
+# --- at the end -------------------------------------------------------------------------------
+
+def layers(r, est: ErrorEstimate | None = None) -> dict:
+    """The EXR layers (README's table); every value finite."""
+    est = est or r.estimate()
+    H, W = r.height, r.width
+
+    def img(a):
+        a = np.asarray(a, np.float32)
+        return a.reshape(H, W) if a.ndim == 1 else a.reshape(H, W, -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = est.noise[:, 3] / np.abs(est.bias[:, 3])
+    # no hitpoint, or no bound yet: UNDEFINED; no bias at all: the largest float32 (noise only)
+    ratio = np.where(np.isnan(ratio), UNDEFINED, np.minimum(ratio, np.finfo(np.float32).max))
+    return {
+        "rgb": img(est.radiance[:, :3]), "bias": img(est.bias[:, :3]), "noise": img(est.noise[:, :3]),
+        "error": img(est.bound[:, :3]), "error_Y": img(est.bound[:, 3]), "bias_Y": img(est.bias[:, 3]),
+        "noise_Y": img(est.noise[:, 3]), "noise_bias_ratio": img(ratio),
+        "laplacian": img(est.laplacian[:, :3]), "radius": img(np.sqrt(r.progressive.bias_radius_sq())),
+        "laplacian_radius": img(np.sqrt(r.progressive.radii()[1])),
+        "photons": img(r.state.s_count), "flagged": img(r.flagged(est).astype(np.float32)),
+    }
+
+
+def metadata(r) -> dict:
+    """What the EXR header, the JSON sidecar and the log's header line record."""
+    o = r.options
+    return {"ppm_cl_version": __version__, "scene": str(r.scene.path), "device": r.device.info,
+            "devices": [d.info for d in r.devices], "photon_shares": list(r.group.shares),
+            "options": json.loads(json.dumps(asdict(o), default=list)),
+            "passes": r.state.passes, "photons": r.state.emitted, "seconds": r.elapsed,
+            "k2": r.radiance_kernel.k2, "nu": "passes - 1"}

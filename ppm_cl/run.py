@@ -1,0 +1,246 @@
+"""The run layer: passes until a stop, with the log, checkpoints, signals and final outputs.
+
+The same code serves the command line and Python: ``ppm-cl render SCENE -o out/x.exr`` is
+``ppm_cl.render(SCENE, output="out/x.exr")``, and both write the same files
+(:class:`~ppm_cl.outputs.OutputSet`). Order of work:
+
+1. options and scene checked, output paths checked and locked (:meth:`OutputSet.check`, an OS
+   file lock held for the whole render, released by the kernel if the process dies), all
+   before the first pass;
+2. :func:`loop`: :meth:`Renderer.step` until the pass cap, the time cap or the error target, or
+   a SIGINT/SIGTERM (the pass in flight finishes); the log gets a line per pass and the
+   checkpoint is rewritten every ``checkpoint_every`` passes;
+3. the outputs: EXR, JSON, PNG and the checkpoint, each written on its own, so a failure to
+   write one loses none of the others (the failures are reported in :attr:`RenderResult.failed`).
+"""
+from __future__ import annotations
+
+import errno
+import fcntl
+import math
+import os
+import signal
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import checkpoint as ckpt
+from . import outputs
+from .errors import PpmClError
+from .estimate import ErrorEstimate
+from .film import FilmError, JsonlLog, read_exr, read_jsonl, write_exr, write_png
+from .outputs import OutputError, OutputSet
+from .render import Renderer
+
+
+@dataclass
+class RenderResult:
+    image: np.ndarray            # (H, W, 3) linear RGB
+    estimate: ErrorEstimate
+    log: list
+    stop_reason: str
+    passes: int
+    photons: int
+    seconds: float
+    info: dict = field(default_factory=dict)
+    files: dict = field(default_factory=dict)     # what was written: name -> path
+    failed: dict = field(default_factory=dict)    # what could not be written: name -> message
+
+
+def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
+         handle_signals: bool = False) -> str:
+    """Passes until a cap or the target; returns the stop reason (``passes``, ``max_time``,
+    ``error``, ``interrupted:SIGINT``). ``on_pass(renderer, record)`` runs after every pass; the
+    checkpoint is saved every ``options.checkpoint_every`` passes. With ``handle_signals``
+    SIGINT/SIGTERM end the loop after the pass in flight."""
+    o = r.options
+    stop = {"signal": None}
+    old = {}
+    if handle_signals:
+        def handler(signum, frame):
+            stop["signal"] = signal.Signals(signum).name
+        for s in (signal.SIGINT, signal.SIGTERM):
+            old[s] = signal.signal(s, handler)
+    try:
+        while True:
+            if r.state.passes >= o.pass_cap:
+                return "passes"
+            if o.max_time is not None and r.elapsed >= o.max_time:
+                return "max_time"
+            rec = r.step()
+            if on_pass:
+                on_pass(r, rec)
+            if checkpoint and o.checkpoint_every and r.state.passes % o.checkpoint_every == 0:
+                ckpt.save(r, checkpoint)
+            if stop["signal"]:
+                return f"interrupted:{stop['signal']}"
+            err = rec["error"][o.metric] if "error" in rec else float("nan")
+            if o.error is not None and r.state.passes >= max(o.min_passes, 2) and err <= o.error:
+                return "error"
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+class OutputLock:
+    """An exclusive ``flock`` on ``NAME.exr.lock`` for as long as a render writes that output set:
+    a second render to the same set is refused at once, and a killed render's lock goes with it."""
+
+    def __init__(self, path: Path):
+        self.path, self._fd = Path(path), None
+
+    def __enter__(self):
+        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            os.close(self._fd)
+            self._fd = None
+            if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise OutputError(f"{self.path.with_suffix('')}: another render is writing this output set "
+                                  f"(it holds {self.path}); choose another -o or wait for it") from None
+            raise
+        return self
+
+    def __exit__(self, *exc):
+        if self._fd is not None:
+            try:
+                self.path.unlink(missing_ok=True)
+            finally:
+                os.close(self._fd)
+                self._fd = None
+
+
+def load_reference(path: str | os.PathLike, width: int, height: int) -> np.ndarray:
+    """A linear RGB reference image (H, W, 3) from an EXR written like ours; the size must match."""
+    path = Path(path)
+    if path.suffix.lower() != ".exr":
+        raise OutputError(f"--reference {path}: must be a linear OpenEXR image (a PNG or other 8-bit file is "
+                          f"display-encoded, so errors against it mean nothing)")
+    layers, _ = read_exr(path, required=("rgb",))
+    ref = layers["rgb"].astype(np.float64)
+    if ref.shape[:2] != (height, width):
+        raise OutputError(f"--reference {path}: is {ref.shape[1]}x{ref.shape[0]}, the render {width}x{height}")
+    return ref
+
+
+def _open_log(r: Renderer, path: Path, append: bool) -> JsonlLog:
+    """The run log; on resume the lines past the checkpoint (a crash between checkpoints) go."""
+    if append and path.is_file():
+        recs = read_jsonl(path)
+        if any(rec.get("pass", 0) > r.state.passes for rec in recs):
+            with JsonlLog(path) as fresh:
+                for rec in recs:
+                    if "header" in rec or rec.get("pass", 0) <= r.state.passes:
+                        fresh.write(rec)
+    log = JsonlLog(path, append=append)
+    if not append or path.stat().st_size == 0:
+        log.write({"header": outputs.metadata(r)})
+    return log
+
+
+def _progress_bar(r: Renderer, enabled: bool):
+    from tqdm import tqdm
+    o = r.options
+    bar = tqdm(total=o.pass_cap if math.isfinite(o.pass_cap) else None, initial=r.state.passes, unit="pass",
+               disable=not enabled, dynamic_ncols=True)
+
+    def update(rend, rec):
+        bar.update(1)
+        err = rec.get("error", {}).get(o.metric, float("nan"))
+        post = {"err": f"{err:.3g}" if err == err else "-"}
+        if o.error is not None:
+            post["target"] = f"{o.error:.3g}"
+            eta = outputs.predicted_seconds(rend.log, o.error, o.metric)
+            if eta is not None:
+                post["eta"] = f"{eta:.0f}s"
+        bar.set_postfix(post)
+    return bar, update
+
+
+def write_outputs(r: Renderer, files: OutputSet, reason: str) -> tuple[dict, dict]:
+    """EXR (+ JSON sidecar), PNG and checkpoint, each on its own; (written, failed)."""
+    est = r.estimate()
+    meta = {**outputs.metadata(r), "stop_reason": reason}
+    jobs = {"exr": lambda: write_exr(files.exr, outputs.layers(r, est), meta),
+            "png": lambda: write_png(files.png, r.image(est), exposure=r.options.exposure),
+            "checkpoint": lambda: ckpt.save(r, files.checkpoint)}
+    written, failed = {}, {}
+    for name, job in jobs.items():
+        try:
+            job()
+            written[name] = getattr(files, name)
+        except (FilmError, OSError, ValueError, OverflowError) as err:
+            failed[name] = f"{getattr(files, name)}: {getattr(err, 'strerror', None) or err}"
+    if "exr" in written:
+        written["json"] = files.json
+    return written, failed
+
+
+def run(r: Renderer, output: str | os.PathLike | OutputSet | None = None, *, checkpoint=None, reference=None,
+        progress: bool = False, handle_signals: bool = False, resumed: bool = False) -> RenderResult:
+    """Run ``r`` to its stop and, with ``output``, write the whole output set (see the module
+    docstring); ``reference`` (an EXR path or an (H, W, 3) array) adds the actual error to the log."""
+    files = output if isinstance(output, OutputSet) or output is None else OutputSet.for_output(output, checkpoint)
+    if reference is not None and not isinstance(reference, np.ndarray):
+        reference = load_reference(reference, r.width, r.height)
+    written, failed = {}, {}
+    if files is None:
+        reason = loop(r, handle_signals=handle_signals, on_pass=_with_reference(None, reference))
+    else:
+        files.check()
+        with OutputLock(files.lock):
+            log = _open_log(r, files.jsonl, append=resumed)
+            bar, show = _progress_bar(r, progress)
+
+            def on_pass(rend, rec):
+                log.write(rec)
+                show(rend, rec)
+            try:
+                reason = loop(r, on_pass=_with_reference(on_pass, reference), checkpoint=files.checkpoint,
+                              handle_signals=handle_signals)
+            finally:
+                bar.close()
+                log.close()
+            written, failed = write_outputs(r, files, reason)
+            written["jsonl"] = files.jsonl
+    est = r.estimate()
+    return RenderResult(r.image(est), est, r.log, reason, r.state.passes, r.state.emitted, r.elapsed,
+                        outputs.metadata(r), written, failed)
+
+
+def _with_reference(on_pass, reference):
+    if reference is None:
+        return on_pass
+
+    def add_actual(rend, rec):
+        if "error" in rec:
+            rec["actual"] = outputs.actual_error(rend.estimate(luminance_only=True), reference)
+        if on_pass:
+            on_pass(rend, rec)
+    return add_actual
+
+
+def render(scene, output: str | os.PathLike | None = None, device=None, *, checkpoint=None, reference=None,
+           progress: bool = False, handle_signals: bool = False, **options) -> RenderResult:
+    """Render ``scene`` (a path or a :class:`~ppm_cl.scene.types.Scene`) and return the image and
+    its error estimate; with ``output`` (``NAME`` or ``NAME.exr``) write what the CLI writes."""
+    files = OutputSet.for_output(output, checkpoint) if output is not None else None
+    if files is not None:
+        files.check()                                  # before the scene's BVH and the pilot pass
+    return run(Renderer(scene, None, device, **options), files, reference=reference, progress=progress,
+               handle_signals=handle_signals)
+
+
+def resume(path: str | os.PathLike, output: str | os.PathLike | None = None, device=None, *, checkpoint=None,
+           reference=None, progress: bool = False, handle_signals: bool = False, **options) -> RenderResult:
+    """Continue the checkpoint at ``path`` (``options``: only those that may change on resume)."""
+    files = OutputSet.for_output(output, checkpoint) if output is not None else None
+    if files is not None:
+        files.check()
+    r = ckpt.load(path, device=device, **options)
+    return run(r, files, reference=reference, progress=progress, handle_signals=handle_signals, resumed=True)
+
+
+__all__ = ["RenderResult", "loop", "run", "render", "resume", "write_outputs", "OutputLock", "PpmClError"]
