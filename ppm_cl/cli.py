@@ -48,13 +48,9 @@ def cmd_render(args) -> int:
         if args.scene is None:
             raise SystemExit("ppm-cl render: a SCENE is needed (or --resume CHECKPOINT)")
         res = run.render(args.scene, args.output, **common, **options)
-    o = res.info["options"]
-    est = res.estimate
-    err = est.summary("bound", o["channel"], o["relative"])[o["metric"]] if res.passes >= 2 else float("nan")
     wrote = ", ".join(str(p) for p in res.files.values())
-    print(f"{res.stop_reason}: {res.passes} passes, {res.photons} photons, {res.seconds:.1f} s, "
-          f"estimated {o['metric']} {'relative ' if o['relative'] else ''}error {err:.4g} "
-          f"at {o['confidence']:.0%} confidence -> {wrote}", file=sys.stderr)
+    print(f"{res.stop_reason}: {res.passes} passes, {res.photons} photons, {res.seconds:.1f} s; {res.verdict} "
+          f"-> {wrote}", file=sys.stderr)
     for name, why in res.failed.items():
         print(f"ppm-cl: could not write the {name}: {why}", file=sys.stderr)
     if res.stop_reason.startswith("interrupted"):

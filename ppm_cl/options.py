@@ -158,6 +158,10 @@ class RenderOptions:
                           kind="str", choices=CHANNELS, resume=True, group="termination")
     confidence: float = option(0.9, "confidence 1 - beta of the bound", kind="float", resume=True,
                                check=_open_unit, group="termination")
+    max_flagged: float = option(0.05, "the error target counts as met only while at most this share of the covered "
+                                "pixels is flagged (the bound's assumptions fail there)", kind="float",
+                                unit="share of pixels", resume=True,
+                                check=lambda v: None if 0 <= v <= 1 else "must be in [0, 1]", group="termination")
     min_passes: int = option(4, "no termination before this many passes", kind="int", unit="passes", resume=True,
                              check=_at_least(0), group="termination")
     # --- sampling ------------------------------------------------------------------------------

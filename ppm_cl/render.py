@@ -148,17 +148,41 @@ class Renderer:
             raise OptionError(f"render option radius = {radius!r}: must be between {1e-6 * diag:.3g} and "
                               f"{10 * diag:.3g} (1e-6 to 10 times the scene's diagonal {diag:.3g})")
 
-    def default_radius(self) -> float:
-        """The radius at which a disc holds ``radius_photons`` photons of one pass on average:
-        R^2 = k A / (pi n), with A the diffuse surface area and n the photons one pass stores,
-        counted by a pilot photon pass (pass index 0, which no render pass uses). It follows
-        the photon count and the scene's scale, so one default fits every scene."""
-        stored = self.group.photons(self.options.seed, 0)
+    def default_radius(self, iterations: int = 4) -> float:
+        """The radius at which a disc holds ``radius_photons`` photons of one pass on average,
+        *where the camera looks*: R^2 = k / (pi rho), with rho the photon density of one pass at
+        the pixel-centre hitpoints, measured by gathering a pilot photon pass (pass index 0,
+        which no render pass uses) at a trial radius and refined by fixed-point iteration
+        (R^2 <- k R^2 / n, n the mean count per disc; up to ``iterations`` pilot passes, until R
+        changes by less than 10 %). The trial radius is the whole scene's average,
+        R^2 = k A / (pi n_stored) with A the diffuse area: a large unseen ground, or a stage seen
+        through a door, no longer sets the radius. It follows the photon count and the scene's
+        scale, so one default fits every scene; where no hitpoint sees a photon the trial radius
+        stays."""
+        o, g = self.options, self.group
+        stored = g.photons(o.seed, 0)
         area = self.scene.diffuse_area()
         if stored == 0 or area <= 0:
             lo, hi = self.scene.bounds()
             return 0.01 * float(np.linalg.norm(hi - lo)) or 1.0
-        return float(np.sqrt(self.options.radius_photons * area / (np.pi * stored)))
+        r2 = o.radius_photons * area / (np.pi * stored)
+        eye = g.eye(o.seed, 0, jitter=False)
+        if not eye.valid.any():
+            return float(np.sqrt(r2))
+        for _ in range(iterations):
+            disc = np.full(self.width * self.height, r2)
+            g.place_grids(disc, disc, eye.valid)
+            g.photons(o.seed, 0)
+            n = float(g.gather(disc, disc).count[eye.valid].mean())
+            if n <= 0:
+                break
+            new = r2 * o.radius_photons / n
+            done = abs(np.sqrt(new / r2) - 1.0) < 0.1
+            r2 = new
+            if done:
+                break
+        self.pilot_radius_iterations = _ + 1
+        return float(np.sqrt(r2))
 
     # one pass ---------------------------------------------------------------------------
     def step(self) -> dict:

@@ -44,6 +44,7 @@ class RenderResult:
     photons: int
     seconds: float
     info: dict = field(default_factory=dict)
+    verdict: str = ""                             # what the stop means (run.verdict)
     files: dict = field(default_factory=dict)     # what was written: name -> path
     failed: dict = field(default_factory=dict)    # what could not be written: name -> message
 
@@ -75,12 +76,44 @@ def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
                 ckpt.save(r, checkpoint)
             if stop["signal"]:
                 return f"interrupted:{stop['signal']}"
-            err = rec["error"][o.metric] if "error" in rec else float("nan")
-            if o.error is not None and r.state.passes >= max(o.min_passes, 2) and err <= o.error:
+            if o.error is None or r.state.passes < max(o.min_passes, 2):
+                continue
+            if no_light(r):
+                return "no_light"
+            if rec["error"][o.metric] <= o.error and rec["flagged"] <= o.max_flagged:
                 return "error"
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+
+
+def no_light(r: Renderer) -> bool:
+    """No photon has reached any hitpoint in any pass (the pilot's and ``min_passes`` at least)
+    and no emission is seen: at confidence 1 - beta each disc's expected photon count per pass is
+    below -ln(beta) / passes (Poisson), and the image is black to that confidence. An error
+    target would never be met (there is no covered pixel with light to bound), so the loop stops
+    with ``no_light`` instead of running forever."""
+    st = r.state
+    return not st.s_count.any() and not st.direct_sum.any()
+
+
+def verdict(r: Renderer, reason: str) -> str:
+    """One line on what the stop means: the error reached, not converged (and why), or no light."""
+    o = r.options
+    if reason == "no_light":
+        return (f"no light reaches what the camera sees: {r.state.passes} passes of {o.photons_per_pass} photons "
+                f"put no photon at any hitpoint and no emitter is in view")
+    if not r.log or "error" not in r.log[-1]:
+        return "no error estimate"
+    rec = r.log[-1]
+    what = f"estimated {o.metric} {'relative ' if o.relative else ''}error {rec['error'][o.metric]:.4g} " \
+           f"at {o.confidence:.0%} confidence"
+    if rec["flagged"] > o.max_flagged:
+        return (f"not converged: {rec['flagged']:.0%} of the pixels are flagged (the bound's assumptions fail "
+                f"there; more than max_flagged = {o.max_flagged:.0%}), {what} not to be trusted")
+    if o.error is not None and reason != "error":
+        return f"not converged: {what} above the target {o.error:.4g}"
+    return what
 
 
 class OutputLock:
@@ -150,6 +183,8 @@ def _progress_bar(r: Renderer, enabled: bool):
         bar.update(1)
         err = rec.get("error", {}).get(o.metric, float("nan"))
         post = {"err": f"{err:.3g}" if err == err else "-"}
+        if rec.get("flagged", 0) > o.max_flagged:
+            post["flagged"] = f"{rec['flagged']:.0%}>{o.max_flagged:.0%}"   # the target cannot count as met
         if o.error is not None:
             post["target"] = f"{o.error:.3g}"
             eta = outputs.predicted_seconds(rend.log, o.error, o.metric)
@@ -207,7 +242,7 @@ def run(r: Renderer, output: str | os.PathLike | OutputSet | None = None, *, che
             written["jsonl"] = files.jsonl
     est = r.estimate()
     return RenderResult(r.image(est), est, r.log, reason, r.state.passes, r.state.emitted, r.elapsed,
-                        outputs.metadata(r), written, failed)
+                        outputs.metadata(r), verdict(r, reason), written, failed)
 
 
 def _with_reference(on_pass, reference):

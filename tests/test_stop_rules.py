@@ -1,0 +1,43 @@
+"""The bound must not say "done" when it does not know: the radius comes from what is seen, a
+render whose pixels are mostly flagged is not converged, and a camera that sees no light stops
+with that message instead of running forever."""
+from __future__ import annotations
+
+import numpy as np
+
+from ppm_cl.render import Renderer
+from ppm_cl.run import loop, verdict
+
+BIG = "scenes/fail-big-ground.toml"
+
+
+def test_default_radius_follows_what_is_seen(device):
+    """A 1000 m ground around a 1 m set-up: the whole-area rule gives a radius of ~7 m (measured
+    7.04); the seen photon density gives ~4 cm, the scale of the small shipped scenes."""
+    r = Renderer(BIG, device=device, resolution=(48, 36), photons_per_pass=100_000, passes=1)
+    whole = np.sqrt(r.options.radius_photons * r.scene.diffuse_area() / (np.pi * r.group.photons(1, 0)))
+    seen = float(np.sqrt(r.state.r1_sq[0]))
+    assert whole > 3.0 and seen < 0.15, (whole, seen)
+
+
+def test_mostly_flagged_render_is_not_done(device):
+    """Forced to the whole-area radius, the image is a smear and most pixels are flagged: the
+    target must not count as met, and the verdict says why."""
+    r = Renderer(BIG, device=device, resolution=(48, 36), photons_per_pass=50_000, passes=8, radius=7.0,
+                 error=0.5, relative=True)
+    reason = loop(r)
+    assert reason == "passes" and r.log[-1]["flagged"] > r.options.max_flagged
+    assert verdict(r, reason).startswith("not converged:") and "flagged" in verdict(r, reason)
+
+
+def test_camera_that_sees_no_light_stops(device, tmp_path):
+    """Looking straight up from above the plane: no hitpoint, no photon, no emitter in view."""
+    text = open("scenes/point-plane.toml").read()
+    p = tmp_path / "away.toml"
+    p.write_text(text.replace("[camera]", "[camera]\n# looking away").replace(
+        "look_at = [0.0, 0.0, 0.0]", "look_at = [0.0, 100.0, 0.0]"))
+    r = Renderer(p, device=device, resolution=(16, 16), photons_per_pass=5_000, error=0.01)
+    assert r.options.pass_cap == float("inf")
+    reason = loop(r)
+    assert reason == "no_light" and r.state.passes == r.options.min_passes
+    assert "no light reaches" in verdict(r, reason)
