@@ -1,7 +1,9 @@
-/* Scattering at the three materials: diffuse (Lambert), mirror, glass (smooth dielectric). */
+/* Scattering at the three materials: diffuse (Lambert), mirror, glass (smooth dielectric); the
+ * specular bounce that the eye pass and the photon pass share. */
 #ifndef PPM_BSDF_H
 #define PPM_BSDF_H
 #include "types.h"
+#include "rng.h"
 
 inline float3 reflect_dir(float3 d, float3 n) { return d - 2.0f * dot(d, n) * n; }
 
@@ -40,5 +42,26 @@ inline float glass_scatter(float3* d, float3 n_geom, float ior, float u, float3*
     *d = refract_dir(*d, n, eta, cos_i, cos_t);
     *n_off = -n;
     return 1.0f / eta;
+}
+
+/* The specular bounce of an eye or photon path at p, on a mirror (kind MAT_MIRROR) or glass
+ * (anything else) material m: ng the geometric normal, nf the normal facing the incoming
+ * direction *d. Updates *d, the offset origin *o and the path's weight *w: a mirror multiplies it
+ * by the reflectance and draws no random number; glass draws one (rng_next) to choose reflection
+ * (weight unchanged) or refraction, which multiplies it by the tint and, for radiance
+ * (scale_radiance = 1: eye paths), by (eta_i/eta_t)^2; flux (scale_radiance = 0: photons) is not
+ * scaled by eta^2. */
+inline void specular_bounce(const Material* m, int kind, float3 p, float3 ng, float3 nf, float eps,
+                            int scale_radiance, Rng* rng, float3* o, float3* d, float3* w) {
+    if (kind == MAT_MIRROR) {
+        *w *= m->color.xyz;
+        *d = reflect_dir(*d, nf);
+        *o = p + eps * nf;
+    } else {
+        float3 noff;
+        const float ratio = glass_scatter(d, ng, m->emission.w, rng_next(rng), &noff);
+        if (ratio != 1.0f) *w *= scale_radiance ? m->color.xyz * (ratio * ratio) : m->color.xyz;
+        *o = p + eps * noff;
+    }
 }
 #endif

@@ -47,15 +47,8 @@ __kernel void eye_pass(const int n, SCENE_PARAMS,
             nrm = (float4)(nf, 1.0f);
             wgt = (float4)(thr * m.color.xyz * PPM_INV_PI, 0.0f);
             break;
-        } else if (kind == MAT_MIRROR) {
-            thr *= m.color.xyz;
-            d = reflect_dir(d, nf);
-            o = p + eps * nf;
         } else {
-            float3 noff;
-            float ratio = glass_scatter(&d, ng, m.emission.w, rng_next(&rng), &noff);
-            if (ratio != 1.0f) thr *= m.color.xyz * (ratio * ratio);   /* radiance scales by (eta_i/eta_t)^2 */
-            o = p + eps * noff;
+            specular_bounce(&m, kind, p, ng, nf, eps, 1, &rng, &o, &d, &thr);   /* radiance: eta^2 scaling */
         }
         if (max3(thr) <= 0.0f) break;
     }

@@ -2,14 +2,15 @@
  *
  * Grid build, deterministic (a seed reproduces the image bit for bit on one device): a stable
  * least-significant-digit radix sort of the photons' bucket keys (cl/grid.h), in passes of at most
- * 11 bits. Each pass splits its input into `chunks` contiguous ranges, one work-item each:
+ * RADIX_MAX_BINS digit values (ppm_cl.constants.RADIX_MAX_BITS bits). Each pass splits its input
+ * into `chunks` contiguous ranges, one work-item each:
  *   radix_hist     per-chunk digit histograms (hist[digit * chunks + chunk]);
  *   radix_scan     one work-item: the exclusive prefix sum of hist in (digit, chunk) order, which is
  *                  every (digit, chunk)'s first output position; also writes the element count;
  *   radix_scatter  each work-item moves its chunk's elements in order to those positions.
  * Ranks are sequential within a chunk and chunks are ordered, so the sort is stable and involves no
  * atomics and no timing. The first pass reads the photon pass's keys -- only each photon's stored
- * ones, given its count, or every key skipping EMPTY_KEY -- and makes (key, slot) pairs; the
+ * ones, given its count, or every key skipping PPM_EMPTY_KEY -- and makes (key, slot) pairs; the
  * count of stored photons stays on the device.
  *   grid_starts    cell_start[h] = first sorted position with key >= h (T + 1 entries);
  *   permute_photons copies the photons (slot order, any interleaving) into sorted order as
@@ -53,8 +54,11 @@ typedef uint ppm_uint8u __attribute__((ext_vector_type(8), aligned(4)));
 #define PPM_SQRT(x) sqrt(x)
 #endif
 
-#define RADIX_MAX_BINS 2048
 #define PERMUTE_PREFETCH 32u
+
+#if PPM_PLANE_PAD < 8
+#error "the gather reads eight photons at a time past a run's end: planes need PPM_PLANE_PAD >= 8"
+#endif
 
 /* ---- grid build ------------------------------------------------------------------------------ */
 
@@ -62,11 +66,11 @@ inline uint chunk_lo(uint n, int c, int chunks) { return (uint)(((ulong)n * (ulo
 
 /* The input of a radix pass, by `mode`:
  *   0  a later pass: n_dev[0] dense keys, values alongside;
- *   1  a first pass over n_first keys, skipping EMPTY_KEY; the value is the key's index;
+ *   1  a first pass over n_first keys, skipping PPM_EMPTY_KEY; the value is the key's index;
  *   2  a first pass over n_first photons (the photon pass's slot-major layout): photon j is path
  *      g = j * count_every + count_base of the launch, its k-th key is keys[k * key_stride + j]
- *      for k < counts[g] >> 16 (the stored count; nothing else is read), and the value is its
- *      slot, k * slot_stride + g.
+ *      for k < counts[g] >> PPM_COUNT_SHIFT (the stored count; nothing else is read), and the
+ *      value is its slot, k * slot_stride + g.
  * Chunks are contiguous ranges of keys (modes 0, 1) or of photons (mode 2); photon j's keys come
  * in order k, so the sort's order is (key, photon, k) in every mode. */
 #define RADIX_FOR_EACH(BODY)                                                                     \
@@ -75,7 +79,7 @@ inline uint chunk_lo(uint n, int c, int chunks) { return (uint)(((ulong)n * (ulo
     if (mode == 2) {                                                                             \
         for (uint j = lo; j < hi; ++j) {                                                         \
             const uint g = j * count_every + count_base;                                         \
-            const uint m = counts[g] >> 16;                                                      \
+            const uint m = counts[g] >> PPM_COUNT_SHIFT;                                         \
             for (uint s = 0; s < m; ++s) {                                                       \
                 const uint k = keys[s * key_stride + j];                                         \
                 const uint i = s * slot_stride + g;                                              \
@@ -85,7 +89,7 @@ inline uint chunk_lo(uint n, int c, int chunks) { return (uint)(((ulong)n * (ulo
     } else {                                                                                     \
         for (uint i = lo; i < hi; ++i) {                                                         \
             const uint k = keys[i];                                                              \
-            if (mode == 1 && k == EMPTY_KEY) continue;                                           \
+            if (mode == 1 && k == PPM_EMPTY_KEY) continue;                                       \
             BODY                                                                                 \
         }                                                                                        \
     }

@@ -10,11 +10,13 @@
  * stores it with every photon; the gather uses it to skip photons of other rows that share a
  * bucket run. Two different cells inside one search box of fewer than 1024 cells per axis always
  * have different tags (the gather falls back to grid_cell for larger boxes).
+ *
+ * A key of PPM_EMPTY_KEY (ppm_cl.constants.EMPTY_KEY) stands for no photon. The Laplacian grid
+ * holds the photons of a subset of the paths: in_laplacian_subset and laplacian_column are the
+ * kernel's copies of ppm_cl.constants.in_laplacian_subset and laplacian_subset (their one home).
  */
 #ifndef PPM_GRID_H
 #define PPM_GRID_H
-
-#define EMPTY_KEY 0xffffffffu
 
 #if defined(__clang__)
 #define PPM_FLOOR(x) __builtin_floorf(x)   /* inlined: PoCL's builtin library is not (see passes.py) */
@@ -37,6 +39,15 @@ inline uint grid_row_hash(int y, int z) {
 
 inline uint grid_hash(int4 c, uint mask) {
     return (grid_row_hash(c.y, c.z) + (uint)c.x) & mask;
+}
+
+/* Path g (its index in the whole pass) is in the Laplacian subset iff g % every == 0. */
+inline int in_laplacian_subset(uint g, uint every) { return (g % every) == 0u; }
+
+/* The column of subset path g among the subset paths of a launch that starts at path index_offset
+ * (the launch's first subset path has global index ceil(index_offset / every) * every). */
+inline uint laplacian_column(uint g, uint index_offset, uint every) {
+    return (g / every) - (index_offset + every - 1u) / every;
 }
 
 inline uint grid_cell_tag(int4 c) {

@@ -7,17 +7,18 @@
  * contiguous). Slot s is three float4 at ph[3 s ...]: position, flux (rgb), direction (towards
  * where the photon came from), interleaved so that the grid build's gather of a photon touches one
  * or two cache lines. Each used slot gets its radiance-grid key at ph_key[slot], and
- * ph_info[i] >> 16 says how many of photon i's slots are used (the others are left as they were;
- * the grid build reads only the used ones): the radiance grid holds every photon. The Laplacian
- * grid holds only the photons of every lap_every-th path (global index, so the subset does not
- * depend on the device split; the gather scales their flux by lap_every); the c-th such path of
- * this launch puts its k-th key at ph_lkey[k * lap_stride + c].
+ * ph_info[i] >> PPM_COUNT_SHIFT says how many of photon i's slots are used (the others are left as
+ * they were; the grid build reads only the used ones): the radiance grid holds every photon. The
+ * Laplacian grid holds only the photons of the paths in_laplacian_subset (grid.h: every
+ * lap_every-th path by global index, so the subset does not depend on the device split; the
+ * gather scales their flux by lap_every); the c-th such path of this launch (laplacian_column)
+ * puts its k-th key at ph_lkey[k * lap_stride + c].
  * Every photon of a pass carries total_power / n_total (for emitters picked by power this is the
  * unbiased flux); index_offset lets several devices share one pass.
- * ph_info[i] & 0xffff: the ray segments (closest-hit queries) photon i traced, for throughput
- * figures (one uint per photon with the stored count, no atomics). Built with PPM_DUMP_RAYS, the
- * kernel also writes every segment's origin and direction (benchmarks: the same rays for another
- * intersector).
+ * The low PPM_COUNT_SHIFT bits of ph_info[i]: the ray segments (closest-hit queries) photon i
+ * traced, for throughput figures (one uint per photon with the stored count, no atomics). Built
+ * with PPM_DUMP_RAYS, the kernel also writes every segment's origin and direction (benchmarks: the
+ * same rays for another intersector).
  */
 #include "types.h"
 #include "rng.h"
@@ -81,9 +82,8 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
 
     int stored = 0, segments = 0;
     const uint g = index_offset + (uint)gid;
-    const int in_lap = (g % (uint)lap_every) == 0u;
-    /* this launch's first Laplacian path has global index ceil(index_offset / lap_every) * lap_every */
-    const uint lap_c = (g / (uint)lap_every) - (index_offset + (uint)lap_every - 1u) / (uint)lap_every;
+    const int in_lap = in_laplacian_subset(g, (uint)lap_every);
+    const uint lap_c = laplacian_column(g, index_offset, (uint)lap_every);
     for (int depth = 0; depth < max_depth && stored < slots; ++depth) {
         Hit hit;
 #ifdef PPM_DUMP_RAYS
@@ -111,17 +111,10 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
             const float u1 = rng_next(&rng), u2 = rng_next(&rng);
             d = to_world(sample_cosine_local(u1, u2), nf);
             o = p + eps * nf;
-        } else if (kind == MAT_MIRROR) {
-            flux *= m.color.xyz;
-            d = reflect_dir(d, nf);
-            o = p + eps * nf;
         } else {
-            float3 noff;
-            float ratio = glass_scatter(&d, ng, m.emission.w, rng_next(&rng), &noff);
-            if (ratio != 1.0f) flux *= m.color.xyz;    /* flux is not scaled by eta^2 */
-            o = p + eps * noff;
+            specular_bounce(&m, kind, p, ng, nf, eps, 0, &rng, &o, &d, &flux);  /* flux: no eta^2 */
         }
         if (max3(flux) <= 0.0f) break;
     }
-    ph_info[gid] = ((uint)stored << 16) | (uint)segments;  /* slots past `stored` are neither written nor read */
+    ph_info[gid] = ((uint)stored << PPM_COUNT_SHIFT) | (uint)segments;  /* slots past `stored` are neither written nor read */
 }

@@ -1,34 +1,40 @@
 /* Types and small helpers shared by every OpenCL program (float32 only).
  *
- * Buffer layouts (the host builds them in ppm_cl/scene/types.py and ppm_cl/passes.py):
- *   material  (float4 x2): [albedo/reflectance/tint rgb, kind], [emission rgb, ior]
- *   emitter   (float4 x4): [pos or v0, type], [dir or edge1, cos cone], [edge2, falloff], [power rgb, scalar]
- *   hitpoint  structure of arrays: hp_pos (xyz, w = radius^2 unused), hp_nrm (xyz, w = valid flag),
- *             hp_wgt (rgb throughput * BRDF, w = pixel index as float bits)
- *   photon    structure of arrays: ph_pos (xyz, w = as_float(cell key)), ph_pow (rgb flux, w = 0),
- *             ph_dir (xyz = direction towards where the photon came from, w = 0)
- * No float3 in buffers: alignment differs between host and devices.
+ * Built only through ppm_cl.device.Device.program, which passes the shared constants of
+ * ppm_cl/constants.py as -D defines (MAT_*, EMITTER_*, PPM_LUMA_R/G/B, PPM_EMPTY_KEY,
+ * PPM_COUNT_SHIFT, RADIX_MAX_BINS, PPM_PLANE_PAD) and starts every source with the struct
+ * declarations generated from the numpy dtypes of ppm_cl/layouts.py (PPM_LAYOUTS): Material.
+ *
+ * Buffer layouts. The one struct:
+ *   Material  (ppm_cl.layouts.MATERIAL, packed by Scene.material_table): color = [albedo/reflectance/
+ *             tint rgb, kind (MAT_*)], emission = [emitted radiance rgb, ior]
+ * Everything else is float4 (or uint, int) arrays, indexed by hand:
+ *   emitters  4 float4 per emitter (Scene.emitters): [pos or v0, type (EMITTER_*)],
+ *             [dir or edge1, cos cone], [edge2, falloff], [power rgb, scalar power]; emitter_cdf floats
+ *   scene     bvh_nodes, bvh_prims, tri_verts, spheres: see intersect.h (ppm_cl/scene/buffers.py)
+ *   hitpoints (eye.cl) one float4 per pixel in each of hp_pos (position, w = 0), hp_nrm (normal facing
+ *             the eye ray, w = 1 if there is a hitpoint, else 0), hp_wgt (throughput * diffuse BRDF,
+ *             w = 0) and direct (emission seen on the way, w = 0)
+ *   photons   (photons.cl) slot s is three float4 at ph[3 s .. 3 s + 2]: (position, 0), (flux rgb, 0),
+ *             (direction towards where the photon came from, 0); the k-th stored photon of path i
+ *             is slot k N + i; its grid keys are ph_key[s] and ph_lkey; per path, seg_count =
+ *             stored << PPM_COUNT_SHIFT | ray segments
+ *   grids     (gather.cl) the sorted photons as float planes of ppm_cl.constants.plane_stride floats:
+ *             pos x, y, z, cell tag; flux r, g, b; dir x, y, z; and (table + 1) uint cell starts
+ * No float3 in buffers: its alignment differs between host and devices.
  */
 #ifndef PPM_TYPES_H
 #define PPM_TYPES_H
 
-#define MAT_DIFFUSE 0
-#define MAT_MIRROR 1
-#define MAT_GLASS 2
-
-#define EMITTER_POINT 0
-#define EMITTER_SPOT 1
-#define EMITTER_AREA 2
-
 #define PPM_PI 3.14159265358979323846f
 #define PPM_INV_PI 0.31830988618379067154f
 
-typedef struct {
-    float4 color;     /* rgb, w = kind */
-    float4 emission;  /* rgb, w = ior */
-} Material;
+#if !defined(PPM_COUNT_SHIFT) || !defined(PPM_LAYOUTS)
+#error "build with ppm_cl.device.Device.program (the defines of ppm_cl.constants, the ppm_cl.layouts structs)"
+#endif
 
-inline float luminance(float3 c) { return 0.2126f * c.x + 0.7152f * c.y + 0.0722f * c.z; }
+/* Rec. 709 luminance (ppm_cl.constants.LUMINANCE_WEIGHTS). */
+inline float luminance(float3 c) { return PPM_LUMA_R * c.x + PPM_LUMA_G * c.y + PPM_LUMA_B * c.z; }
 inline float max3(float3 c) { return fmax(c.x, fmax(c.y, c.z)); }
 
 /* An orthonormal basis around unit n (Duff et al. 2017, branchless). */

@@ -35,9 +35,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .constants import LUMINANCE_WEIGHTS
 from .scene.types import AreaLight, PointLight, Scene, SpotLight
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
+LUMA = np.array(LUMINANCE_WEIGHTS)
 EPS = 1e-4   # ray offset, scene units (the shipped analytic scenes are O(1) in size)
 
 

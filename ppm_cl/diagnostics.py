@@ -6,12 +6,14 @@ support. At a hard shadow or caustic edge the kernel estimate's bias is first or
 fraction of the contrast, whatever R is), while the Laplacian, measured at its own larger radius
 R_lap, sees a smoothed step and predicts a bias orders of magnitude too small: the pixels within
 about R of the edge fall outside their bound (docs/validation.md measures it on the ``fail-*``
-scenes). ``ErrorEstimate.flagged()`` (the bias estimate's own spread exceeds the bound) does not
-catch them: with ``samples='paired'`` the noise term already contains that spread, so it almost
-never fires (0 flagged pixels on every fail scene).
+scenes). ``ErrorEstimate.bias_uncertain()`` (the bias estimate's own spread exceeds the bound)
+does not catch them: with ``samples='paired'`` the noise term already contains that spread, so
+it almost never fires (0 flagged pixels on every fail scene).
 
-:func:`curvature_ratio` -- the detector proposed here -- asks instead whether the quadratic
-model is plausible at the Laplacian's scale:
+The curvature ratio -- computed by :func:`ppm_cl.estimate.estimate` as
+``ErrorEstimate.curvature`` and thresholded by ``ErrorEstimate.flagged()``, the renderer's flag;
+:func:`curvature_ratio` and :func:`suspect` here give it at another confidence -- asks instead
+whether the quadratic model is plausible at the Laplacian's scale:
 
     kappa = 1/2 k2 R_lap^2 |DL|_lo / max(|L|, 0.05 mean L)
 
@@ -24,6 +26,8 @@ hitpoint's albedo), so texture made of geometry does not raise it. At the discon
 the Laplacian of a smoothed step crosses zero, so :func:`suspect` dilates the mask by ``dilate``
 pixels (1 at 64-pixel images, where R_lap is ~2 pixels; scale it with R_lap in pixels), after
 dropping isolated pixels (an edge is a line; Laplacian noise makes single pixels).
+tests/test_flagging.py checks :func:`suspect` on the fail-* scenes; :func:`misses`, :func:`score`
+and :func:`edge_band` score any flag against a reference (scripts/calibrate.py).
 
 Everything here works on the host from what :class:`~ppm_cl.progressive.ProgressiveState` already
 holds; nothing in the kernels changes.

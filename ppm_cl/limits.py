@@ -40,9 +40,9 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-from .passes import PLANE_PAD, RADIX_CHUNKS, RADIX_MAX_BITS
+from .constants import F4, RADIX_CHUNKS, RADIX_MAX_BINS, next_pow2, plane_stride
+from .layouts import MATERIAL
 
-F4 = 16                 # bytes of a float4
 U32 = 4
 INT32_MAX = 2**31 - 1
 LOCAL_PAD = 1024        # launches pad the global size to a multiple of the local size (<= this)
@@ -50,10 +50,6 @@ LOCAL_PAD = 1024        # launches pad the global size to a multiple of the loca
 
 class ResourceError(PpmClError, ValueError):
     """A render does not fit the device; the message has the numbers."""
-
-
-def _next_pow2(n: int) -> int:        # == ppm_cl.passes.next_pow2, without importing pyopencl
-    return 1 << max(10, (max(int(n), 1) - 1).bit_length())
 
 
 def fmt_bytes(n: float) -> str:
@@ -94,7 +90,7 @@ def resources(width: int, height: int, photons_per_pass: int, photon_slots: int,
     P, N = int(width) * int(height), int(photons_per_pass)
     S = N * int(photon_slots)
     SL = -(-N // max(int(laplacian_every), 1)) * int(photon_slots)
-    T = _next_pow2(2 * N)
+    T = next_pow2(2 * N)
     r = Resources()
     r.add("hitpoints (float4)", P, F4, copies=4)
     r.add("per-pixel radius^2 (float)", P, 4, copies=2)
@@ -104,9 +100,9 @@ def resources(width: int, height: int, photons_per_pass: int, photon_slots: int,
     r.add("Laplacian grid keys (uint)", SL, U32)
     r.add("photon segment counts (uint)", N, U32)
     r.add("radix sort keys and values (uint)", S, U32, copies=4)
-    r.add("radix sort histograms (uint)", RADIX_CHUNKS << RADIX_MAX_BITS, U32)
+    r.add("radix sort histograms (uint)", RADIX_CHUNKS * RADIX_MAX_BINS, U32)
     for name, cap in (("radiance", S), ("Laplacian", SL)):
-        stride = -(-(cap + PLANE_PAD) // 16) * 16           # passes.PhotonGrid's plane stride
+        stride = plane_stride(cap)                          # passes.PhotonGrid's plane stride
         r.add(f"{name} grid positions (4 float planes)", stride, 4 * 4)
         r.add(f"{name} grid flux (3 float planes)", stride, 3 * 4)
         r.add(f"{name} grid directions (3 float planes)", stride, 3 * 4)
@@ -134,7 +130,7 @@ def _scene_buffers(r: Resources, scene) -> None:
     r.add("scene BVH primitive ids (int)", prims, 4)
     r.add("scene triangles (3 float4)", T, 3 * F4)
     r.add("scene spheres (float4)", Sp, F4)
-    r.add("scene materials (2 float4)", len(scene.materials), 2 * F4)
+    r.add("scene materials (2 float4)", len(scene.materials), MATERIAL.itemsize)   # layouts.MATERIAL
     r.add("scene primitive materials (int)", prims, 4)
     E = sum(len(np.asarray(getattr(light, "triangles", np.zeros((1, 3, 3)))).reshape(-1, 9))
             for light in scene.lights)                                  # area lights: one row per triangle

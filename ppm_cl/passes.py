@@ -23,12 +23,11 @@ import numpy as np
 import pyopencl as cl
 
 from . import smoothing
+from .constants import (F4, RADIX_CHUNKS, RADIX_MAX_BINS, RADIX_MAX_BITS, SEGMENT_MASK, laplacian_subset,
+                        next_pow2, plane_stride)
 from .device import Device
 from .scene.buffers import DeviceScene
 from .scene.types import Scene
-
-EMPTY_KEY = np.uint32(0xFFFFFFFF)
-F4 = 16  # bytes of a float4
 
 
 @dataclass
@@ -82,15 +81,6 @@ def camera_vectors(scene: Scene, width: int, height: int):
     return pack(cam.position), pack(f), pack(r * tx), pack(u * ty)
 
 
-def next_pow2(n: int) -> int:
-    return 1 << max(10, int(np.ceil(np.log2(max(n, 1)))))
-
-
-RADIX_CHUNKS = 64          # work-items of the radix sort's histogram and scatter kernels
-RADIX_MAX_BITS = 11        # bits per radix pass (cl/gather.cl: RADIX_MAX_BINS = 2048)
-PLANE_PAD = 8              # the gather reads eight photons at a time past a run's end
-
-
 def radix_digits(table_size: int) -> list[tuple[int, int]]:
     """(shift, mask) of each LSD radix pass over keys < table_size (a power of two)."""
     bits = max(1, int(table_size - 1).bit_length())
@@ -107,7 +97,7 @@ class GridScratch:
         self.capacity = int(capacity)
         self.keys = (device.empty(4 * capacity), device.empty(4 * capacity))
         self.vals = (device.empty(4 * capacity), device.empty(4 * capacity))
-        self.hist = device.empty(4 * RADIX_CHUNKS * (1 << RADIX_MAX_BITS))
+        self.hist = device.empty(4 * RADIX_CHUNKS * RADIX_MAX_BINS)
 
 
 def _slot_source(src) -> tuple:
@@ -130,16 +120,14 @@ class PhotonGrid:
 
     Sorted photons live in structure-of-arrays planes of ``stride`` floats: ``pos`` = x, y, z and the
     cell tag (uint bits), ``flux`` = r, g, b, ``dir`` = x, y, z; ``cell_start`` has ``table_size + 1``
-    entries and ``count`` (4 bytes) the number of photons. ``permute`` is accepted for compatibility
-    and unused (the grid takes its kernels from ``cl/gather.cl`` itself)."""
+    entries and ``count`` (4 bytes) the number of photons."""
 
-    def __init__(self, device: Device, n_slots: int, table_size: int, permute=None,
-                 scratch: GridScratch | None = None):
+    def __init__(self, device: Device, n_slots: int, table_size: int, scratch: GridScratch | None = None):
         if table_size & (table_size - 1):
             raise ValueError(f"table_size = {table_size}: must be a power of two")
         self.device, self.table_size, self.capacity = device, int(table_size), int(n_slots)
         self.mask = np.uint32(table_size - 1)
-        self.stride = -(-(self.capacity + PLANE_PAD) // 16) * 16
+        self.stride = plane_stride(self.capacity)
         self.pos = _zeros(device, 4 * 4 * self.stride)
         self.flux = _zeros(device, 3 * 4 * self.stride)
         self.dir = _zeros(device, 3 * 4 * self.stride)
@@ -171,9 +159,9 @@ class PhotonGrid:
 
         Without ``counts``, ``n_keys`` keys are read, key i belongs to slot i, and EMPTY_KEY ones are
         skipped (at most :attr:`capacity` are not empty). With ``counts`` (PassKernels.seg_count:
-        the stored count of each path in the upper 16 bits), ``n_keys`` is a number of photons in
+        the stored count of each path above bit COUNT_SHIFT), ``n_keys`` is a number of photons in
         the photon pass's slot-major layout: photon j is path g = j * count_map[0] + count_map[1],
-        its k-th key is keys[k * key_stride + j] for k < counts[g] >> 16, it belongs to slot
+        its k-th key is keys[k * key_stride + j] for k < counts[g] >> COUNT_SHIFT, it belongs to slot
         k * slot_stride + g, and nothing else is read."""
         n_keys = int(n_keys)
         mode = 2 if counts is not None else 1
@@ -237,18 +225,22 @@ class PhotonGrid:
 
 @dataclass
 class PassKernels:
+    """One device's kernels and buffers for passes of ``photons_per_pass`` photons over a
+    ``width x height`` image. The options have no defaults here: the render options
+    (:class:`ppm_cl.render.RenderOptions`) are their one home."""
+
     device: Device
     scene: Scene
     width: int
     height: int
     photons_per_pass: int
-    kernel: smoothing.Kernel
+    radiance_kernel: smoothing.Kernel  # the smoothing kernel of the radiance estimate
     laplacian_kernel: smoothing.Kernel
-    photon_slots: int = 6
-    eye_depth: int = 16
-    photon_depth: int = 12
-    laplacian_every: int = 8
-    laplacian: bool = True             # False: radiance only (no error estimation)
+    photon_slots: int                  # photons stored per path at most
+    eye_depth: int
+    photon_depth: int
+    laplacian_every: int               # the Laplacian grid holds the paths constants.in_laplacian_subset
+    laplacian: bool                    # False: radiance only (no error estimation)
     dscene: DeviceScene | None = None
     times: StageTimes = field(default_factory=StageTimes)
     count_segments: bool = False       # read back the photon pass's per-photon segment counts
@@ -272,10 +264,10 @@ class PassKernels:
         self.lap_photons = -(-N // self.laplacian_every)               # paths of the Laplacian subset
         SL = self.lap_photons * self.photon_slots
         self.ph_key, self.ph_lkey = dev.empty(S * 4), dev.empty(SL * 4)
-        self.seg_count = dev.empty(N * 4)       # per path: stored photons << 16 | ray segments
+        self.seg_count = dev.empty(N * 4)       # per path: stored photons << COUNT_SHIFT | ray segments
         self.r2_buf, self.rl2_buf = dev.empty(P * 4), dev.empty(P * 4)
         self.out_flux, self.out_lap = dev.empty(P * F4), dev.empty(P * F4)
-        sdef = smoothing.defines(self.kernel, self.laplacian_kernel)
+        sdef = smoothing.defines(self.radiance_kernel, self.laplacian_kernel)
         self.k_eye = dev.kernel("eye.cl", "eye_pass")
         self.k_photons = dev.kernel("photons.cl", "trace_photons")
         # the gather walks the image in 8 x 8 tiles (better cache reuse than rows; same sums)
@@ -335,36 +327,41 @@ class PassKernels:
         self.grid.place(self.scene_min, float(np.sqrt(r2[sel]).mean()))
         self.lgrid.place(self.scene_min, float(np.sqrt(rl2[sel]).mean()))
 
+    def _photon_args(self, seed: int, pass_index: int, index_offset: int, n_total: int) -> tuple:
+        """The arguments of ``trace_photons`` after ``n`` (cl/photons.cl), for a launch of paths
+        ``index_offset ..`` of a pass of ``n_total`` photons; a PPM_DUMP_RAYS build takes the two
+        ray buffers after them."""
+        ds = self.dscene
+        return (*ds.scene_args, ds.materials, ds.prim_mat, ds.emitters, ds.emitter_cdf,
+                np.int32(ds.n_emitters), np.float32(self.total_scalar_power), np.float32(1.0 / n_total),
+                np.uint32(seed), np.uint32(pass_index), np.uint32(index_offset),
+                np.int32(self.photon_depth), np.int32(self.photon_slots), np.uint32(self.photons_per_pass),
+                np.uint32(self.lap_photons), self.eps,
+                self.grid.params, self.lgrid.params, self.mask, np.int32(self.laplacian_every),
+                self.ph, self.ph_key, self.ph_lkey, self.seg_count)
+
     def photons(self, seed: int, pass_index: int, n_photons: int | None = None, index_offset: int = 0,
                 n_total: int | None = None) -> int:
         """Trace one pass of photons and build both grids. Returns the number of stored photons."""
         n = self.photons_per_pass if n_photons is None else n_photons
         n_total = n if n_total is None else n_total
         t0 = clock()
-        d, ds = self.device, self.dscene
-        d.launch(self.k_photons, n, *ds.scene_args, ds.materials, ds.prim_mat, ds.emitters, ds.emitter_cdf,
-                 np.int32(ds.n_emitters), np.float32(self.total_scalar_power), np.float32(1.0 / n_total),
-                 np.uint32(seed), np.uint32(pass_index), np.uint32(index_offset),
-                 np.int32(self.photon_depth), np.int32(self.photon_slots), np.uint32(self.photons_per_pass),
-                 np.uint32(self.lap_photons), self.eps,
-                 self.grid.params, self.lgrid.params, self.mask, np.int32(self.laplacian_every),
-                 self.ph, self.ph_key, self.ph_lkey, self.seg_count)
+        d = self.device
+        d.launch(self.k_photons, n, *self._photon_args(seed, pass_index, index_offset, n_total))
         self._sync()
         t1 = self.times.add("photons", t0)
         N, NL = self.photons_per_pass, self.lap_photons
         self.grid.build_device(self.ph_key, n, self.ph, counts=self.seg_count, key_stride=N, slot_stride=N)
         if self.laplacian:
-            L = self.laplacian_every                 # paths with global index g % L == 0, from c0 * L on
-            c0 = -(-index_offset // L)
-            n_lap = max(0, (index_offset + n - 1) // L - c0 + 1)
-            base = c0 * L - index_offset             # the launch's first such path
+            L = self.laplacian_every
+            base, n_lap = laplacian_subset(index_offset, n, L)   # the launch's subset paths: base, base + L, ...
             self.lgrid.build_device(self.ph_lkey, n_lap, self.ph, counts=self.seg_count, key_stride=NL,
                                     slot_stride=N, count_map=(L, base))
         stored = self.grid.read_count()
         t2 = self.times.add("grid", t1)
         self.times.stored += stored
         if self.count_segments:
-            self.times.segments += int((d.read(self.seg_count, n, np.uint32) & 0xFFFF).sum(dtype=np.int64))
+            self.times.segments += int((d.read(self.seg_count, n, np.uint32) & SEGMENT_MASK).sum(dtype=np.int64))
             self.times.add("photons", t2)
         return stored
 
@@ -373,17 +370,11 @@ class PassKernels:
         photons of a pass trace, from a build of the photon kernel that records them (benchmarks:
         the same rays for another intersector). The grids and StageTimes are left alone."""
         n = int(min(n_photons, self.photons_per_pass))
-        d, ds = self.device, self.dscene
+        d = self.device
         k = d.kernel("photons.cl", "trace_photons", {"PPM_DUMP_RAYS": 1})
         ro, rd = d.empty(n * self.photon_depth * F4), d.empty(n * self.photon_depth * F4)
         cl.enqueue_fill_buffer(d.queue, rd, np.float32(0), 0, n * self.photon_depth * F4)
-        d.launch(k, n, *ds.scene_args, ds.materials, ds.prim_mat, ds.emitters, ds.emitter_cdf,
-                 np.int32(ds.n_emitters), np.float32(self.total_scalar_power), np.float32(1.0 / self.photons_per_pass),
-                 np.uint32(seed), np.uint32(pass_index), np.uint32(0),
-                 np.int32(self.photon_depth), np.int32(self.photon_slots), np.uint32(self.photons_per_pass),
-                 np.uint32(self.lap_photons), self.eps,
-                 self.grid.params, self.lgrid.params, self.mask, np.int32(self.laplacian_every),
-                 self.ph, self.ph_key, self.ph_lkey, self.seg_count, ro, rd)
+        d.launch(k, n, *self._photon_args(seed, pass_index, 0, self.photons_per_pass), ro, rd)
         o = d.read(ro, (n * self.photon_depth, 4), np.float32)
         dr = d.read(rd, (n * self.photon_depth, 4), np.float32)
         used = dr[:, 3] > 0

@@ -9,7 +9,8 @@ preceded by a ``{"header": {...}}`` line) and draws, in the spirit of figure 1 o
   horizontal line, and the least-squares log-log slope over the second half of the passes;
 * **right**, one small panel per probe pixel: the estimated bound (green) and, given a
   reference image, the actual error ``|L - L_ref|`` (red) against photons. Both are luminances,
-  ``Y = 0.2126 R + 0.7152 G + 0.0722 B``; the per-channel bound is combined with the same
+  ``Y = w . (R, G, B)`` with the Rec. 709 weights ``w`` of
+  :data:`ppm_cl.constants.LUMINANCE_WEIGHTS`; the per-channel bound is combined with the same
   weights. Probe values are taken to be absolute radiance, like the reference image.
 
 Null (or missing) fields are gaps in the lines. Only matplotlib's Agg canvas is used, so no
@@ -29,10 +30,11 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from .constants import LUMINANCE_WEIGHTS
 from .film import FilmError, atomic_target, read_exr, read_jsonl
 
 #: Rec. 709 luminance weights, for probe radiance, bound and reference alike.
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+LUMINANCE = np.array(LUMINANCE_WEIGHTS)
 #: Probe panels drawn when ``probes`` is not given (the first ones in the log).
 MAX_PROBES = 6
 DPI = 120

@@ -27,7 +27,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
+from .constants import LUMINANCE_WEIGHTS
+
+LUMA = np.array(LUMINANCE_WEIGHTS)
 #: The radius schedules: "global" (Knaus & Zwicker 2011: one radius sequence R_j^2 = R_1^2 prod
 #: (k + alpha)/(k + 1), so passes are independent) and "per-pixel" (Hachisuka et al. 2008: each
 #: hitpoint shrinks its own radius by its photon count). "pppm" and "ppm" are the older spellings.

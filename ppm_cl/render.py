@@ -149,9 +149,11 @@ class Renderer:
         self.kernels: list[PassKernels] = []
         for dev, share in zip(self.devices, self.shares):
             ds = DeviceScene(dev, self.scene, bvh=self.kernels[0].dscene.bvh if self.kernels else None)
-            self.kernels.append(PassKernels(dev, self.scene, self.width, self.height, share, self.kernel,
-                                            self.laplacian_kernel, o.photon_slots, o.eye_depth, o.photon_depth,
-                                            o.laplacian_every, o.estimate_error, ds))
+            self.kernels.append(PassKernels(
+                device=dev, scene=self.scene, width=self.width, height=self.height, photons_per_pass=share,
+                radiance_kernel=self.kernel, laplacian_kernel=self.laplacian_kernel, photon_slots=o.photon_slots,
+                eye_depth=o.eye_depth, photon_depth=o.photon_depth, laplacian_every=o.laplacian_every,
+                laplacian=o.estimate_error, dscene=ds))
         self.passes = self.kernels[0]
         self._pool = ThreadPoolExecutor(len(self.kernels)) if len(self.kernels) > 1 else None
         P = self.width * self.height

@@ -97,8 +97,6 @@ def ray_ceiling(runner: Runner, n_photons: int, repeat: int = 3) -> dict:
     from ppm_cl.intersect import intersect
     r = runner.r
     k = r.kernels[0]
-    if not hasattr(k, "dump_rays"):                      # an older PassKernels: no ray dump
-        return None
     o, d = k.dump_rays(r.options.seed, r.state.passes + 1, n_photons)
     mesh = scene_mesh(r.scene)
     t0 = time.perf_counter()
@@ -151,9 +149,8 @@ def run_config(scene, res, photons, passes, variants, device=None, ceiling_photo
         s = run.summary()
         s["device_bytes"] = run.device_bytes
         s["rss_setup_bytes"] = rss_setup[name]
-        if run.has_stage_cpu:
-            s["stage_cpu_seconds"] = {st: float(np.median([rr["cpu_" + st] for rr in run.records]))
-                                      for st in ("eye", "trace", "grid", "gather")}
+        s["stage_cpu_seconds"] = {st: float(np.median([rr["cpu_" + st] for rr in run.records]))
+                                  for st in ("eye", "trace", "grid", "gather")}
         out["variants"][name] = s
     est, base = out["variants"]["estimate"], out["variants"].get("no-estimate")
     if base:

@@ -98,10 +98,8 @@ class Runner:
                           passes=10**9, **options)
         self.setup_seconds = time.perf_counter() - t0
         self.photons = photons
-        self.counts_segments = all(hasattr(k, "count_segments") for k in self.r.kernels)
         for k in self.r.kernels:
-            if self.counts_segments:
-                k.count_segments = True
+            k.count_segments = True
         self.records: list[dict] = []
 
     def _times(self) -> dict:
@@ -109,17 +107,12 @@ class Runner:
                "cpu_eye": 0.0, "cpu_trace": 0.0, "cpu_grid": 0.0, "cpu_gather": 0.0}
         for k in self.r.kernels:
             t = k.times
-            cpu = getattr(t, "cpu", None) or {}
             for ours, theirs in (("eye", "eye"), ("trace", "photons"), ("grid", "grid"), ("gather", "gather")):
                 out[ours] += getattr(t, theirs)
-                out["cpu_" + ours] += cpu.get(theirs, 0.0)
+                out["cpu_" + ours] += t.cpu[theirs]
             out["stored"] += t.stored
-            out["segments"] += getattr(t, "segments", 0)
+            out["segments"] += t.segments
         return out
-
-    @property
-    def has_stage_cpu(self) -> bool:
-        return all(hasattr(k.times, "cpu") for k in self.r.kernels)
 
     def step(self, keep: bool = True) -> dict:
         before, c0, w0 = self._times(), cpu_seconds(), time.perf_counter()
@@ -136,18 +129,7 @@ class Runner:
 
     @property
     def device_bytes(self) -> int:
-        total = 0
-        for k in self.r.kernels:
-            if hasattr(k, "device_bytes"):
-                total += k.device_bytes
-            else:                                        # older PassKernels: sum what we can find
-                seen = set()
-                for v in list(vars(k).values()) + [x for g in (k.grid, k.lgrid) for x in vars(g).values()]:
-                    for b in (v if isinstance(v, tuple) else (v,)):
-                        if hasattr(b, "size") and type(b).__name__ == "Buffer" and id(b) not in seen:
-                            seen.add(id(b))
-                            total += int(b.size)
-        return total
+        return sum(k.device_bytes for k in self.r.kernels)
 
     def summary(self) -> dict:
         """Medians over the timed passes (and derived rates)."""
@@ -162,9 +144,9 @@ class Runner:
                "pass_seconds": med["wall"], "cpu_seconds": med["cpu"], "cores_busy": med["cpu"] / med["wall"],
                "paths_per_second": n / med["wall"], "paths_per_cpu_second": n / med["cpu"],
                "stored_per_path": stored / (n * len(recs)),
-               "segments_per_path": segs / (n * len(recs)) if self.counts_segments else None,
-               "trace_segments_per_second": segs / trace if self.counts_segments and trace > 0 else None,
-               "segments_per_second": segs / wall if self.counts_segments else None,
+               "segments_per_path": segs / (n * len(recs)),
+               "trace_segments_per_second": segs / trace if trace > 0 else None,
+               "segments_per_second": segs / wall,
                "first_pass_index": recs[0]["pass_index"], "setup_seconds": self.setup_seconds}
         return out
 

@@ -55,6 +55,7 @@ def main(argv=None) -> int:
         return 2
     import numpy as np
 
+    from ppm_cl.constants import LUMINANCE_WEIGHTS
     from ppm_cl.film import write_exr, write_png
     from ppm_cl.scene.format import load_scene
     from ppm_cl.scene.mitsuba import render_reference, usable_variant
@@ -74,7 +75,7 @@ def main(argv=None) -> int:
     a.output.parent.mkdir(parents=True, exist_ok=True)
     write_exr(a.output, {"rgb": ref["rgb"], "stderr": ref["stderr"], "stderr_Y": ref["stderr_Y"]}, meta)
     write_png(a.output.with_suffix(".png"), ref["rgb"].astype("float32"))
-    Y = ref["rgb"] @ np.array([0.2126, 0.7152, 0.0722])
+    Y = ref["rgb"] @ np.array(LUMINANCE_WEIGHTS)
     rel = ref["stderr_Y"] / max(Y.mean(), 1e-12)
     print(f"wrote {a.output} ({total:.1f} s): mean luminance {Y.mean():.5f}, standard error mean "
           f"{ref['stderr_Y'].mean():.2e} (median {100 * float(np.median(rel)):.2f} % of the mean)")

@@ -28,13 +28,15 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from ppm_cl.constants import LUMINANCE_WEIGHTS
+
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {k: v for k, v in os.environ.items() if k != "PPM_CL_DEVICE"}
 ENV["POCL_DEVICES"] = "pthread basic"
 SPECS = ("pthread", "basic")
 SEEDS = {"pthread": (11, 11, 5), "basic": (12, 12, 5)}      # (cross-device, its repeat, shared seed)
 CONFIDENCE = 0.99
-LUMA = np.array([0.2126, 0.7152, 0.0722])
+LUMA = np.array(LUMINANCE_WEIGHTS)
 
 ENUMERATE = """
 import json

@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from ppm_cl.constants import LUMINANCE_WEIGHTS
 from ppm_cl.estimate import CHANNELS, METRICS, SAMPLES, estimate
 from ppm_cl.progressive import Progressive, ProgressiveState, schedule_factor, with_luminance
 from ppm_cl.smoothing import KERNELS
@@ -118,7 +119,7 @@ def test_bias_and_laplacian_values(coverage_runs):
     B_i = 1/2 k2 DL_i mean(R_j^2) (pooled) on the pppm radii R_1^2 prod (k + alpha)/(k + 1)."""
     sy, out = coverage_runs
     D = with_luminance(sy.D)
-    sd_lum = sy.sigma_d[0] * np.sqrt((np.array([0.2126, 0.7152, 0.0722]) ** 2).sum())
+    sd_lum = sy.sigma_d[0] * np.sqrt((np.array(LUMINANCE_WEIGHTS) ** 2).sum())
     for i in CHECK_AT:
         e = out[("pooled", i, 0.9)]
         z = (e.laplacian - D) / (np.array([1.0, 1.0, 1.0, sd_lum / sy.sigma_d[0]]) * sy.sigma_d[0] / np.sqrt(i))

@@ -3,7 +3,7 @@ brute-force oracle (scipy.spatial.cKDTree).
 
 The grids are built by the renderer's own ppm_cl.passes.PhotonGrid (place, build), so no grid code
 is duplicated here; only the keys, which the photon pass writes, come from a test kernel
-(t_grid_key of cl/sampling_test.cl) calling the same grid_cell/grid_hash of grid.h. As in
+(t_grid_key of tests/cl/sampling_test.cl) calling the same grid_cell/grid_hash of grid.h. As in
 PassKernels, the radiance grid holds every stored photon and the Laplacian grid a subset (the
 photons of every m-th path) whose sum the gather scales by lap_scale; both share the table mask.
 
@@ -14,15 +14,18 @@ way in float32: the oracle allows their contributions (and counts) on top of the
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
 from ppm_cl import smoothing
-from ppm_cl.passes import PhotonGrid, next_pow2
+from ppm_cl.constants import EMPTY_KEY, in_laplacian_subset, next_pow2
+from ppm_cl.passes import PhotonGrid
 from ppm_cl.smoothing import KERNELS
 
-EMPTY_KEY = np.uint32(0xFFFFFFFF)
+TEST_CL = Path(__file__).resolve().parent / "cl" / "sampling_test.cl"   # test kernels (not in the package)
 AMBIG = 1e-5
 
 
@@ -36,15 +39,14 @@ def f4(a, w=0.0):
 
 def device_keys(device, pos_b, n, params, mask):
     kb, cb = device.empty(4 * n), device.empty(16 * n)
-    device.launch(device.kernel("sampling_test.cl", "t_grid_key"), n, pos_b, params, mask, kb, cb)
+    device.launch(device.kernel(TEST_CL, "t_grid_key"), n, pos_b, params, mask, kb, cb)
     return device.read(kb, n, np.uint32), device.read(cb, (n, 4), np.int32)
 
 
-def make_grid(device, src, n, members, origin, cell, table_size, defs):
+def make_grid(device, src, n, members, origin, cell, table_size):
     """A PhotonGrid over the photons ``members`` of the slot buffers ``src`` = (pos, pow, dir), cells of
     size ``cell`` (PhotonGrid.place makes cells twice the radius it is given) from ``origin`` - cell."""
-    permute = device.kernel("gather.cl", "permute_photons", defs)
-    g = PhotonGrid(device, n, table_size, permute)
+    g = PhotonGrid(device, n, table_size)
     g.place(np.asarray(origin, np.float64), cell / 2.0)
     keys, cells = device_keys(device, src[0], n, g.params, g.mask)
     keys[~members] = EMPTY_KEY        # empty slots / photons of other paths, as the photon pass writes
@@ -176,7 +178,7 @@ PAIRS = [("biweight", "biweight"), ("box", "smoothstep"), ("epanechnikov", "triw
 def lap_members(used, slots, every):
     """The photons of every ``every``-th path, a path owning ``slots`` consecutive slots (photons.cl)."""
     path = np.arange(len(used)) // slots
-    return used & (path % every == 0)
+    return used & in_laplacian_subset(path, every)
 
 
 def _run(device, case, kname, lname, every=3, cells=None, table_size=None, slots=4):
@@ -187,11 +189,10 @@ def _run(device, case, kname, lname, every=3, cells=None, table_size=None, slots
     in_lap = lap_members(used, slots, every)
     cell, lcell = cells or default_cells(r2, rl2, valid)
     ts = table_size or next_pow2(2 * n // slots)   # PassKernels: twice the photons per pass
-    defs = smoothing.defines(K, LK)
     src = (device.to_device(pos), device.to_device(pw), device.to_device(dirs))
     origin = pos[used, :3].min(axis=0) if used.any() else np.zeros(3)   # the scene's minimum
-    grid = make_grid(device, src, n, used, origin, cell, ts, defs)
-    lgrid = make_grid(device, src, n, in_lap, origin, lcell, ts, defs)
+    grid = make_grid(device, src, n, used, origin, cell, ts)
+    lgrid = make_grid(device, src, n, in_lap, origin, lcell, ts)
     flux, lap = run_gather(device, grid, lgrid, float(every), hp, nrm, r2, rl2, K, LK)
     ref = oracle(pos, pw, dirs, used, in_lap, float(every), hp, nrm, r2, rl2, K, LK)
     return flux, lap, ref, grid, lgrid
@@ -280,8 +281,7 @@ def test_grid_build_layout(device):
     pos, pw, dirs, used, hp, nrm, r2, rl2 = cube_case(rng, n_ph=5000, n_hp=10)
     ts = 1024
     src = (device.to_device(pos), device.to_device(pw), device.to_device(dirs))
-    g = make_grid(device, src, len(pos), used, pos[used, :3].min(axis=0), 0.07, ts,
-                  smoothing.defines(KERNELS["biweight"], KERNELS["biweight"]))
+    g = make_grid(device, src, len(pos), used, pos[used, :3].min(axis=0), 0.07, ts)
     grid = g.params
     c = np.floor((pos[:, :3] - grid[:3]) / grid[3]).astype(np.int64)
     assert c.min() >= 1  # the origin is one cell below the minimum

@@ -120,7 +120,9 @@ def test_resources_match_passkernels_allocations(device, monkeypatch):
     monkeypatch.setattr(Device, "empty", lambda self, n: (empty.append(max(int(n), 4)), real_empty(self, n))[1])
     monkeypatch.setattr(Device, "to_device", lambda self, a: (upload.append(max(np.asarray(a).nbytes, 4)), real_up(self, a))[1])
     k = smoothing.get_kernel("biweight")
-    PassKernels(device, scene, 20, 10, 3001, k, smoothing.get_kernel("biweight", for_laplacian=True), 5, 16, 12, 7, True)
+    PassKernels(device=device, scene=scene, width=20, height=10, photons_per_pass=3001, radiance_kernel=k,
+                laplacian_kernel=smoothing.get_kernel("biweight", for_laplacian=True), photon_slots=5, eye_depth=16,
+                photon_depth=12, laplacian_every=7, laplacian=True)
     est = resources(20, 10, 3001, 5, 7)
     assert sorted(empty) == sorted(b for _, _, b in est.buffers.values())
     with_scene = resources(20, 10, 3001, 5, 7, scene)
@@ -272,6 +274,18 @@ def test_kernel_build_failure_shows_file_and_line(tmp_path, monkeypatch, device)
     assert "bad.h:2:" in str(e.value), str(e.value)
     with pytest.raises(FileNotFoundError):
         d.program("no_such_file.cl")
+
+
+def test_builds_get_the_shared_constants_and_layouts(device):
+    """Every build gets ppm_cl.constants.defines() (which a program's defines may not change) and
+    the Material declaration generated from ppm_cl.layouts.MATERIAL, checked on the device."""
+    from ppm_cl import constants, layouts
+    assert "float4 color;" in device.layout_header and "} Material;" in device.layout_header
+    with pytest.raises(ValueError, match="PPM_COUNT_SHIFT"):
+        device.program("gather.cl", {"PPM_COUNT_SHIFT": 8})
+    with pytest.raises(TypeError, match="no 3-vectors"):
+        layouts._cl_dtype("Bad", np.dtype([("p", np.float32, (3,))]))
+    assert constants.next_pow2(1) == 1024 and constants.next_pow2(1025) == 2048 and constants.next_pow2(2048) == 2048
 
 
 # --- meshes -----------------------------------------------------------------------------------

@@ -1,5 +1,5 @@
 """Tests of cl/rng.h, cl/sampling.h and the Fresnel/refraction helpers of cl/bsdf.h, through the
-test kernels of cl/sampling_test.cl.
+test kernels of tests/cl/sampling_test.cl.
 
 Goodness of fit: every sampling routine is binned on a (cos theta, phi) grid (barycentrics for the
 triangle) and compared with the exact bin probabilities, integrated analytically from the stated
@@ -12,6 +12,7 @@ to_world 6, glass 1); each must have p > ALPHA / N_CHI2 with a family-wise ALPHA
 from __future__ import annotations
 
 from math import pi
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,7 +23,7 @@ ALPHA = 1e-3
 P_MIN = ALPHA / N_CHI2
 N = 400_000           # samples per goodness-of-fit test
 SEED = 20240607
-F = "sampling_test.cl"
+F = Path(__file__).resolve().parent / "cl" / "sampling_test.cl"   # test kernels (not in the package)
 
 
 def chi2_ok(counts, probs, min_expected=200):

@@ -5,6 +5,7 @@ evaluation of the same polynomials."""
 from __future__ import annotations
 
 from math import pi
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from ppm_cl import smoothing
 from ppm_cl.smoothing import KERNELS, get_kernel
 
 NAMES = sorted(KERNELS)
+TEST_CL = Path(__file__).resolve().parent / "cl" / "sampling_test.cl"   # test kernels (not in the package)
 SMOOTH = ["biweight", "smoothstep", "triweight"]
 K2_TABLE = {"box": 1 / 4, "epanechnikov": 1 / 6, "biweight": 1 / 8, "triweight": 1 / 10, "smoothstep": 5 / 48}
 # Laplacians in t from docs/error-framework.md, table of section 3 (derived by hand, independently of
@@ -253,7 +255,7 @@ def test_device_kernel_eval(device, name):
     ~1e-6 relative; relative-to-value would be meaningless near the zeros at the rim)."""
     k = KERNELS[name]
     lk = k if k.smooth else KERNELS["biweight"]
-    kern = device.kernel("sampling_test.cl", "t_kernel_eval", smoothing.defines(k, lk))
+    kern = device.kernel(TEST_CL, "t_kernel_eval", smoothing.defines(k, lk))
     t = np.concatenate([np.linspace(0, 1, 1001), np.random.default_rng(3).uniform(0, 1, 3000)]).astype(np.float32)
     n = len(t)
     vb, lb = device.empty(4 * n), device.empty(4 * n)

@@ -167,7 +167,7 @@ def _gather_one_disc(device, n, R=0.05, seed=1):
     pw = f4(rng.uniform(0.5, 1.5, (n, 3)) * 1e-5)
     dr = f4(np.tile([0.0, 1.0, 0.0], (n, 1)))
     src = tuple(device.to_device(a) for a in (pos, pw, dr))
-    g = PhotonGrid(device, n, 1024, device.kernel("gather.cl", "permute_photons", defs))
+    g = PhotonGrid(device, n, 1024)
     g.params = np.array([-10, -10, -10, 100.0], np.float32)   # one cell, (0, 0, 0), holds everything: hash 0
     g.build(np.zeros(n, np.uint32), src)
     x = f4(centre[None])

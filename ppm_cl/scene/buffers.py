@@ -8,8 +8,10 @@ the material and emitter tables ride along as attributes. Layouts:
 * ``bvh_prims``: ``BVH.prims`` int32;
 * ``tri_verts``: (T, 3, 4) float32, v0 v1 v2 with w = 0;
 * ``spheres``: (S, 4) float32 centre, radius;
-* ``materials`` (M, 2, 4) float32 (``Scene.material_table``), ``prim_mat`` (P,) int32,
-  ``emitters`` (E, 4, 4) float32 and ``emitter_cdf`` (E,) float32 (``Scene.emitters``).
+* ``materials`` (M,) :data:`ppm_cl.layouts.MATERIAL` structs (``Scene.material_table``; the
+  kernels' ``Material`` is generated from that dtype), ``prim_mat`` (P,) int32,
+* ``emitters`` (E, 4, 4) float32, four float4 rows per emitter that the kernels index by hand
+  (not a struct), and ``emitter_cdf`` (E,) float32 (``Scene.emitters``).
 
 Empty arrays become 4-byte placeholder buffers (OpenCL has no zero-size buffers).
 """
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..layouts import MATERIAL
 from .bvh import BVH, build_bvh
 
 
@@ -53,7 +56,7 @@ class DeviceScene:
         self.tri_verts = up(tri_buffer(tv))
         self.spheres = up(sp)
 
-        self.materials = up(np.asarray(scene.material_table(), np.float32))
+        self.materials = up(np.asarray(scene.material_table(), MATERIAL))
         self.prim_mat_host = np.asarray(scene.prim_material(), np.int32)
         self.prim_mat = up(self.prim_mat_host)
         table, cdf, total = scene.emitters()

@@ -39,6 +39,7 @@ import warnings
 
 import numpy as np
 
+from ..constants import LUMINANCE_WEIGHTS
 from .types import AreaLight, PointLight, Scene, SpotLight
 
 
@@ -197,7 +198,7 @@ def render_reference(scene: Scene, spp: int = 1024, seeds: int = 8, variant: str
         raise ValueError("seeds must be >= 2 to estimate the reference's standard error")
     per = max(1, int(spp) // int(seeds))
     mi = _mi(variant)
-    luma = np.array([0.2126, 0.7152, 0.0722])
+    luma = np.array(LUMINANCE_WEIGHTS)
     acc = acc2 = accY2 = None
     times = []
     for k in range(int(seeds)):

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-MATERIAL_KINDS = {"diffuse": 0, "mirror": 1, "glass": 2}
-EMITTER_POINT, EMITTER_SPOT, EMITTER_AREA = 0, 1, 2
+from ..constants import EMITTER_AREA, EMITTER_POINT, EMITTER_SPOT, MATERIAL_KINDS  # noqa: F401
+from ..layouts import MATERIAL
 
 
 @dataclass
@@ -109,13 +109,14 @@ class Scene:
         return np.concatenate([np.asarray(self.tri_mat, np.int32), np.asarray(self.sphere_mat, np.int32)])
 
     def material_table(self) -> np.ndarray:
-        """(M, 2, 4) float32: [r, g, b, kind], [emission r, g, b, ior]."""
-        out = np.zeros((max(len(self.materials), 1), 2, 4), np.float32)
+        """(M,) :data:`ppm_cl.layouts.MATERIAL` rows, at least one: color = [r, g, b, kind],
+        emission = [emission r, g, b, ior]."""
+        out = np.zeros(max(len(self.materials), 1), MATERIAL)
         for i, m in enumerate(self.materials):
-            out[i, 0, :3] = m.color
-            out[i, 0, 3] = MATERIAL_KINDS[m.kind]
-            out[i, 1, :3] = m.emission
-            out[i, 1, 3] = m.ior
+            out["color"][i, :3] = m.color
+            out["color"][i, 3] = MATERIAL_KINDS[m.kind]
+            out["emission"][i, :3] = m.emission
+            out["emission"][i, 3] = m.ior
         return out
 
     def emitters(self):

@@ -1,6 +1,7 @@
 /* Test-only kernels: expose the device helpers of rng.h, sampling.h, bsdf.h, grid.h and
- * smoothing.h to the tests in tests/ (test_sampling.py, test_smoothing.py, test_gather.py).
- * Nothing in the renderer uses this file.
+ * smoothing.h (in cl/) to the tests in tests/ (test_sampling.py, test_smoothing.py, test_gather.py),
+ * which build this file with Device.kernel(TEST_CL, ...): it is not part of the package, and nothing
+ * in the renderer uses it.
  *
  * The smoothing kernels need the KA<n>/LA<n> defines of ppm_cl.smoothing.defines(); the other
  * kernels build without defines. Every kernel takes `const int n` first (Device.launch). */

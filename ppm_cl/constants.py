@@ -1,0 +1,86 @@
+"""The constants that the host (``ppm_cl/*.py``) and the kernels (``cl/*``) share: one home each.
+
+The kernels get them as ``-D`` build defines: :func:`defines`, which
+:meth:`ppm_cl.device.Device.program` adds to every program build (``cl/types.h`` stops the build
+if they are missing), so no number below is written a second time in ``cl/``. Struct layouts
+live in :mod:`ppm_cl.layouts`.
+
+This module imports neither pyopencl nor numpy: :mod:`ppm_cl.limits` uses it without a device.
+"""
+from __future__ import annotations
+
+#: Luminance Y = w . (R, G, B), with the Rec. 709 / sRGB weights because scene colours are linear
+#: Rec. 709 RGB. The error bound's luminance channel, plots and references all use these.
+LUMINANCE_WEIGHTS = (0.2126, 0.7152, 0.0722)
+
+#: Material kinds (``Material.color.w`` in the kernels: MAT_DIFFUSE, MAT_MIRROR, MAT_GLASS).
+MATERIAL_KINDS = {"diffuse": 0, "mirror": 1, "glass": 2}
+#: Emitter types (row 0, w of an emitter in the kernels: EMITTER_POINT, ...).
+EMITTER_POINT, EMITTER_SPOT, EMITTER_AREA = 0, 1, 2
+
+#: A hash-grid key that stands for "no photon" (the grid build's key-list input skips it).
+EMPTY_KEY = 0xFFFFFFFF
+
+#: Per photon path the photon pass writes one uint, ``seg_count``:
+#: ``stored photons << COUNT_SHIFT | ray segments traced`` (segments are at most SEGMENT_MASK).
+COUNT_SHIFT = 16
+SEGMENT_MASK = (1 << COUNT_SHIFT) - 1
+
+#: Work-items of the radix sort's histogram and scatter kernels (each sorts one chunk).
+RADIX_CHUNKS = 64
+#: Bits per radix pass; the kernels keep a RADIX_MAX_BINS-entry histogram per work-item.
+RADIX_MAX_BITS = 11
+RADIX_MAX_BINS = 1 << RADIX_MAX_BITS
+
+#: Floats of padding after a photon plane: the gather reads eight photons at a time past a run's end.
+PLANE_PAD = 8
+#: Photon planes start at multiples of this many floats (64 bytes).
+PLANE_ALIGN = 16
+
+#: Bytes of an OpenCL float4 (and of a uint4, int4).
+F4 = 16
+
+#: The smallest hash table (log2 of the bucket count).
+MIN_TABLE_BITS = 10
+
+
+def next_pow2(n: int) -> int:
+    """The hash-table size for ``n`` entries: the smallest power of two >= n, at least 2^10."""
+    return 1 << max(MIN_TABLE_BITS, (max(int(n), 1) - 1).bit_length())
+
+
+def plane_stride(capacity: int) -> int:
+    """Floats per plane of a photon grid holding ``capacity`` photons (padded, aligned)."""
+    return -(-(int(capacity) + PLANE_PAD) // PLANE_ALIGN) * PLANE_ALIGN
+
+
+def in_laplacian_subset(g, every: int):
+    """The Laplacian subset: photon path ``g`` (its index in the whole pass, so the subset does not
+    depend on how devices split a pass) belongs to it iff ``g % every == 0``. The gather scales the
+    subset's photons by ``every``. Works on numpy arrays too. ``in_laplacian_subset`` of
+    ``cl/grid.h`` is the photon kernel's copy of this rule."""
+    return g % every == 0
+
+
+def laplacian_subset(index_offset: int, n: int, every: int) -> tuple[int, int]:
+    """The subset's paths among a launch of paths ``index_offset .. index_offset + n - 1``:
+    ``(first, count)``, the launch's own indices ``first, first + every, ...`` (``count`` of them).
+    The c-th of them is column c of the launch's Laplacian keys (``laplacian_column`` of
+    ``cl/grid.h``)."""
+    c0 = -(-int(index_offset) // every)                 # the first subset path has global index c0 * every
+    count = max(0, (int(index_offset) + int(n) - 1) // every - c0 + 1)
+    return c0 * every - int(index_offset), count
+
+
+def defines() -> dict[str, str]:
+    """The ``-D`` build defines every OpenCL program gets (``Device.program``)."""
+    r, g, b = LUMINANCE_WEIGHTS
+    return {
+        **{f"MAT_{kind.upper()}": str(v) for kind, v in MATERIAL_KINDS.items()},
+        "EMITTER_POINT": str(EMITTER_POINT), "EMITTER_SPOT": str(EMITTER_SPOT), "EMITTER_AREA": str(EMITTER_AREA),
+        "PPM_LUMA_R": f"{r!r}f", "PPM_LUMA_G": f"{g!r}f", "PPM_LUMA_B": f"{b!r}f",
+        "PPM_EMPTY_KEY": f"{EMPTY_KEY:#x}u",
+        "PPM_COUNT_SHIFT": str(COUNT_SHIFT),
+        "RADIX_MAX_BINS": str(RADIX_MAX_BINS),
+        "PPM_PLANE_PAD": str(PLANE_PAD),
+    }
