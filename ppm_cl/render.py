@@ -156,16 +156,17 @@ class Renderer:
         (R^2 <- k R^2 / n, n the mean count per disc; up to ``iterations`` pilot passes, until R
         changes by less than 10 %). The trial radius is the whole scene's average,
         R^2 = k A / (pi n_stored) with A the diffuse area: a large unseen ground, or a stage seen
-        through a door, no longer sets the radius. It follows the photon count and the scene's
-        scale, so one default fits every scene; where no hitpoint sees a photon the trial radius
-        stays."""
+        through a door, no longer sets the radius. It never exceeds that average either: where
+        what is seen is dim (the outside of a lit box, a shadow) a larger disc would only leak
+        light across edges. It follows the photon count and the scale of what is seen, so one
+        default fits every scene; where no hitpoint sees a photon the trial radius stays."""
         o, g = self.options, self.group
         stored = g.photons(o.seed, 0)
         area = self.scene.diffuse_area()
         if stored == 0 or area <= 0:
             lo, hi = self.scene.bounds()
             return 0.01 * float(np.linalg.norm(hi - lo)) or 1.0
-        r2 = o.radius_photons * area / (np.pi * stored)
+        r2 = r2_scene = o.radius_photons * area / (np.pi * stored)
         eye = g.eye(o.seed, 0, jitter=False)
         if not eye.valid.any():
             return float(np.sqrt(r2))
@@ -176,7 +177,7 @@ class Renderer:
             n = float(g.gather(disc, disc).count[eye.valid].mean())
             if n <= 0:
                 break
-            new = r2 * o.radius_photons / n
+            new = min(r2 * o.radius_photons / n, r2_scene)
             done = abs(np.sqrt(new / r2) - 1.0) < 0.1
             r2 = new
             if done:

@@ -7,7 +7,7 @@
     python scripts/calibrate.py --fail [--quick] [--docs]   # the failure cases (fail-*.toml), maps
 
 For each scene with a reference -- ``point-plane`` and ``sphere-point`` (closed forms,
-``ppm_cl.analytic``; sphere-point rendered with photon_slots = 16 so the photon mapper computes the
+``ppm_cl.validation.closed_form``; sphere-point rendered with photon_slots = 16 so the photon mapper computes the
 full bounce series) and ``cornell-diffuse`` (photon_slots = 16 too) against the Mitsuba EXR of ``scripts/reference.py``
 (``--cornell-ref``, default ``out/ref/cornell-diffuse.exr``; skipped with a message if absent) --
 and for a one-at-a-time design around the default (radius schedule pppm/ppm, kernel
@@ -30,7 +30,7 @@ next to the bounds measured here.
 ``--fail`` renders the purpose-built failure scenes instead (``scenes/fail-*.toml``, all with
 closed forms, and ``point-plane`` as the control) and scores, at 90 % and 99 %, where the bound
 fails (actual error > bound + the reference's own quadrature error) against two flags: the
-renderer's ``ErrorEstimate.flagged()`` and ``ppm_cl.diagnostics.suspect()`` (the curvature-ratio
+renderer's ``ErrorEstimate.flagged()`` and ``ppm_cl.validation.diagnostics.suspect()`` (the curvature-ratio
 detector proposed there); it writes ``fail.json``, ``fail.md`` and ``fail-maps.png`` (reference,
 error / bound, the bounded-pixel map, the two flags), ``--docs`` copies the PNG to docs/img/.
 
@@ -54,7 +54,7 @@ from scipy import stats
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ppm_cl import analytic  # noqa: E402
+from ppm_cl.validation import closed_form as analytic  # noqa: E402
 from ppm_cl.estimate import estimate  # noqa: E402
 from ppm_cl.render import Renderer  # noqa: E402
 from ppm_cl.scene.format import load_scene  # noqa: E402
@@ -274,7 +274,7 @@ FAIL_SCENES = {"fail-shadow": (64, 64), "fail-caustic": (64, 64), "fail-tiny-lig
 
 
 def run_fail(args):
-    from ppm_cl import diagnostics as D
+    from ppm_cl.validation import diagnostics as D
 
     quick = args.quick
     checks = (16, 64) if quick else (16, 64, 256)

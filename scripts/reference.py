@@ -3,7 +3,7 @@
 
     python scripts/reference.py scenes/cornell-diffuse.toml -o out/ref/cornell-diffuse.exr --spp 16384
 
-The scene goes through ``ppm_cl.scene.mitsuba.to_mitsuba`` (same camera, box pixel filter,
+The scene goes through ``ppm_cl.validation.mitsuba.to_mitsuba`` (same camera, box pixel filter,
 geometry, materials and lights; see that module for the mapping and the spot-light caveat) and is
 rendered with Mitsuba's ``path`` integrator (unbounded depth, Russian roulette) as ``--seeds``
 independent renders of ``spp / seeds`` samples each. The EXR (``ppm_cl.film.write_exr``) holds
@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     from ppm_cl.constants import LUMINANCE_WEIGHTS
     from ppm_cl.film import write_exr, write_png
     from ppm_cl.scene.format import load_scene
-    from ppm_cl.scene.mitsuba import render_reference, usable_variant
+    from ppm_cl.validation.mitsuba import render_reference, usable_variant
 
     scene = load_scene(a.scene, resolution=a.resolution)
     variant = usable_variant(a.variant)

@@ -52,7 +52,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ppm_cl import analytic  # noqa: E402
+from ppm_cl.validation import closed_form as analytic  # noqa: E402
 from ppm_cl.render import Renderer  # noqa: E402
 from ppm_cl.run import loop  # noqa: E402
 from ppm_cl.scene.format import load_scene  # noqa: E402
@@ -113,7 +113,7 @@ def run_ppm(scene_path, res, L, passes, photons, opts, seed=1, mask=None):
 def run_mitsuba(scene_path, res, L, max_spp, mask=None):
     import mitsuba as mi
     mi.set_variant("scalar_rgb")
-    from ppm_cl.scene.mitsuba import to_mitsuba
+    from ppm_cl.validation.mitsuba import to_mitsuba
     scene = load_scene(scene_path, resolution=res)
     rows = []
     spp = 1

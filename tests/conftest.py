@@ -10,3 +10,37 @@ def device():
     from ppm_cl.device import open_device
 
     return open_device()
+
+
+# --- helpers the test modules share (import them: ``from conftest import write_scene``) ----------
+
+def write_scene(folder, name: str, body: str):
+    """``folder/name.toml`` holding ``body`` (dedented); returns its path."""
+    import textwrap
+    from pathlib import Path
+    p = Path(folder) / f"{name}.toml"
+    p.write_text(textwrap.dedent(body))
+    return p
+
+
+def write_obj(path, tris):
+    """A Wavefront OBJ of the (T, 3, 3) triangles, one vertex per corner, exact reprs."""
+    from pathlib import Path
+
+    import numpy as np
+    tris = np.asarray(tris, float).reshape(-1, 3, 3)
+    lines = ["v %r %r %r" % tuple(float(x) for x in v) for t in tris for v in t]
+    lines += [f"f {3 * i + 1} {3 * i + 2} {3 * i + 3}" for i in range(len(tris))]
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def small_render(scene, passes: int = 4, **kw):
+    """A few passes of a small render: (renderer, layers, log records). Defaults 5000 photons a
+    pass and seed 3; any render option as a keyword."""
+    from ppm_cl.outputs import layers
+    from ppm_cl.render import Renderer
+    kw.setdefault("photons_per_pass", 5000)
+    kw.setdefault("seed", 3)
+    r = Renderer(scene, passes=passes, **kw)
+    recs = [r.step() for _ in range(passes)]
+    return r, layers(r), recs

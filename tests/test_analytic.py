@@ -1,4 +1,4 @@
-"""ppm_cl.analytic against independent numerical evaluations, and ppm-cl renders of sphere-point
+"""ppm_cl.validation.closed_form against independent numerical evaluations, and ppm-cl renders of sphere-point
 (direct + indirect light) against its closed form in both eye modes.
 
 Every render is seeded and small (64x64 or less); the file runs in about 15 s on 2 cores.
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from ppm_cl import analytic as A
+from ppm_cl.validation import closed_form as A
 from ppm_cl.render import Renderer
 from ppm_cl.scene.format import load_scene
 

@@ -1,6 +1,6 @@
 """Flags on a purpose-built failure case: scenes/fail-shadow.toml (a point light, a black fin, a
 hard shadow edge), rendered with the defaults (sppm, pppm, biweight), seeded, against its closed
-form (ppm_cl.analytic, with its own quadrature error added to the bound).
+form (ppm_cl.validation.closed_form, with its own quadrature error added to the bound).
 
 Regions, from the reference image (``diagnostics.edge_band``): the *edge band* is every pixel
 within 2 pixels of a place where the reference changes by more than 30 % of its local maximum
@@ -15,8 +15,8 @@ from __future__ import annotations
 import pytest
 from scipy import ndimage
 
-from ppm_cl import analytic
-from ppm_cl import diagnostics as D
+from ppm_cl.validation import closed_form as analytic
+from ppm_cl.validation import diagnostics as D
 from ppm_cl.estimate import estimate
 from ppm_cl.render import Renderer
 

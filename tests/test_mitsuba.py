@@ -33,10 +33,10 @@ import pytest
 
 mi = pytest.importorskip("mitsuba", reason="the reference extra is not installed: pip install .[reference]")
 
-from ppm_cl import analytic  # noqa: E402
+from ppm_cl.validation import closed_form as analytic  # noqa: E402
 from ppm_cl.render import Renderer  # noqa: E402
 from ppm_cl.scene.format import load_scene  # noqa: E402
-from ppm_cl.scene.mitsuba import render_reference, to_mitsuba  # noqa: E402
+from ppm_cl.validation.mitsuba import render_reference, to_mitsuba  # noqa: E402
 
 SCENE = "scenes/cornell-diffuse.toml"
 RES = (64, 48)

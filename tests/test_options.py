@@ -3,7 +3,6 @@ layer writes the same files from Python as from the CLI; resume refuses what wou
 estimate."""
 from __future__ import annotations
 
-import re
 from dataclasses import MISSING, fields
 
 import pytest

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ppm_cl.analytic import point_plane_radiance
+from ppm_cl.validation.closed_form import point_plane_radiance
 from ppm_cl.render import Renderer
 from ppm_cl.run import loop
 from ppm_cl.scene.format import load_scene

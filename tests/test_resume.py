@@ -126,7 +126,6 @@ def small_renderer():
 
 
 def test_checkpoint_crash_mid_write_keeps_previous(tmp_path, small_renderer, monkeypatch):
-    from ppm_cl.render import Renderer
     r = small_renderer
     ck = tmp_path / "c.ckpt.npz"
     r.step(), r.step()

@@ -8,7 +8,6 @@ from __future__ import annotations
 import importlib
 import subprocess
 import sys
-import textwrap
 import warnings
 from pathlib import Path
 from types import SimpleNamespace
@@ -19,7 +18,7 @@ import pytest
 from ppm_cl import smoothing
 from ppm_cl.device import Device, DeviceError
 from ppm_cl.limits import ResourceError, check_resources, max_photons_per_pass, resources
-from ppm_cl import outputs
+from conftest import small_render as render, write_obj, write_scene
 from ppm_cl.render import Renderer
 from ppm_cl.scene.format import SceneError, SceneWarning, load_scene
 
@@ -30,33 +29,12 @@ FINITE_LAYERS = ("rgb", "error", "error_Y", "bias", "noise", "bias_Y", "noise_Y"
                  "radius", "laplacian_radius", "photons", "flagged")
 
 
-def render(path, passes=4, **kw):
-    kw.setdefault("photons_per_pass", 5000)
-    kw.setdefault("seed", 3)
-    r = Renderer(path, passes=passes, **kw)
-    recs = [r.step() for _ in range(passes)]
-    return r, outputs.layers(r), recs
-
-
 def assert_finite(layers, recs=()):
     for name in FINITE_LAYERS:
         assert np.all(np.isfinite(layers[name])), (name, int((~np.isfinite(layers[name])).sum()))
     for rec in recs[1:]:                      # the bound exists from pass 2
         for what in ("error", "bias", "noise"):
             assert all(np.isfinite(v) for v in rec[what].values() if isinstance(v, float)), (rec["pass"], what)
-
-
-def write_scene(tmp_path, name, body) -> Path:
-    p = tmp_path / f"{name}.toml"
-    p.write_text(textwrap.dedent(body))
-    return p
-
-
-def write_obj(path, tris):
-    tris = np.asarray(tris, float).reshape(-1, 3, 3)
-    lines = ["v %r %r %r" % tuple(float(x) for x in v) for t in tris for v in t]
-    lines += [f"f {3 * i + 1} {3 * i + 2} {3 * i + 3}" for i in range(len(tris))]
-    Path(path).write_text("\n".join(lines) + "\n")
 
 
 MATERIALS = """

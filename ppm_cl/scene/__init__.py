@@ -1,4 +1,4 @@
 """Scenes: the TOML format (:mod:`.format`), primitives and meshes (:mod:`.geometry`), the BVH
-(:mod:`.bvh`), device buffers (:mod:`.buffers`) and the Mitsuba 3 exporter (:mod:`.mitsuba`)."""
-from .mitsuba import to_mitsuba  # noqa: F401
+(:mod:`.bvh`) and device buffers (:mod:`.buffers`). Exporters to reference renderers live in
+:mod:`ppm_cl.validation`."""
 from .types import AreaLight, Camera, Material, PointLight, Scene, SpotLight  # noqa: F401

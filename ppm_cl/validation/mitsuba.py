@@ -40,7 +40,7 @@ import warnings
 import numpy as np
 
 from ..constants import LUMINANCE_WEIGHTS
-from .types import AreaLight, PointLight, Scene, SpotLight
+from ..scene.types import AreaLight, PointLight, Scene, SpotLight
 
 
 def _mi(variant: str | None):

@@ -37,8 +37,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from .estimate import ErrorEstimate, estimate
-from .progressive import Progressive
+from ..estimate import ErrorEstimate, estimate
+from ..progressive import Progressive
 
 CHANNEL_Y = 3
 

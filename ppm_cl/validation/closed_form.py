@@ -35,8 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import LUMINANCE_WEIGHTS
-from .scene.types import AreaLight, PointLight, Scene, SpotLight
+from ..constants import LUMINANCE_WEIGHTS
+from ..scene.types import AreaLight, PointLight, Scene, SpotLight
 
 LUMA = np.array(LUMINANCE_WEIGHTS)
 EPS = 1e-4   # ray offset, scene units (the shipped analytic scenes are O(1) in size)
@@ -133,7 +133,7 @@ def trace_camera(scene: Scene, origins, directions, max_depth: int = 8, device=N
 
     Glass is not supported (a ``ValueError``): its random reflect/refract choice has no single
     closed-form continuation here."""
-    from .intersect import intersect
+    from ..intersect import intersect
 
     o = np.asarray(origins, float).reshape(-1, 3).copy()
     d = np.asarray(directions, float).reshape(-1, 3).copy()
@@ -241,7 +241,7 @@ def direct_radiance(scene: Scene, hits: Hits, device=None) -> np.ndarray:
     """(n, 3) outgoing radiance at the diffuse hits from direct light (point lights with shadow
     rays, area lights by Lambert's formula without occlusion, point lights mirrored in planar
     mirror quads with their shadow rays), times the eye throughput, plus the emission seen."""
-    from .intersect import occluded
+    from ..intersect import occluded
 
     L = hits.emitted.copy()
     v = np.flatnonzero(hits.valid)
