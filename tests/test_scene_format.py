@@ -232,12 +232,17 @@ MESHES = {
     "flat.obj": "v 0 0 0\nv 1 0 0\nv 2 0 0\nv nan 0 0\nf 1 2 3\nf 1 1 2\nf 4 2 3\n",
     "broken.ply": "ply\nformat ascii 1.0\nelement vertex 3\nend_header\n0 0\n",
     "notes.txt": "not a mesh\n",
+    "far.obj": "v 0 0 0\nv 0 0 1\nv 1e30 0 0\nf 1 2 3\n",
+    "garbage.stl": bytes(np.random.default_rng(0).integers(0, 256, 2000, dtype=np.uint8)),
 }
 
 
 def write_scene(folder: Path, text: str, name: str = "scene.toml") -> Path:
     for mesh, content in MESHES.items():
-        (folder / mesh).write_text(content)
+        if isinstance(content, bytes):
+            (folder / mesh).write_bytes(content)
+        else:
+            (folder / mesh).write_text(content)
     path = folder / name
     path.write_text(text)
     return path
@@ -299,6 +304,16 @@ BAD_INPUTS = [
     ("vector-string-component", edit("look_at = [0.0, 1.0, 0.0]", 'look_at = [0.0, "1", 0.0]'), "camera",
      "look_at", '[0.0, "1", 0.0]', "component 1 is a string"),
     ("number-too-large", edit("radius = 0.5", "radius = 1e30"), "shapes[2]", "radius", "1e+30", "too large"),
+    ("coordinate-too-large", edit("position = [0.0, 1.0, 5.0]", "position = [0.0, 1.0, 5e12]"), "camera",
+     "position", "[0.0, 1.0, 5000000000000.0]", "|x| > 1e+12"),
+    ("toml-nested-too-deep", lambda t: "deep = " + "[" * 3000 + "]" * 3000 + "\n" + t, None, None, None,
+     "nested too deeply"),
+    ("sphere-too-small", edit("radius = 0.5", "radius = 1e-9"), "shapes[2]", "radius", "1e-09",
+     "below 1e-6 of the scene's extent"),
+    ("quad-too-small", section(4, "u = [0.0, 0.0, 4.0]\nv = [4.0, 0.0, 0.0]", "u = [0.0, 0.0, 4e-6]\nv = [4e-6, 0.0, 0.0]"),
+     "shapes[0]", "u", "[0.0, 0.0, 4e-06]", "below 1e-6 of the scene's extent"),
+    ("mesh-too-small", edit("scale = 0.5", "scale = 1e-7"), "shapes[3]", "file", '"tri.obj"',
+     "below 1e-6 of the scene's extent"),
     ("albedo-negative", edit("albedo = 0.5", "albedo = [0.5, -0.1, 0.5]"), "materials.white", "albedo",
      "[0.5, -0.1, 0.5]", "negative"),
     ("albedo-above-one", edit("albedo = 0.5", "albedo = 1.2"), "materials.white", "albedo", "1.2", "energy"),
@@ -308,8 +323,10 @@ BAD_INPUTS = [
      "[1.0, 1.0, 1.01]", "energy"),
     ("colour-wrong-length", edit("albedo = 0.5", "albedo = [0.5, 0.5]"), "materials.white", "albedo",
      "[0.5, 0.5]", "2 components"),
-    ("ior-negative", edit("ior = 1.5", "ior = -1.0"), "materials.glass", "ior", "-1.0", "must be a finite number > 0"),
+    ("ior-negative", edit("ior = 1.5", "ior = -1.0"), "materials.glass", "ior", "-1.0",
+     "must be a finite number >= 0.01 and <= 100"),
     ("ior-nan", edit("ior = 1.5", "ior = nan"), "materials.glass", "ior", "nan", "it is nan"),
+    ("ior-too-large", edit("ior = 1.5", "ior = 1000.0"), "materials.glass", "ior", "1000.0", "<= 100"),
     ("reserved-material-name", edit("[materials.white]", "[materials.__light_0]"), "materials.__light_0", None,
      None, "reserved"),
     ("unknown-material-type", edit('type = "mirror"', 'type = "mirorr"'), "materials.chrome", "type",
@@ -334,6 +351,12 @@ BAD_INPUTS = [
      '"notes.txt"', "could not load"),
     ("mesh-all-degenerate", edit('file = "tri.obj"', 'file = "flat.obj"'), "shapes[3]", "file", '"flat.obj"',
      "all 3 are degenerate"),
+    ("mesh-binary-garbage", edit('file = "tri.obj"', 'file = "garbage.stl"'), "shapes[3]", "file",
+     '"garbage.stl"', "not a text STL file"),
+    ("mesh-vertex-too-large", edit('file = "tri.obj"', 'file = "far.obj"'), "shapes[3]", "file", '"far.obj"',
+     "vertex 2 (0-based) = [1e+30, 0.0, 0.0]"),
+    ("mesh-vertex-too-large-after-transform", edit("scale = 0.5", "scale = 1e13"), "shapes[3]", "file",
+     '"tri.obj"', "after the transform"),
     ("mesh-scale-zero", edit("scale = 0.5", "scale = [1.0, 0.0, 1.0]"), "shapes[3]", "scale",
      "[1.0, 0.0, 1.0]", "non-zero"),
     ("mesh-rotate-zero-axis", edit("rotate = [0.0, 1.0, 0.0, 30.0]", "rotate = [0.0, 0.0, 0.0, 30.0]"),
@@ -370,11 +393,19 @@ BAD_INPUTS = [
      "intensity", "[0.0, 0.0, 0.0]", "emits nothing"),
     ("point-negative-intensity", edit("intensity = [10.0, 10.0, 10.0]", "intensity = [10.0, -1.0, 10.0]"),
      "lights[0]", "intensity", "[10.0, -1.0, 10.0]", "negative"),
+    ("point-power-too-small", edit("intensity = [10.0, 10.0, 10.0]", "intensity = 1e-25"), "lights[0]",
+     "intensity", "1e-25", "between 1e-20 and 1e+20 W"),
+    ("point-power-too-large", edit("intensity = [10.0, 10.0, 10.0]", "intensity = 1e19"), "lights[0]",
+     "intensity", "1e+19", "between 1e-20 and 1e+20 W"),
     ("spot-cone-zero", edit("cone_angle = 30.0", "cone_angle = 0.0"), "lights[1]", "cone_angle", "0.0",
-     "> 0 and <= 90"),
+     ">= 0.1 and <= 90"),
     ("spot-cone-wide", edit("cone_angle = 30.0", "cone_angle = 95.0"), "lights[1]", "cone_angle", "95.0",
-     "> 0 and <= 90"),
+     ">= 0.1 and <= 90"),
     ("spot-falloff-negative", edit("falloff = 2.0", "falloff = -1.0"), "lights[1]", "falloff", "-1.0", ">= 0"),
+    ("spot-cone-tiny", edit("cone_angle = 30.0", "cone_angle = 1e-7"), "lights[1]", "cone_angle", "1e-07",
+     ">= 0.1 and <= 90"),
+    ("spot-falloff-huge", edit("falloff = 2.0", "falloff = 1e7"), "lights[1]", "falloff", "10000000.0",
+     "<= 100000"),
     ("spot-direction-and-look-at", section(9, "look_at = [0.0, 0.0, 0.0]",
                                            "look_at = [0.0, 0.0, 0.0]\ndirection = [0.0, -1.0, 0.0]"),
      "lights[1]", "direction", "[0.0, -1.0, 0.0]", "exactly one"),
@@ -557,6 +588,133 @@ def test_scalar_colours_broadcast(tmp_path):
     s = load_scene(write_scene(tmp_path, BASE))
     assert np.array_equal(s.materials[0].color, [0.5, 0.5, 0.5])
     assert np.array_equal(s.lights[1].intensity, [20.0, 20.0, 20.0])
+
+
+# --- robustness: numbers float32 cannot carry, odd files, progress -------------------------------
+
+def test_utf8_bom_is_accepted(tmp_path):
+    path = write_scene(tmp_path, BASE)
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    s = load_scene(path)
+    assert s.name == "bad" and len(s.lights) == 3
+
+
+def test_deep_nesting_is_a_scene_error_naming_the_file(tmp_path):
+    path = write_scene(tmp_path, "x = " + "{a = " * 2000 + "1" + "}" * 2000 + "\n" + BASE)
+    with pytest.raises(SceneError, match="nested too deeply") as e:
+        load_scene(path)
+    assert str(e.value).startswith(f"{path}:")
+
+
+@pytest.mark.parametrize("ext", ["stl", "off", "obj"])
+def test_binary_garbage_mesh_is_a_scene_error(tmp_path, ext):
+    (tmp_path / f"junk.{ext}").write_bytes(MESHES["garbage.stl"])
+    path = write_scene(tmp_path, edit('file = "tri.obj"', f'file = "junk.{ext}"')(BASE))
+    with pytest.raises(SceneError) as e:
+        load_scene(path)
+    msg = str(e.value)
+    assert e.value.table == "shapes[3]" and e.value.field == "file" and f'"junk.{ext}"' in msg
+    assert f"could not load the mesh {tmp_path.resolve() / f'junk.{ext}'}" in msg
+    assert "ModuleNotFoundError" not in msg and "charset" not in msg
+    assert f"not a text {ext.upper()} file" in msg
+
+
+def test_latin1_obj_with_a_non_utf8_comment_loads(tmp_path):
+    (tmp_path / "cafe.obj").write_bytes("# caf\xe9\n".encode("latin-1") + MESHES["tri.obj"].encode())
+    s = load_scene(write_scene(tmp_path, edit('file = "tri.obj"', 'file = "cafe.obj"')(BASE)))
+    assert s.n_tris == 2 + 12 + 1 + 2
+
+
+def test_any_trimesh_exception_is_a_scene_error(tmp_path, monkeypatch):
+    import trimesh
+
+    class Odd(BaseException):          # not even an Exception
+        pass
+
+    def boom(*args, **kwargs):
+        raise Odd("inside trimesh")
+    monkeypatch.setattr(trimesh, "load", boom)
+    with pytest.raises(SceneError, match=r"could not load the mesh .*tri\.obj: Odd: inside trimesh") as e:
+        load_scene(write_scene(tmp_path, BASE))
+    assert e.value.field == "file"
+
+
+def test_non_finite_mesh_vertex_is_named_in_the_warning(tmp_path):
+    (tmp_path / "nanv.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 0 1\nv nan 0 0\nf 1 3 2\nf 1 4 2\n")
+    with pytest.warns(SceneWarning, match=r"dropped 1 of 2 triangles .*first non-finite vertex: 3 \(0-based\) = \[nan, 0.0, 0.0\]"):
+        load_scene(write_scene(tmp_path, edit('file = "tri.obj"', 'file = "nanv.obj"')(BASE)))
+
+
+def test_geometry_too_small_for_float32(tmp_path):
+    tiny = BASE
+    for old, new in [("position = [0.0, 1.0, 5.0]", "position = [0.0, 1e-7, 5e-6]"),
+                     ("look_at = [0.0, 1.0, 0.0]", "look_at = [0.0, 1e-7, 0.0]")]:
+        tiny = tiny.replace(old, new)
+    text = tiny[: tiny.index("[[shapes]]")] + ("[[shapes]]\ntype = \"sphere\"\nmaterial = \"white\"\n"
+                                               "center = [0.0, 0.0, 0.0]\nradius = 1e-7\n\n") + LIGHTS_POINT
+    with pytest.raises(SceneError, match=r"the geometry spans 3.46e-07 .* < 1e-06") as e:
+        load_scene(write_scene(tmp_path, text))
+    assert e.value.table is None
+
+
+LIGHTS_POINT = "[[lights]]\ntype = \"point\"\nposition = [0.0, 3e-7, 0.0]\nintensity = 1.0\n"
+
+
+def kernel_flux(table, total_scalar, n=1 << 20):
+    """Photon flux per emitter row as cl/photons.cl emit() computes it, in float32."""
+    with np.errstate(all="ignore"):
+        t = np.asarray(table, np.float32)
+        return t[:, 3, :3] * (np.float32(total_scalar) / t[:, 3, 3:4]) * np.float32(1.0 / n)
+
+
+def test_spot_power_is_stable_and_matches_the_device_cone():
+    """The power is normalised with the cosine the device samples with (float32), without
+    cancellation, so a narrow cone neither has zero power (0/0 flux in the kernel) nor a power
+    that disagrees with the cone the device actually emits into."""
+    from ppm_cl.scene.types import Camera, Scene
+    for angle, n in [(1e-7, 0.0), (0.1, 0.0), (0.5, 3.0), (30.0, 2.0), (90.0, 1e5)]:
+        spot = SpotLight(np.zeros(3), np.array([0.0, -1.0, 0.0]), np.ones(3), angle, n)
+        c32 = float(np.float32(np.cos(np.radians(angle))))
+        # exact for the float32 cone: 2 pi (1 - c^(n+1)) / (n + 1), with 1 - c^(n+1) by expm1
+        expect = 2 * np.pi * -np.expm1((n + 1) * np.log1p(c32 - 1)) / (n + 1)
+        assert np.allclose(spot.power(), expect, rtol=1e-12, atol=0), angle
+        if c32 < 1:
+            assert np.all(spot.power() > 0)
+    cam = Camera(np.array([0.0, 0, 5]), np.zeros(3), np.array([0.0, 1, 0]), 40.0, 8, 8)
+    spot = SpotLight(np.zeros(3), np.array([0.0, -1.0, 0.0]), np.ones(3), 1e-7, 0.0)
+    s = Scene("", cam, [], np.zeros((0, 3, 3), np.float32), np.zeros(0, np.int32), np.zeros((0, 4), np.float32),
+              np.zeros(0, np.int32), lights=[spot, PointLight(np.zeros(3), np.ones(3))])
+    table, cdf, total = s.emitters()
+    assert np.all(np.isfinite(kernel_flux(table, total.mean())))
+
+
+def test_emitter_rows_never_give_a_non_finite_kernel_flux():
+    """An area light whose triangles differ in area by 1e50: the tiny one's float32 power is 0, and
+    the kernel divides by it (cl/photons.cl: pw.xyz * (total / pw.w)); the table floors it."""
+    from ppm_cl.scene.types import Camera, Scene
+    big = geometry.quad([0, 0, 0], [1, 0, 0], [0, 0, 1])[:1]
+    tiny = np.array([[[0, 0, 0], [1e-25, 0, 0], [0, 0, 1e-25]]])
+    light = AreaLight(np.concatenate([tiny, big]), np.ones(3))
+    cam = Camera(np.array([0.0, 0, 5]), np.zeros(3), np.array([0.0, 1, 0]), 40.0, 8, 8)
+    s = Scene("", cam, [], np.zeros((0, 3, 3), np.float32), np.zeros(0, np.int32), np.zeros((0, 4), np.float32),
+              np.zeros(0, np.int32), lights=[light])
+    table, cdf, total = s.emitters()
+    flux = kernel_flux(table, total.mean())
+    assert np.all(np.isfinite(flux)) and np.all(flux >= 0)
+    assert np.allclose(flux[1], total / (1 << 20), rtol=1e-6)      # the real emitter is unchanged
+
+
+def test_progress_callback_and_log_while_loading(tmp_path, caplog):
+    import logging
+    messages = []
+    s = load_scene(write_scene(tmp_path, BASE), progress=messages.append)
+    assert messages[0] == "loading mesh tri.obj"
+    assert messages[1].startswith("loaded mesh tri.obj: 1 triangle in ") and messages[1].endswith(" s")
+    assert messages[-1].startswith(f"loaded scene {tmp_path / 'scene.toml'}: {s.n_tris} triangles, 1 sphere, "
+                                   "3 lights in ")
+    with caplog.at_level(logging.INFO, logger="ppm_cl.scene"):
+        load_scene(write_scene(tmp_path, BASE))
+    assert "loading mesh tri.obj" in caplog.text
 
 
 # --- fuzzing: any input gives a Scene or a SceneError ------------------------------------------

@@ -11,8 +11,13 @@ The format is documented in ``docs/scene-format.md``. In short::
 
 Every problem raises :class:`SceneError` whose message names the file, the table, the field and
 the offending value, e.g.
-``scenes/x.toml: [materials.glass] field 'ior' = -1.0: must be a finite number > 0``.
+``scenes/x.toml: [materials.glass] field 'ior' = -1.0: must be a finite number >= 0.01 and <= 100``.
 Mesh triangles that are degenerate are dropped with a :class:`SceneWarning` that counts them.
+
+Every number that reaches the device is bounded by what the kernels' float32 arithmetic survives
+(the constants below say why): coordinates by :data:`MAX_COORD`, sizes relative to the scene's
+extent by :data:`MIN_SIZE_RATIO`, light powers by :data:`MIN_POWER` / :data:`MAX_POWER`, spot
+cones by :data:`MIN_CONE_ANGLE` and :data:`MAX_FALLOFF`, and glass by :data:`MIN_IOR` / :data:`MAX_IOR`.
 """
 from __future__ import annotations
 
@@ -20,7 +25,9 @@ from ..errors import PpmClError
 
 import difflib
 import json
+import logging
 import math
+import time
 import tomllib
 import warnings
 from pathlib import Path
@@ -59,8 +66,52 @@ AREA_SHAPE_FIELDS = {"quad": QUAD_FIELDS, "mesh": MESH_FIELDS}
 DEFAULT_RESOLUTION = (512, 384)
 MAX_RESOLUTION = 16384               # per side
 MAX_PIXELS = 1 << 26                 # 64 Mpixel in all
-MAX_ABS = 1e20                       # any number: beyond this float32 arithmetic is meaningless
+MAX_ABS = 1e20                       # any number that is not a coordinate (colours, scales, matrices)
 LIGHT_MATERIAL_PREFIX = "__light_"
+
+#: Coordinates and lengths (every 3-vector, radii, mesh vertices after their transform):
+#: |x| <= 1e12. The binding float32 product is the watertight triangle test of cl/intersect.h.
+#: With every coordinate within X, a vertex relative to a ray origin is within 2X per component,
+#: its sheared ray-space x, y within 4X (|sx|, |sy| <= 1), the edge functions u, v, w within
+#: 2 (4X)^2 = 32 X^2, and T = sz (u A.z + v B.z + w C.z) within sqrt(3) * 3 * 32 X^2 * 2X ~ 333 X^3
+#: (sz = 1 / d_major <= sqrt(3) for unit directions, which every kernel uses). float32 holds it
+#: while 333 X^3 <= 3.4e38, i.e. X <= 1.0e12 (beyond, T = inf and the ray misses; the sphere's
+#: |o - c|^2 <= 12 X^2 overflows only near X = 5e18, the 1.8e19 of |p|^2 for a single point).
+MAX_COORD = 1e12
+#: Every shape (sphere radius, quad and box edge, a mesh's bounding-box diagonal) must be at least
+#: this times the scene's extent (the diagonal of the box around the geometry, camera and point and
+#: spot lights). float32 carries 24 bits: positions are rounded to ~6e-8 of the coordinates rays
+#: travel between, so a shape below 1e-6 of the extent spans fewer than ~17 rounding steps; its
+#: hits, normals and the ray offset (1e-4 of the extent) are noise, and no photon radius can
+#: resolve it (render options refuse radii below the same 1e-6 of the scene). An error, not a
+#: warning: the render would be silently wrong.
+MIN_SIZE_RATIO = 1e-6
+#: The geometry's bounding-box diagonal must be at least this: the triangle test forms products
+#: of three lengths (T ~ size^2 x distance), which in a scene of diagonal D with shapes down to
+#: 1e-6 D and distances down to the 1e-4 D ray offset are ~1e-16 D^3: below D ~ 5e-8 they leave
+#: float32's normal range (1.2e-38), and the kernels' ray offset stops scaling below D = 1e-6.
+MIN_EXTENT = 1e-6
+#: Spot cone half angle in degrees. The device samples the cone with cos(cone) in float32, whose
+#: spacing just below 1 is 2^-24 = 6e-8, while 1 - cos(theta) = theta^2 / 2: below 0.014 degrees
+#: cos rounds to 1 (an empty cone: zero power, and the kernel's flux power / power is 0/0 = NaN);
+#: at 0.1 degrees 1 - cos = 1.5e-6 is 26 steps, so the device's cone differs from the one asked
+#: for by up to 2 % in solid angle (the power is normalised to the device's cone, so no energy is
+#: lost, but narrower cones are quantised to a handful of rings).
+MIN_CONE_ANGLE = 0.1
+#: Spot falloff exponent n: cos^n(theta) ~ exp(-n theta^2 / 2) confines the beam to
+#: theta ~ sqrt(2 / n); above 1e5 that is below 0.26 degrees, as narrow as a cone float32 can
+#: barely resolve (MIN_CONE_ANGLE).
+MAX_FALLOFF = 1e5
+#: Light power (W, the mean over r, g, b; the device's scalar power): every photon carries
+#: total power / photons per pass, which must stay a normal float32 (>= 1.2e-38) with up to 2^31
+#: photons per pass: >= 1e-20 W leaves 1e8 for attenuation; <= 1e20 W keeps the gather's float32
+#: flux sums (at most the pass's power times kernel weights and the Laplacian scale) far from 3.4e38.
+MIN_POWER, MAX_POWER = 1e-20, 1e20
+#: Glass index of refraction: real materials are 1 to ~4 (relative indices from ~0.25); every
+#: crossing scales float32 radiance by (eta_i / eta_t)^2, at most 1e4 within these bounds.
+MIN_IOR, MAX_IOR = 0.01, 100.0
+
+log = logging.getLogger(__name__)
 
 _REQUIRED = object()
 
@@ -90,7 +141,9 @@ class SceneWarning(UserWarning):
 
 def format_value(value: Any, limit: int = 80) -> str:
     """A value as it would be written in TOML, cut to ``limit`` characters."""
-    def fmt(v):
+    def fmt(v, depth=0):
+        if depth > 8:
+            return "..."
         if isinstance(v, bool):
             return "true" if v else "false"
         if isinstance(v, str):
@@ -98,9 +151,9 @@ def format_value(value: Any, limit: int = 80) -> str:
         if isinstance(v, (int, float)):
             return repr(v)
         if isinstance(v, list):
-            return "[" + ", ".join(fmt(x) for x in v) + "]"
+            return "[" + ", ".join(fmt(x, depth + 1) for x in v[:limit]) + "]"
         if isinstance(v, dict):
-            return "{" + ", ".join(f"{k} = {fmt(x)}" for k, x in v.items()) + "}"
+            return "{" + ", ".join(f"{k} = {fmt(x, depth + 1)}" for k, x in list(v.items())[:limit]) + "}"
         return str(v)                                           # TOML dates and times
     text = fmt(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."
@@ -173,41 +226,51 @@ class _Table:
             self.fail(key, f"unknown {what}; " + _suggest(v, choices, "known"), v)
         return v
 
-    def _real(self, key: str, v: Any, whole: Any, must: str, index: int | None = None) -> float:
-        """``v`` as a finite float of sane size, else fail with ``must`` (and the component)."""
+    def _real(self, key: str, v: Any, whole: Any, must: str, index: int | None = None,
+              limit: float = MAX_ABS) -> float:
+        """``v`` as a finite float with ``|v| <= limit``, else fail with ``must`` (and the component)."""
         subject = "it is" if index is None else f"component {index} is"
         if not _is_number(v):
             problem = f"{subject} {_type_name(v)}"
         elif isinstance(v, float) and not math.isfinite(v):
             problem = f"{subject} {v!r}"
-        elif abs(v) > MAX_ABS:
-            problem = f"{subject} too large (|x| > {MAX_ABS:g})"
+        elif abs(v) > limit:
+            why = (", the limit for coordinates and lengths: float32 ray-triangle arithmetic overflows beyond"
+                   if limit == MAX_COORD else "")
+            problem = f"{subject} too large (|x| > {limit:g}{why})"
         else:
             return float(v)
         self.fail(key, f"{must}; {problem}", whole)
 
-    def number(self, key: str, default: Any = _REQUIRED, *, gt=None, ge=None, lt=None, le=None) -> float:
+    def number(self, key: str, default: Any = _REQUIRED, *, gt=None, ge=None, lt=None, le=None,
+               limit: float = MAX_ABS, why: dict[str, str] | None = None) -> float:
+        """A finite number within the bounds (compared in float32, as the device sees it);
+        ``why`` maps a bound's name (``"ge"``...) to the reason appended when it is violated."""
         v = self.raw(key, default)
         bounds = [f"{op} {b:g}" for op, b in ((">", gt), (">=", ge), ("<", lt), ("<=", le)) if b is not None]
         must = "must be a finite number" + (" " + " and ".join(bounds) if bounds else "")
-        x = self._real(key, v, v, must)
+        x = self._real(key, v, v, must, limit=limit)
         x32 = float(np.float32(x))                  # compare as the device will see it
-        if ((gt is not None and not x32 > gt) or (ge is not None and not x32 >= ge)
-                or (lt is not None and not x32 < lt) or (le is not None and not x32 <= le)):
-            self.fail(key, must, v)
+        for name, b, ok in (("gt", gt, lambda b: x32 > b), ("ge", ge, lambda b: x32 >= b),
+                            ("lt", lt, lambda b: x32 < b), ("le", le, lambda b: x32 <= b)):
+            if b is not None and not ok(b):
+                reason = (why or {}).get(name)
+                self.fail(key, must + (f": {reason}" if reason else ""), v)
         return x
 
-    def vector(self, key: str, n: int, default: Any = _REQUIRED, what: str = "a 3-vector [x, y, z]") -> np.ndarray:
+    def vector(self, key: str, n: int, default: Any = _REQUIRED, what: str = "a 3-vector [x, y, z]",
+               limit: float = MAX_ABS) -> np.ndarray:
         v = self.raw(key, default)
         must = f"must be {what} of finite numbers"
         if not isinstance(v, list):
             self.fail(key, f"{must}, not {_type_name(v)}", v)
         if len(v) != n:
             self.fail(key, f"{must}; it has {len(v)} component{'s' * (len(v) != 1)}", v)
-        return np.array([self._real(key, x, v, must, i) for i, x in enumerate(v)])
+        return np.array([self._real(key, x, v, must, i, limit) for i, x in enumerate(v)])
 
     def vec3(self, key: str, default: Any = _REQUIRED, nonzero: bool = False) -> np.ndarray:
-        x = self.vector(key, 3, default)
+        """A coordinate or direction: a 3-vector with every component within :data:`MAX_COORD`."""
+        x = self.vector(key, 3, default, limit=MAX_COORD)
         if nonzero and not np.any(np.float32(x)):
             self.fail(key, "must not be the zero vector", self.data.get(key))
         return x
@@ -295,14 +358,17 @@ def _material(t: _Table, name: str) -> Material:
         return Material(name, kind, t.rgb("albedo", reflectance=True))
     if kind == "mirror":
         return Material(name, kind, t.rgb("reflectance", 1.0, reflectance=True))
-    return Material(name, kind, t.rgb("tint", 1.0, reflectance=True), ior=t.number("ior", 1.5, gt=0))
+    ior = t.number("ior", 1.5, ge=MIN_IOR, le=MAX_IOR,
+                   why={k: f"real materials are 1 to ~4, and every crossing scales the float32 radiance by "
+                           f"(eta_i / eta_t)^2, at most {MAX_IOR ** 2:g} within these bounds" for k in ("ge", "le")})
+    return Material(name, kind, t.rgb("tint", 1.0, reflectance=True), ior=ior)
 
 
 class _Builder:
     """Collects the scene's flat arrays while the tables are read, in file order."""
 
-    def __init__(self, file: str, base: Path):
-        self.file, self.base = file, base
+    def __init__(self, file: str, base: Path, progress=None):
+        self.file, self.base, self.progress = file, base, progress
         self.materials: list[Material] = []
         self.index: dict[str, int] = {}
         self.tris: list[np.ndarray] = []
@@ -311,7 +377,12 @@ class _Builder:
         self.sphere_mat: list[int] = []
         self.lights: list = []
         self.warnings: list[str] = []             # issued by load_scene, once the scene is valid
-        self._meshes: dict[Path, np.ndarray] = {}
+        self._meshes: dict[Path, tuple[np.ndarray, np.ndarray]] = {}
+        #: (table, field, size, what) of every shape, checked against the scene's extent at the end
+        self.sizes: list[tuple[_Table, str, float, str]] = []
+
+    def report(self, message: str) -> None:
+        report(self.progress, message)
 
     def add_material(self, m: Material) -> int:
         self.index[m.name] = len(self.materials)
@@ -341,7 +412,19 @@ class _Builder:
         if dropped:
             t.fail("v", f"{what} has zero area: u = {format_value(t.data['u'])} and v are parallel, "
                         "zero or too short", t.data["v"])
+        self.coords(t, "corner", tris)
+        lu, lv = np.linalg.norm(u), np.linalg.norm(v)
+        self.sizes.append((t, "u" if lu <= lv else "v", min(lu, lv), f"{what[4:]}'s shorter edge"))
         return tris
+
+    def coords(self, t: _Table, key: str, points) -> None:
+        """Fail unless every derived coordinate (a quad's far corner...) is within MAX_COORD."""
+        p = np.asarray(points, float).reshape(-1, 3)
+        if len(p) and not np.all(np.abs(p) <= MAX_COORD):
+            far = p[np.argmax(np.abs(p).max(axis=1))]
+            t.fail(key, f"the shape reaches {format_value([float(f'{x:.6g}') for x in far])}, outside "
+                        f"|x| <= {MAX_COORD:g}, the limit for coordinates (float32 ray-triangle arithmetic "
+                        "overflows beyond)", t.data.get(key))
 
     def box(self, t: _Table) -> np.ndarray:
         lo, hi = t.vec3("min"), t.vec3("max")
@@ -349,6 +432,7 @@ class _Builder:
         if not np.all(hi > lo) or dropped:
             t.fail("max", f"must be greater than min = {format_value(t.data['min'])} in every component "
                           "(the box would be flat or inside out)", t.data["max"])
+        self.sizes.append((t, "max", float(np.min(hi - lo)), "box's shortest edge"))
         return tris
 
     def transform(self, t: _Table) -> np.ndarray:
@@ -393,19 +477,48 @@ class _Builder:
         if not path.is_file():
             t.fail("file", f"mesh file not found: {path} (paths are relative to the scene file)", name)
         if path not in self._meshes:
+            self.report(f"loading mesh {name}")
+            t0 = time.perf_counter()
             try:
-                self._meshes[path] = geometry.load_mesh(path)
-            except Exception as e:   # trimesh raises anything from a broken file
-                t.fail("file", f"could not load the mesh: {type(e).__name__}: {e}", name)
+                self._meshes[path] = geometry.read_mesh(path)
+            except (KeyboardInterrupt, SystemExit):
+                raise
+            except BaseException as e:   # trimesh raises anything from a broken file
+                t.fail("file", f"could not load the mesh {path}: {_mesh_problem(e, path)}", name)
+            n = len(self._meshes[path][1])
+            self.report(f"loaded mesh {name}: {_count(n, 'triangle')} in {time.perf_counter() - t0:.2f} s")
+        vertices, faces = self._meshes[path]
         matrix = self.transform(t)
         with np.errstate(over="ignore", invalid="ignore"):
-            tris = geometry.apply_transform(self._meshes[path], matrix)
+            moved = geometry.transform_points(vertices, matrix)
+        used = np.zeros(len(vertices), bool)
+        used[faces.ravel()] = True
+        finite = np.isfinite(vertices).all(axis=1)
+        far = np.nonzero(used & finite & ~(np.abs(moved) <= MAX_COORD).all(axis=1))[0]
+        if len(far):
+            k = int(far[0])
+            where = (f" in the file, {format_value([float(f'{x:.6g}') for x in moved[k]])} after the transform"
+                     if not np.array_equal(matrix, np.eye(4)) else "")
+            t.fail("file", f"vertex {k} (0-based) = {format_value([float(x) for x in vertices[k]])}{where}: "
+                           f"outside |x| <= {MAX_COORD:g}, the limit for coordinates (float32 ray-triangle "
+                           "arithmetic overflows beyond)", name)
+        nonfinite = np.nonzero(used & ~finite)[0]
+        first_bad = (f"; first non-finite vertex: {int(nonfinite[0])} (0-based) = "
+                     f"{format_value([float(x) for x in vertices[nonfinite[0]]])}" if len(nonfinite) else "")
+        tris = moved[faces]
+        if np.linalg.det(matrix[:3, :3]) < 0:              # mirrored: keep the outside outside
+            tris = tris[:, [0, 2, 1]]
         kept, dropped = geometry.clean_triangles(tris)
         if not len(kept):
-            t.fail("file", f"no usable triangle: all {dropped} are degenerate, zero-area or not finite", name)
+            t.fail("file", f"no usable triangle: all {dropped} are degenerate, zero-area or not finite"
+                           + first_bad, name)
         if dropped:
             self.warnings.append(f"{self.file}: [{t.name}] mesh {name!r}: dropped {dropped} of "
-                                 f"{dropped + len(kept)} triangles (degenerate, zero-area or not finite)")
+                                 f"{dropped + len(kept)} triangles (degenerate, zero-area or not finite)"
+                                 + first_bad)
+        flat = kept.reshape(-1, 3).astype(float)
+        self.sizes.append((t, "file", float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0))),
+                           "mesh's bounding-box diagonal"))
         return kept
 
     # -- tables --------------------------------------------------------------------------------
@@ -415,7 +528,9 @@ class _Builder:
         t.allow(SHAPE_FIELDS[kind], f"a {kind} shape", {f"{k} shapes": f for k, f in SHAPE_FIELDS.items()})
         material = self.material_ref(t)
         if kind == "sphere":
-            center, radius = t.vec3("center"), t.number("radius", gt=0)
+            center, radius = t.vec3("center"), t.number("radius", gt=0, limit=MAX_COORD)
+            self.coords(t, "center", [center - radius, center + radius])
+            self.sizes.append((t, "radius", radius, "sphere's radius"))
             self.spheres.append([*center, radius])
             self.sphere_mat.append(material)
             return
@@ -429,10 +544,11 @@ class _Builder:
                   **{f"{s} area lights": LIGHT_FIELDS["area"] + f for s, f in AREA_SHAPE_FIELDS.items()}}
         if kind == "point":
             t.allow(LIGHT_FIELDS[kind], "a point light", family)
-            return PointLight(position=t.vec3("position"), intensity=t.emission("intensity"))
+            return self.powered(t, "intensity", PointLight(position=t.vec3("position"),
+                                                           intensity=t.emission("intensity")))
         if kind == "spot":
             t.allow(LIGHT_FIELDS[kind], "a spot light", family)
-            return self.spot(t)
+            return self.powered(t, "intensity", self.spot(t))
         shape = t.choice("shape", AREA_SHAPE_FIELDS, "area light shape", default="quad")
         t.allow(LIGHT_FIELDS["area"] + AREA_SHAPE_FIELDS[shape], f"a {shape} area light", family)
         radiance = t.emission("radiance")
@@ -445,7 +561,18 @@ class _Builder:
         color = surface.color.copy() if surface is not None else np.zeros(3)
         index = self.add_material(Material(f"{LIGHT_MATERIAL_PREFIX}{i}", "diffuse", color, emission=radiance))
         self.add_triangles(tris, index)
-        return AreaLight(triangles=tris.copy(), radiance=radiance)
+        return self.powered(t, "radiance", AreaLight(triangles=tris.copy(), radiance=radiance))
+
+    def powered(self, t: _Table, key: str, light):
+        """``light``, unless its power leaves what float32 photon fluxes can carry."""
+        with np.errstate(over="ignore"):
+            p = float(np.mean(light.power()))
+        if not MIN_POWER <= p <= MAX_POWER:
+            t.fail(key, f"the light emits {p:.3g} W (the mean over r, g, b): must be between {MIN_POWER:g} "
+                        f"and {MAX_POWER:g} W: every photon carries power / photons, which must stay a "
+                        "normal float32 (>= 1.2e-38) with up to 2^31 photons, and the gather's float32 "
+                        "sums of them must stay far below 3.4e38", t.data[key])
+        return light
 
     def spot(self, t: _Table) -> SpotLight:
         position = t.vec3("position")
@@ -458,9 +585,15 @@ class _Builder:
             direction = t.vec3("look_at") - position
             if not np.linalg.norm(direction) > 1e-6 * max(1.0, np.linalg.norm(position)):
                 t.fail("look_at", "equals the light's position: no direction", t.data["look_at"])
+        cone = t.number("cone_angle", ge=MIN_CONE_ANGLE, le=90, why={"ge": (
+            f"float32 cos(cone) = 1 - cone^2 / 2 has steps of 6e-8 near 1: below 0.014 degrees it rounds to 1 "
+            f"(an empty cone), below {MIN_CONE_ANGLE:g} degrees the cone the device samples differs from this one by "
+            "more than 2 % and is quantised to a few rings")})
+        falloff = t.number("falloff", 0.0, ge=0, le=MAX_FALLOFF, why={"le": (
+            f"cos^n confines the beam to about sqrt(2 / n) radians, below {math.degrees(math.sqrt(2 / MAX_FALLOFF)):.2g} "
+            f"degrees for n > {MAX_FALLOFF:g}, narrower than float32 directions resolve")})
         return SpotLight(position=position, direction=direction / np.linalg.norm(direction),
-                         intensity=t.emission("intensity"), cone_angle=t.number("cone_angle", gt=0, le=90),
-                         falloff=t.number("falloff", 0.0, ge=0))
+                         intensity=t.emission("intensity"), cone_angle=cone, falloff=falloff)
 
     def scene(self, path: str, camera: Camera, name: str) -> Scene:
         tris = np.concatenate(self.tris).astype(np.float32) if self.tris else np.zeros((0, 3, 3), np.float32)
@@ -485,17 +618,83 @@ def _array_of_tables(top: _Table, key: str) -> list[_Table]:
     return out
 
 
+# --- progress, extents ------------------------------------------------------------------------
+
+def report(progress, message: str) -> None:
+    """Log ``message`` (logger ``ppm_cl.scene.*``, level INFO: silent unless the application
+    enables it) and pass it to the ``progress`` callback, if any."""
+    log.info(message)
+    if progress is not None:
+        progress(message)
+
+
+def _count(n: int, word: str) -> str:
+    return f"{n:,} {word}{'s' * (n != 1)}"
+
+
+def _mesh_problem(e: BaseException, path: Path) -> str:
+    """What went wrong reading a mesh, in words (trimesh's exceptions are often bare)."""
+    if isinstance(e, geometry.MeshError):
+        return str(e)
+    if isinstance(e, ModuleNotFoundError):
+        return (f"reading a {path.suffix or 'suffix-less'} file needs the Python package {e.name!r}, "
+                "which is not installed")
+    if isinstance(e, RecursionError):
+        return "the file is nested too deeply to read"
+    return f"{type(e).__name__}: {e}"
+
+
+def _check_extent(b: _Builder, camera: Camera) -> None:
+    """Fail when the geometry is too small for float32 or a shape too small for the scene."""
+    pts = [np.concatenate(b.tris).reshape(-1, 3).astype(float)] if b.tris else []
+    if b.spheres:
+        sp = np.array(b.spheres, float)
+        pts += [sp[:, :3] - sp[:, 3:], sp[:, :3] + sp[:, 3:]]
+    if pts:
+        g = np.concatenate(pts)
+        diag = float(np.linalg.norm(g.max(axis=0) - g.min(axis=0)))
+        if diag < MIN_EXTENT:
+            raise SceneError(b.file, None, None, None,
+                             f"the geometry spans {diag:.3g} (its bounding-box diagonal) < {MIN_EXTENT:g}: float32 "
+                             "products of three lengths (the triangle test's size^2 x distance) underflow in a "
+                             "scene this small; scale it up (units are arbitrary)")
+    pts.append(np.asarray(camera.position, float)[None])
+    pts += [np.asarray(li.position, float)[None] for li in b.lights if hasattr(li, "position")]
+    a = np.concatenate(pts)
+    extent = float(np.linalg.norm(a.max(axis=0) - a.min(axis=0)))
+    for t, key, size, what in b.sizes:
+        if size < MIN_SIZE_RATIO * extent:
+            t.fail(key, f"is below 1e-6 of the scene's extent: the {what} {size:.3g} < {MIN_SIZE_RATIO:g} x "
+                        f"{extent:.3g} (the diagonal of the box around the geometry, the camera and the point "
+                        "and spot lights); float32 positions in a scene this large cannot resolve it",
+                   t.data.get(key))
+
+
 # --- the entry point ---------------------------------------------------------------------------
 
-def load_scene(path, resolution=None) -> Scene:
+def load_scene(path, resolution=None, *, progress=None) -> Scene:
     """Read and validate the TOML scene at ``path``; ``resolution`` ``(w, h)`` overrides the camera's.
+
+    ``progress``: ``None`` or a callable taking one string, called with a line at each slow step
+    (``"loading mesh X"``, ``"loaded mesh X: N triangles in T s"``, and ``"loaded scene ..."`` at
+    the end). The same lines go to the logger ``ppm_cl.scene.format`` at level INFO.
 
     Raises :class:`SceneError` for every problem; warns (:class:`SceneWarning`) when degenerate
     mesh triangles are dropped.
     """
     file = str(path)
     try:
-        data = tomllib.loads(Path(path).read_bytes().decode("utf-8"))
+        return _load(path, file, resolution, progress)
+    except RecursionError:
+        raise SceneError(file, None, None, None, "tables or arrays nested too deeply to read (deeper than "
+                                                 "Python's recursion limit allows)") from None
+
+
+def _load(path, file: str, resolution, progress) -> Scene:
+    t0 = time.perf_counter()
+    try:
+        text = Path(path).read_bytes().decode("utf-8")
+        data = tomllib.loads(text[1:] if text.startswith("\ufeff") else text)   # a UTF-8 byte-order mark
     except OSError as e:
         raise SceneError(file, None, None, None, f"cannot read the scene file: {e.strerror or e}") from None
     except UnicodeDecodeError as e:
@@ -516,7 +715,7 @@ def load_scene(path, resolution=None) -> Scene:
         raise SceneError(file, "camera", None, None, "the scene has no [camera] table")
     camera = _camera(top.sub_table("camera", "camera"), resolution)
 
-    b = _Builder(file, Path(path).parent)
+    b = _Builder(file, Path(path).parent, progress)
     if top.has("materials"):
         materials = top.sub_table("materials", "materials")
         for mname in materials.data:
@@ -527,9 +726,12 @@ def load_scene(path, resolution=None) -> Scene:
         b.lights.append(b.light(t, i))
     if not b.lights:
         raise SceneError(file, "lights", None, None, "the scene has no light: add at least one [[lights]] table")
+    _check_extent(b, camera)
     for message in b.warnings:
-        warnings.warn(message, SceneWarning, stacklevel=2)
+        warnings.warn(message, SceneWarning, stacklevel=3)
     scene = b.scene(file, camera, name)
     if top.has("render"):      # render settings: checked by name and type in ppm_cl.options
         scene.render_settings = dict(top.sub_table("render", "render").data)
+    report(progress, f"loaded scene {file}: {_count(scene.n_tris, 'triangle')}, {_count(len(scene.spheres), 'sphere')}, "
+                     f"{_count(len(scene.lights), 'light')} in {time.perf_counter() - t0:.2f} s")
     return scene

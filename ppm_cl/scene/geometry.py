@@ -40,23 +40,81 @@ def box(lo, hi) -> np.ndarray:
     return np.concatenate(faces)
 
 
-def load_mesh(path) -> np.ndarray:
-    """Triangles of the mesh file at ``path`` (any format trimesh reads: OBJ, PLY, STL, glTF/GLB...).
+class MeshError(ValueError):
+    """A mesh file that cannot be used; the message says why in the user's terms."""
 
-    Multi-object files (a glTF scene) are flattened into one mesh with their node transforms
-    applied. The data is taken as stored (no vertex merging or repair), so that
-    :func:`clean_triangles` sees and counts every bad triangle. Raises ``ValueError`` when the
-    file holds no triangles; trimesh's own exceptions pass through for unreadable files.
+
+#: Formats that trimesh parses as text. It decodes them with ``trimesh.util.decode_text``, which
+#: imports the optional package ``charset_normalizer`` for anything that is not UTF-8, so a
+#: non-UTF-8 or binary file failed with ``ModuleNotFoundError``; :func:`read_mesh` decodes these
+#: itself. (An STL file is text unless it is a well-formed binary STL.)
+TEXT_MESH_FORMATS = ("obj", "off", "stl")
+_TEXT_CONTROL = frozenset(b"\t\n\r\f\v")
+
+
+def _is_binary_stl(data: bytes) -> bool:
+    """An 80-byte header, a uint32 triangle count n and n records of 50 bytes, nothing else."""
+    return len(data) >= 84 and len(data) == 84 + 50 * int.from_bytes(data[80:84], "little")
+
+
+def _text_mesh_bytes(data: bytes, fmt: str) -> bytes | None:
+    """``data`` as UTF-8 that trimesh decodes without guessing, or ``None`` when trimesh can read
+    the file as it is. Raises :class:`MeshError` for binary data in a text format.
+
+    UTF-8 (a byte-order mark is dropped) is taken as is; other text is read as Latin-1, which
+    decodes every byte (mesh keywords and numbers are ASCII, so only comments and names can
+    differ); data with NUL bytes or more than 10 % control characters is not text.
     """
+    if fmt == "stl" and _is_binary_stl(data):
+        return None
+    bom = data.startswith(b"\xef\xbb\xbf")
+    try:
+        data.decode("utf-8")
+        return data[3:] if bom else None
+    except UnicodeDecodeError as e:
+        bad = e.start
+    head = data[:65536]
+    control = sum(1 for b in head if (b < 32 and b not in _TEXT_CONTROL) or b == 127)
+    nul = b"\0" in data
+    if nul or control > 0.1 * len(head):
+        raise MeshError(f"not a text {fmt.upper()} file: binary data (byte 0x{data[bad]:02x} at offset {bad} "
+                        "is not UTF-8" + (", and the file has NUL bytes)" if nul else ")"))
+    return data.decode("latin-1").encode("utf-8")
+
+
+def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices, faces)`` of the mesh file at ``path``: float64 (V, 3) and int64 (F, 3).
+
+    Any format trimesh reads (OBJ, PLY, STL, glTF/GLB, OFF...); multi-object files (a glTF scene)
+    are flattened into one mesh with their node transforms applied. The data is taken as stored
+    (no vertex merging or repair), so that :func:`clean_triangles` sees and counts every bad
+    triangle. Raises :class:`MeshError` for binary data in a text format, a file without
+    triangles or faces that refer to missing vertices; trimesh's own exceptions pass through.
+    """
+    import io
+
     import trimesh  # imported lazily: it is slow to import and only meshes need it
 
-    mesh = trimesh.load(str(Path(path)), force="mesh", process=False)
+    path = Path(path)
+    fmt = path.suffix.lower().lstrip(".")
+    text = _text_mesh_bytes(path.read_bytes(), fmt) if fmt in TEXT_MESH_FORMATS else None
+    if text is None:
+        mesh = trimesh.load(str(path), force="mesh", process=False)
+    else:
+        mesh = trimesh.load(io.BytesIO(text), file_type=fmt, force="mesh", process=False,
+                            resolver=trimesh.resolvers.FilePathResolver(str(path)))
     faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64)
-    vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=float)
+    vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=float).reshape(-1, 3)
     if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-        raise ValueError("the file contains no triangles")
+        raise MeshError("the file contains no triangles")
     if faces.min() < 0 or faces.max() >= len(vertices):
-        raise ValueError("the file has faces that refer to missing vertices")
+        raise MeshError("the file has faces that refer to missing vertices")
+    return vertices, faces
+
+
+def load_mesh(path) -> np.ndarray:
+    """Triangles (T, 3, 3) float64 of the mesh file at ``path``; see :func:`read_mesh`."""
+    vertices, faces = read_mesh(path)
     return vertices[faces]
 
 
@@ -84,6 +142,12 @@ def transform_matrix(translate=(0.0, 0.0, 0.0), scale=1.0, rotate=None) -> np.nd
     return m
 
 
+def transform_points(points, matrix) -> np.ndarray:
+    """Points (..., 3) mapped by the 4x4 affine ``matrix`` (float64)."""
+    m = np.asarray(matrix, float)
+    return np.asarray(points, float) @ m[:3, :3].T + m[:3, 3]
+
+
 def apply_transform(tris: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     """Triangles mapped by the 4x4 affine ``matrix``.
 
@@ -91,7 +155,7 @@ def apply_transform(tris: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     winding is reversed there to keep the surface's outside outside (glass relies on it).
     """
     m = np.asarray(matrix, float)
-    out = np.asarray(tris, float) @ m[:3, :3].T + m[:3, 3]
+    out = transform_points(tris, m)
     if np.linalg.det(m[:3, :3]) < 0:
         out = out[:, [0, 2, 1]]
     return out

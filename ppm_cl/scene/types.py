@@ -18,6 +18,10 @@ import numpy as np
 from ..constants import EMITTER_AREA, EMITTER_POINT, EMITTER_SPOT, MATERIAL_KINDS  # noqa: F401
 from ..layouts import MATERIAL
 
+#: The smallest share of the total power an emitter row's scalar power is given in the device
+#: table (see :meth:`Scene.emitters`): the kernel's total / scalar stays <= 2^40, finite in float32.
+MIN_EMITTER_SHARE = 2.0 ** -40
+
 
 @dataclass
 class Material:
@@ -64,10 +68,22 @@ class SpotLight:
     cone_angle: float              # half angle, degrees; no light outside it
     falloff: float = 0.0           # I(theta) = intensity * cos(theta)^falloff inside the cone
 
+    def cos_cone(self) -> float:
+        """cos(cone_angle) as the device has it (float32, in the emitter table), as a float."""
+        return float(np.float32(np.cos(np.radians(self.cone_angle))))
+
     def power(self) -> np.ndarray:
-        c = np.cos(np.radians(self.cone_angle))
-        n = self.falloff
-        return 2.0 * np.pi * np.asarray(self.intensity, float) * (1.0 - c ** (n + 1.0)) / (n + 1.0)
+        """2 pi I (1 - c^(n+1)) / (n + 1) for the cone the device samples (c = :meth:`cos_cone`).
+
+        ``1 - c^(n+1)`` is ``-expm1((n + 1) log1p(c - 1))`` (``c - 1`` is exact): no cancellation,
+        so a narrow cone keeps its small power instead of 0 (which made the kernel's photon flux
+        power / power = 0/0); and the normalisation is that of the float32 cone the photons really
+        leave in, not of the exact angle (they differ by 1.7 % in solid angle at 0.1 degrees).
+        A cone whose float32 cosine is 1 (below ~0.014 degrees) is empty: power 0.
+        """
+        n = float(self.falloff)
+        frac = -np.expm1((n + 1.0) * np.log1p(self.cos_cone() - 1.0)) / (n + 1.0)
+        return 2.0 * np.pi * np.asarray(self.intensity, float) * frac
 
 
 @dataclass
@@ -126,6 +142,12 @@ class Scene:
         [position or v0, type], [direction or edge1, cos cone], [edge2, falloff], [power RGB, scalar power];
         ``cdf`` (E,) float32 cumulative scalar power normalised to end at 1; ``total_power`` RGB float64.
         Scalar power is the mean of the RGB power. Area lights contribute one row per triangle.
+
+        The table's scalar power is floored at :data:`MIN_EMITTER_SHARE` of the total: the photon
+        kernel computes a photon's flux as ``power * (total / scalar power) / n``, and a row whose
+        float32 scalar power is 0 (a tiny area-light triangle) would give 0 * inf = NaN if ever
+        picked (the float32 CDF can give it a non-zero width). Such a row is picked with
+        probability ~its share, so the floor changes the expected power by less than its share.
         """
         rows = []
         for light in self.lights:
@@ -151,6 +173,7 @@ class Scene:
             table[i, 3, 3] = np.mean(p)
             power[i] = p
         scalar = power.mean(axis=1)
+        table[:, 3, 3] = np.maximum(scalar, MIN_EMITTER_SHARE * scalar.sum())
         cdf = np.cumsum(scalar) / max(scalar.sum(), 1e-300)
         if len(cdf):
             cdf[-1] = 1.0
