@@ -127,17 +127,58 @@ def _prepare(scene, device) -> DeviceScene:
     return device_scene(scene, device)
 
 
+def _array(name: str, value) -> np.ndarray:
+    """``value`` as a float32 array; a TypeError naming the argument for anything not real numbers."""
+    try:
+        a = np.asarray(value)
+    except Exception as e:       # ragged lists and the like
+        raise TypeError(f"{name} must be an array of real numbers: {e}") from None
+    if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+        raise TypeError(f"{name} must be an array of real numbers (int or float), not {a.dtype.name} "
+                        f"({type(value).__name__})")
+    return a.astype(np.float32)
+
+
+def _points(name: str, value) -> np.ndarray:
+    """(N, 3) or (3,) -> (N, 3) / (1, 3); anything else is refused (no silent reshape)."""
+    a = _array(name, value)
+    if a.shape == (3,):
+        return a[None]
+    if a.ndim != 2 or a.shape[1] != 3:
+        hint = "; it looks like (3, N): pass its transpose (.T)" if a.ndim == 2 and a.shape[0] == 3 else ""
+        raise ValueError(f"{name} has shape {a.shape}: it must be (N, 3), one row per ray, or (3,) for "
+                         f"one {name[:-1]} shared by every ray{hint}")
+    return a
+
+
+def _interval(name: str, value, n: int) -> np.ndarray:
+    a = _array(name, value)
+    if a.shape not in ((), (1,), (n,)):
+        raise ValueError(f"{name} has shape {a.shape}; it must be a number or one per ray ({n})")
+    return np.broadcast_to(a.reshape(-1) if a.ndim else a, (n,))
+
+
 def _rays(origins, directions, tmin, tmax):
-    o = np.asarray(origins, np.float32).reshape(-1, 3)
-    d = np.asarray(directions, np.float32).reshape(-1, 3)
-    if o.shape != d.shape:
-        raise ValueError(f"origins {o.shape} and directions {d.shape} differ")
+    """The kernels' ray layout: (n, 4) origin + tmin and (n, 4) direction + tmax.
+
+    ``origins`` and ``directions`` are (N, 3) arrays, or one (3,) vector broadcast to the other's N;
+    ``tmin`` / ``tmax`` numbers or (N,) arrays. Wrong types raise TypeError, wrong shapes
+    ValueError, each naming the argument.
+    """
+    o = _points("origins", origins)
+    d = _points("directions", directions)
+    if len(o) != len(d):
+        if len(o) != 1 and len(d) != 1:
+            raise ValueError(f"origins ({len(o)} rays) and directions ({len(d)} rays) differ in length; "
+                             "pass as many of each, or one (3,) origin or direction for all rays")
+        n = max(len(o), len(d))
+        o, d = np.broadcast_to(o, (n, 3)), np.broadcast_to(d, (n, 3))
     n = len(o)
     org = np.empty((n, 4), np.float32)
     dirs = np.empty((n, 4), np.float32)
     org[:, :3], dirs[:, :3] = o, d
-    org[:, 3] = np.broadcast_to(np.asarray(tmin, np.float32), (n,))
-    dirs[:, 3] = np.broadcast_to(np.asarray(tmax, np.float32), (n,))
+    org[:, 3] = _interval("tmin", tmin, n)
+    dirs[:, 3] = _interval("tmax", tmax, n)
     return org, dirs
 
 
@@ -160,10 +201,12 @@ def intersect(scene, origins, directions, device=None, tmax=np.inf, tmin=0.0) ->
 
     ``scene``: a Scene, a DeviceScene (then ``device`` is ignored) or bare geometry (module
     docstring); ``device``: None, a device spec string or a :class:`~ppm_cl.device.Device`;
-    ``tmin``/``tmax``: scalars or (n,) arrays. Returns :class:`Intersections`.
+    ``origins``, ``directions``: (n, 3) arrays, or one (3,) vector for every ray (a (3, n) array
+    is refused, not reshaped); ``tmin``/``tmax``: scalars or (n,) arrays. Wrong types raise
+    TypeError and wrong shapes ValueError, naming the argument. Returns :class:`Intersections`.
     """
-    ds = _prepare(scene, device)
     org, dirs = _rays(origins, directions, tmin, tmax)
+    ds = _prepare(scene, device)
     n = len(org)
     t = np.full(n, np.inf, np.float32)
     prim = np.full(n, -1, np.int32)
@@ -181,8 +224,8 @@ def occluded(scene, origins, directions, device=None, tmax=np.inf, tmin=0.0) -> 
 
     Arguments as for :func:`intersect`.
     """
-    ds = _prepare(scene, device)
     org, dirs = _rays(origins, directions, tmin, tmax)
+    ds = _prepare(scene, device)
     occ = np.zeros(len(org), np.int32)
     if len(org) and ds.n_prims:
         _launch(ds, "occluded_rays", org, dirs, [(occ, 4)])

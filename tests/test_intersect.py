@@ -389,3 +389,71 @@ def test_device_scene_is_cached(dev):
     assert ds.scene_args[0] == scene.n_tris and len(ds.scene_args) == 5
     assert ds.n_emitters == 0 and ds.build_time >= 0
     assert device_scene(geometry_scene(scene.tri_verts), dev) is not ds
+
+
+def test_ray_arrays_are_checked_not_reshaped(dev):
+    """(3, N) arrays used to be reshaped silently into N garbage rays; now they are refused."""
+    one_tri = np.array([[[-1, -1, 0], [1, -1, 0], [0, 1, 0]]], np.float32)
+    o = np.zeros((5, 3), np.float32) + [0, 0, 2]
+    d = np.zeros((5, 3), np.float32) + [0, 0, -1]
+    for f in (intersect, occluded):
+        with pytest.raises(ValueError, match=r"origins has shape \(3, 5\).*\(N, 3\).*\.T"):
+            f(one_tri, o.T, d, device=dev)
+        with pytest.raises(ValueError, match=r"directions has shape \(3, 5\)"):
+            f(one_tri, o, d.T, device=dev)
+        with pytest.raises(ValueError, match=r"directions has shape \(5, 3, 1\)"):
+            f(one_tri, o, d[..., None], device=dev)
+        with pytest.raises(ValueError, match=r"origins \(4 rays\) and directions \(5 rays\)"):
+            f(one_tri, o[:4], d, device=dev)
+        with pytest.raises(ValueError, match=r"tmax has shape \(2,\); it must be a number or one per ray \(5\)"):
+            f(one_tri, o, d, device=dev, tmax=np.ones(2))
+
+
+def test_one_origin_is_broadcast_to_many_directions(dev):
+    one_tri = np.array([[[-1, -1, 0], [1, -1, 0], [0, 1, 0]]], np.float32)
+    d = np.float32([[0, 0, -1], [0.1, 0, -1], [5, 0, -1]])
+    res = intersect(one_tri, [0.0, 0.0, 2.0], d, device=dev)
+    full = intersect(one_tri, np.tile([0.0, 0.0, 2.0], (3, 1)), d, device=dev)
+    assert np.array_equal(res.t, full.t) and list(res.prim) == [0, 0, -1]
+    assert np.array_equal(occluded(one_tri, np.float32([[0, 0, 2]]), d, device=dev), [True, True, False])
+    single = intersect(one_tri, [0, 0, 2], [0, 0, -1], device=dev)   # one ray as two 3-vectors
+    assert len(single) == 1 and single.t[0] == 2.0
+
+
+def test_wrong_argument_types_name_the_argument(dev):
+    one_tri = np.array([[[-1, -1, 0], [1, -1, 0], [0, 1, 0]]], np.float32)
+    o, d = np.float32([[0, 0, 2]]), np.float32([[0, 0, -1]])
+    for f in (intersect, occluded):
+        with pytest.raises(TypeError, match="origins must be"):
+            f(one_tri, "0 0 2", d, device=dev)
+        with pytest.raises(TypeError, match="directions must be"):
+            f(one_tri, o, None, device=dev)
+        with pytest.raises(TypeError, match="directions must be .*not complex"):
+            f(one_tri, o, d.astype(complex), device=dev)
+        with pytest.raises(TypeError, match="origins must be .*not bool"):
+            f(one_tri, o.astype(bool), d, device=dev)
+        with pytest.raises(TypeError, match="tmin must be"):
+            f(one_tri, o, d, device=dev, tmin="0")
+
+
+def test_triangle_and_sphere_tests_survive_the_scene_coordinate_bound(dev):
+    """The scene format bounds coordinates by MAX_COORD because the watertight triangle test forms
+    T ~ 333 X^3 (ppm_cl/scene/format.py): at X = MAX_COORD a triangle spanning the whole range,
+    seen from the far corner, is still hit at the right distance; at 4 X its float32 T overflows
+    and the ray misses (the reason for the bound)."""
+    from ppm_cl.scene.format import MAX_COORD
+
+    def shoot(X):
+        tri = np.array([[[-X, -X, -X], [X, -X, -X], [-X, X, -X]]], np.float32)
+        o = np.float32([[0.99 * X] * 3])
+        target = np.array([-0.5 * X, -0.5 * X, -X])
+        d = unit(target - o[0]).astype(np.float32)[None]
+        return intersect(tri, o, d, device=dev), float(np.linalg.norm(target - o[0]))
+    res, t = shoot(MAX_COORD)
+    assert res.hit[0] and np.isclose(res.t[0], t, rtol=1e-5)
+    res, t = shoot(4 * MAX_COORD)
+    assert not res.hit[0]
+    X = MAX_COORD
+    sph = geometry_scene(None, np.float32([[-X, -X, -X, X]]))
+    res = intersect(sph, np.float32([[X, X, X]]), unit(np.float32([[-1, -1, -1]])), device=dev)
+    assert res.hit[0] and np.isclose(res.t[0], np.sqrt(3) * 2 * X - X, rtol=1e-5)
