@@ -183,3 +183,19 @@ def test_build_100k_quickly():
     assert bvh.build_time < 15.0
     assert bvh.depth < STACK_SIZE
     assert (bvh.count[bvh.is_leaf] <= 4).all()
+
+
+def test_progress_callback_and_log(caplog, capsys):
+    import logging
+    tv, sp = soup(3000, 5, seed=8)
+    messages = []
+    bvh = build_bvh(tv, sp, progress=messages.append)
+    assert messages[0] == "building BVH over 3,005 primitives (3,000 triangles, 5 spheres)"
+    assert messages[-1].startswith(f"built BVH: {bvh.n_nodes:,} nodes, depth {bvh.depth}, in ")
+    assert messages[-1].endswith(" s")
+    with caplog.at_level(logging.INFO, logger="ppm_cl.scene"):
+        build_bvh(tv, sp)
+    assert "building BVH over 3,005 primitives" in caplog.text
+    build_bvh(tv, sp)                                  # default: silent
+    out = capsys.readouterr()
+    assert out.out == "" and out.err == ""

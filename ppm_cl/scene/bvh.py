@@ -26,10 +26,13 @@ nodes are split at the object median along their widest centroid axis, which bou
 """
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 #: Traversal stack size in ``cl/intersect.h``; the builder keeps the tree shallower than this.
 STACK_SIZE = 64
@@ -257,17 +260,35 @@ def _median_split(pc, seg, offs, counts, sel):
 
 
 def build_bvh(tri_verts, spheres=None, *, bins: int = 16, max_leaf: int = 4,
-              median_depth: int = 32) -> BVH:
+              median_depth: int = 32, progress=None) -> BVH:
     """Build a BVH over ``tri_verts`` (T, 3, 3) and ``spheres`` (S, 4) (either may be empty/None).
 
     ``bins``: SAH bins per axis (levels whose nodes average fewer than ``bins / 2`` prims use
     fewer); ``max_leaf``: the most prims in a leaf; ``median_depth``: the level below which nodes
     are split at the object median (bounds the depth). Centroids are those of the prim boxes.
+    ``progress``: ``None`` or a callable taking one string, called when the build starts
+    (``"building BVH over P primitives (T triangles, S spheres)"``) and ends (``"built BVH: N
+    nodes, depth D, in T s"``); the same lines go to the logger ``ppm_cl.scene.bvh`` at INFO.
     """
     t0 = time.perf_counter()
     lo, hi = prim_bounds(tri_verts, spheres)
     n_tris = 0 if tri_verts is None else int(np.asarray(tri_verts).reshape(-1, 3, 3).shape[0])
     n_sph = len(lo) - n_tris
+    P = len(lo)
+    _report(progress, f"building BVH over {P:,} primitives ({n_tris:,} triangle{'s' * (n_tris != 1)}, "
+                      f"{n_sph:,} sphere{'s' * (n_sph != 1)})")
+    bvh = _build(lo, hi, n_tris, n_sph, bins, max_leaf, median_depth, t0)
+    _report(progress, f"built BVH: {bvh.n_nodes:,} nodes, depth {bvh.depth}, in {bvh.build_time:.2f} s")
+    return bvh
+
+
+def _report(progress, message: str) -> None:
+    log.info(message)
+    if progress is not None:
+        progress(message)
+
+
+def _build(lo, hi, n_tris: int, n_sph: int, bins: int, max_leaf: int, median_depth: int, t0: float) -> BVH:
     P = len(lo)
     if P == 0:
         nodes = np.zeros((1, 2, 4), np.float32)
