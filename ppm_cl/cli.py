@@ -34,8 +34,21 @@ def cmd_devices(args) -> int:
 RUN_ARGS = ("output", "scene", "resume", "device", "checkpoint", "reference", "quiet", "func", "command")
 
 
+def _show_loading() -> None:
+    """Mesh loading and the BVH build report to stderr (they can take half a minute)."""
+    import logging
+    h = logging.StreamHandler(sys.stderr)
+    h.setFormatter(logging.Formatter("ppm-cl: %(message)s"))
+    log = logging.getLogger("ppm_cl.scene")
+    log.setLevel(logging.INFO)
+    log.addHandler(h)
+    log.propagate = False
+
+
 def cmd_render(args) -> int:
     from . import run
+    if not args.quiet:
+        _show_loading()
     options = {k: v for k, v in vars(args).items() if k not in RUN_ARGS}
     common = dict(device=args.device, checkpoint=args.checkpoint, reference=args.reference,
                   progress=not args.quiet, handle_signals=True)
