@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .options import add_arguments
+from .options import OptionError, add_arguments
 
 
 def cmd_devices(args) -> int:
@@ -54,12 +54,12 @@ def cmd_render(args) -> int:
                   progress=not args.quiet, handle_signals=True)
     if args.resume:
         if args.scene is not None:
-            raise SystemExit(f"ppm-cl render: --resume {args.resume} continues the checkpoint's own scene; "
+            raise OptionError(f"--resume {args.resume} continues the checkpoint's own scene; "
                              f"leave out the scene argument ({args.scene})")
         res = run.resume(args.resume, args.output, **common, **options)
     else:
         if args.scene is None:
-            raise SystemExit("ppm-cl render: a SCENE is needed (or --resume CHECKPOINT)")
+            raise OptionError("render: a SCENE is needed (or --resume CHECKPOINT)")
         res = run.render(args.scene, args.output, **common, **options)
     wrote = ", ".join(str(p) for p in res.files.values())
     print(f"{res.stop_reason}: {res.passes} passes, {res.photons} photons, {res.seconds:.1f} s; {res.verdict} "

@@ -109,6 +109,9 @@ class Renderer:
         if o.resolution is not None:
             self.scene.camera.width, self.scene.camera.height = o.resolution
         self.width, self.height = self.scene.camera.width, self.scene.camera.height
+        outside = [pt for pt in (o.probes or ()) if not (pt[0] < self.width and pt[1] < self.height)]
+        if outside:
+            raise OptionError(f"render option probes = {outside}: outside the {self.width}x{self.height} image")
         if state is not None and len(state.r1_sq) != self.width * self.height:
             raise OptionError(f"the progressive state has {len(state.r1_sq)} pixels, the image "
                               f"{self.width}x{self.height} = {self.width * self.height}")

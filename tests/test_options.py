@@ -102,3 +102,10 @@ def test_resume_refuses_what_shaped_the_estimate(tmp_path, device):
         checkpoint.load(ck, device=device, resolution=(16, 16))
     back = checkpoint.load(ck, device=device, passes=5, error=0.1, photons_per_pass=2000)   # same value: fine
     assert back.options.passes == 5 and back.options.error == 0.1
+
+
+def test_probe_outside_the_image_is_refused_before_the_first_pass(device):
+    with pytest.raises(OptionError, match=r"probes = \[\(99, 99\)\]: outside the 16x16 image"):
+        Renderer("scenes/point-plane.toml", device=device, resolution=(16, 16), photons_per_pass=1000, probes=[(99, 99)])
+    with pytest.raises(OptionError, match="pixel coordinates are >= 0"):
+        RenderOptions(probes=[(-1, -1)])
