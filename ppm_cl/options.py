@@ -26,6 +26,7 @@ from . import smoothing
 from .errors import PpmClError
 from .estimate import CHANNELS, METRICS, SAMPLES
 from .progressive import SCHEDULE_ALIASES, SCHEDULES
+from .termination import TARGETS
 
 MODES = ("sppm", "ppm")
 KERNELS = tuple(smoothing.KERNELS)
@@ -150,6 +151,10 @@ class RenderOptions:
     error: float | None = option(None, "stop when the estimated image error reaches this (default: no target)",
                                  kind="float", unit="radiance (or relative with --relative)", resume=True,
                                  check=_positive, group="termination")
+    target: str = option("bound", "what --error is compared with: bound (the metric of the per-pixel bounds: "
+                         "each pixel within its bound at the confidence; about twice the actual error) or "
+                         "mean-error (an upper confidence limit of the image's actual mean absolute error)",
+                         kind="str", choices=TARGETS, resume=True, group="termination")
     relative: bool = option(False, "error relative to each pixel's radiance (floored at 1e-3 of the image mean)",
                             kind="bool", resume=True, group="termination")
     metric: str = option("mean", "image aggregate of the per-pixel bound that the target compares with",

@@ -22,6 +22,7 @@ from . import __version__
 from .constants import LUMINANCE_WEIGHTS
 from .errors import PpmClError
 from .estimate import ErrorEstimate
+from .termination import StopPredictor, mean_error_estimate
 
 #: What ``-o`` may end in: the set is named by the stem, whichever of its members is given.
 SET_SUFFIXES = (".exr", ".png", ".json", ".jsonl")
@@ -111,6 +112,7 @@ def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
         "laplacian_radius": float(np.sqrt(rl2[valid]).mean()) if valid.any() else None,
         "stored_photons": r.group.stored,
         "error": err, "bias": summ("bias"), "noise": summ("noise"),
+        "mean_error": mean_error_estimate(est, o.channel, o.relative, o.confidence).as_dict(),
         "flagged": float(est.flagged()[valid].mean()) if valid.any() else 0.0,   # unfiltered, cheap
         "probes": probes(r),
     }
@@ -136,23 +138,18 @@ def actual_error(est: ErrorEstimate, reference: np.ndarray) -> dict:
             "relative_mean": float((np.abs(d) / np.maximum(np.abs(ref[est.covered]), floor)).mean())}
 
 
-def predicted_seconds(log: list[dict], target: float, metric: str) -> float | None:
-    """Time to reach ``target`` from a least-squares fit of log(error) against log(photons)
-    over the second half of the passes so far (None while there are too few, or no decrease)."""
-    pts = [(rec["photons"], rec["error"][metric], rec["time"]) for rec in log
-           if "error" in rec and rec["error"][metric] and np.isfinite(rec["error"][metric])]
-    if len(pts) < 4:
-        return None
-    pts = pts[len(pts) // 2:]
-    x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
-    if np.ptp(x) == 0:
-        return None
-    slope, icept = np.polyfit(x, y, 1)
-    if slope >= 0:
-        return None
-    need = math.exp((math.log(target) - icept) / slope)
-    rate = pts[-1][0] / max(pts[-1][2], 1e-9)
-    return max(0.0, (need - pts[-1][0]) / rate)
+def target_value(rec: dict, o) -> float:
+    """The number the error target compares with: the bound's ``metric`` aggregate, or the upper
+    confidence limit of the image's actual mean error (``target = mean-error``)."""
+    if "error" not in rec:
+        return float("nan")
+    v = rec["mean_error"]["upper"] if o.target == "mean-error" else rec["error"][o.metric]
+    return float("nan") if v is None else float(v)
+
+
+def stop_predictor(o) -> StopPredictor:
+    """The predictor of the pass and time at which ``o``'s target will be met."""
+    return StopPredictor(o.error, target=o.target, metric=o.metric, confidence=o.confidence, alpha=o.alpha)
 
 
 # --- at the end -------------------------------------------------------------------------------

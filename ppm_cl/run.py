@@ -80,7 +80,7 @@ def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
                 continue
             if no_light(r):
                 return "no_light"
-            if rec["error"][o.metric] <= o.error and rec["flagged"] <= o.max_flagged:
+            if outputs.target_value(rec, o) <= o.error and rec["flagged"] <= o.max_flagged:
                 return "error"
     finally:
         for s, h in old.items():
@@ -106,7 +106,8 @@ def verdict(r: Renderer, reason: str) -> str:
     if not r.log or "error" not in r.log[-1]:
         return "no error estimate"
     rec = r.log[-1]
-    what = f"estimated {o.metric} {'relative ' if o.relative else ''}error {rec['error'][o.metric]:.4g} " \
+    kind = "upper limit of the mean actual" if o.target == "mean-error" else f"{o.metric} bound on the"
+    what = f"{kind} {'relative ' if o.relative else ''}error {outputs.target_value(rec, o):.4g} " \
            f"at {o.confidence:.0%} confidence"
     if rec["flagged"] > o.max_flagged:
         return (f"not converged: {rec['flagged']:.0%} of the pixels are flagged (the bound's assumptions fail "
@@ -174,22 +175,25 @@ def _open_log(r: Renderer, path: Path, append: bool) -> JsonlLog:
 
 
 def _progress_bar(r: Renderer, enabled: bool):
+    """A tqdm bar; with an error target each record also gets the predicted stop (``prediction``)."""
     from tqdm import tqdm
     o = r.options
     bar = tqdm(total=o.pass_cap if math.isfinite(o.pass_cap) else None, initial=r.state.passes, unit="pass",
                disable=not enabled, dynamic_ncols=True)
+    predictor = outputs.stop_predictor(o) if o.error is not None else None
 
     def update(rend, rec):
         bar.update(1)
-        err = rec.get("error", {}).get(o.metric, float("nan"))
+        err = outputs.target_value(rec, o)
         post = {"err": f"{err:.3g}" if err == err else "-"}
         if rec.get("flagged", 0) > o.max_flagged:
             post["flagged"] = f"{rec['flagged']:.0%}>{o.max_flagged:.0%}"   # the target cannot count as met
-        if o.error is not None:
+        if predictor is not None:
             post["target"] = f"{o.error:.3g}"
-            eta = outputs.predicted_seconds(rend.log, o.error, o.metric)
-            if eta is not None:
-                post["eta"] = f"{eta:.0f}s"
+            pred = predictor.predict(rend.log)
+            rec["prediction"] = pred.as_dict()
+            if pred.ok:
+                post["stop"] = pred.describe().removeprefix("stop ~ ")
         bar.set_postfix(post)
     return bar, update
 
@@ -230,8 +234,8 @@ def run(r: Renderer, output: str | os.PathLike | OutputSet | None = None, *, che
             bar, show = _progress_bar(r, progress)
 
             def on_pass(rend, rec):
-                log.write(rec)
                 show(rend, rec)
+                log.write(rec)
             try:
                 reason = loop(r, on_pass=_with_reference(on_pass, reference), checkpoint=files.checkpoint,
                               handle_signals=handle_signals)

@@ -41,3 +41,21 @@ def test_camera_that_sees_no_light_stops(device, tmp_path):
     reason = loop(r)
     assert reason == "no_light" and r.state.passes == r.options.min_passes
     assert "no light reaches" in verdict(r, reason)
+
+
+def test_mean_error_target_is_wired_and_stops_before_the_bound(tmp_path):
+    """The same threshold on the image's estimated actual mean error stops sooner than on the mean
+    of the 90 % bounds (which is about twice the actual error); the log carries both numbers and
+    the predicted stop."""
+    import json
+
+    from ppm_cl import run
+    kw = dict(photons_per_pass=20_000, resolution=(32, 24), error=0.15, relative=True, passes=60, seed=2)
+    a = run.render("scenes/cornell-diffuse.toml", tmp_path / "b.exr", target="bound", **kw)
+    b = run.render("scenes/cornell-diffuse.toml", tmp_path / "m.exr", target="mean-error", **kw)
+    assert b.stop_reason == "error" and b.passes < a.passes, (a.stop_reason, a.passes, b.passes)   # measured 60+ vs 15
+    last = b.log[-1]
+    assert last["mean_error"]["upper"] <= 0.15 < b.log[-2]["mean_error"]["upper"]
+    assert last["mean_error"]["value"] < last["error"]["mean"]
+    recs = [json.loads(line) for line in (tmp_path / "m.jsonl").read_text().splitlines()[1:]]
+    assert "prediction" in recs[-1] and recs[-1]["prediction"]["target"] == "mean-error"
