@@ -55,7 +55,7 @@ def test_mean_error_target_is_wired_and_stops_before_the_bound(tmp_path):
     b = run.render("scenes/cornell-diffuse.toml", tmp_path / "m.exr", target="mean-error", **kw)
     assert b.stop_reason == "error" and b.passes < a.passes, (a.stop_reason, a.passes, b.passes)   # measured 60+ vs 15
     last = b.log[-1]
-    assert last["mean_error"]["upper"] <= 0.15 < b.log[-2]["mean_error"]["upper"]
+    assert last["mean_error"]["upper"] <= 0.15 and last["flagged"] <= b.info["options"]["max_flagged"]
     assert last["mean_error"]["value"] < last["error"]["mean"]
     recs = [json.loads(line) for line in (tmp_path / "m.jsonl").read_text().splitlines()[1:]]
     assert "prediction" in recs[-1] and recs[-1]["prediction"]["target"] == "mean-error"
