@@ -13,6 +13,7 @@ naming the option and both values. Checkpoints written before the option table (
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import secrets
@@ -33,15 +34,20 @@ class CheckpointError(PpmClError, ValueError):
     """A checkpoint that cannot be read, or a resume that would change what shaped the estimate."""
 
 
-def save(r, path: str | os.PathLike) -> Path:
-    """Write ``r``'s state to ``path`` atomically; returns the path."""
+def save(r, path: str | os.PathLike, compress: bool = True) -> Path:
+    """Write ``r``'s state to ``path`` atomically; returns the path. ``compress``: zip-deflate
+    the arrays (measured at 512x384 after 4 passes of cornell-caustics: 73.9 MB in 0.11 s plain,
+    32.3 MB in 1.3 s compressed; the zeros of the unused schedule's arrays are most of the gain).
+    The run loop writes its periodic checkpoints plain and the final one compressed."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
     meta = {"scene": str(Path(r.scene.path).resolve()), "options": asdict(r.options), "elapsed": r.elapsed,
-            "version": __version__, "devices": [d.device.name.strip() for d in r.devices]}
+            "version": __version__, "devices": [d.device.name.strip() for d in r.devices],
+            "files": file_hashes(r.scene.files)}
     try:
         with open(tmp, "wb") as f:
-            np.savez_compressed(f, __meta__=np.array(json.dumps(meta, default=list)), **r.state.arrays())
+            (np.savez_compressed if compress else np.savez)(f, __meta__=np.array(json.dumps(meta, default=list)),
+                                                            **r.state.arrays())
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -49,6 +55,32 @@ def save(r, path: str | os.PathLike) -> Path:
         tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+def file_hashes(files) -> dict[str, str]:
+    """SHA-256 of each file a scene was read from (the scene file, its meshes, its luminaires)."""
+    out = {}
+    for f in files:
+        h = hashlib.sha256()
+        with open(f, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+        out[str(f)] = h.hexdigest()
+    return out
+
+
+def changed_files(recorded: dict[str, str]) -> list[str]:
+    """The recorded files that are gone or whose content differs now."""
+    out = []
+    for f, digest in recorded.items():
+        try:
+            now = file_hashes([f])[f]
+        except OSError:
+            out.append(f"{f} (gone)")
+            continue
+        if now != digest:
+            out.append(f"{f} (changed)")
+    return out
 
 
 def read(path: str | os.PathLike) -> tuple[dict, ProgressiveState]:
@@ -70,9 +102,11 @@ def read(path: str | os.PathLike) -> tuple[dict, ProgressiveState]:
     return meta, state
 
 
-def load(path: str | os.PathLike, device=None, **options):
+def load(path: str | os.PathLike, device=None, allow_changed_scene: bool = False, **options):
     """A :class:`~ppm_cl.render.Renderer` that continues the checkpointed render. ``options``
-    may change only what ends the render or what it writes (see the module docstring)."""
+    may change only what ends the render or what it writes (see the module docstring). A scene
+    file, mesh or luminaire whose content changed since the checkpoint is refused unless
+    ``allow_changed_scene`` (the statistics would mix two scenes)."""
     from .render import Renderer
     from .scene.format import SceneError
     from .limits import ResourceError
@@ -82,6 +116,10 @@ def load(path: str | os.PathLike, device=None, **options):
     if bad:
         raise CheckpointError(f"--resume {path}: these options shaped the estimate and cannot change on resume: "
                               + "; ".join(bad) + " (leave them out, or start a new render)")
+    changed = changed_files(meta.get("files", {}))
+    if changed and not allow_changed_scene:
+        raise CheckpointError(f"--resume {path}: the scene changed since the checkpoint: {', '.join(changed)} "
+                              f"(--allow-changed-scene resumes anyway, mixing the old passes with the new scene)")
     values = {k: check_value(k, v, f"checkpoint {path}: option") for k, v in recorded.items()}
     values.update(canonical_names(options, "render option"))
     if device is None and not os.environ.get("PPM_CL_DEVICE") and meta.get("devices"):

@@ -31,7 +31,8 @@ def cmd_devices(args) -> int:
     return 0
 
 
-RUN_ARGS = ("output", "scene", "resume", "device", "checkpoint", "reference", "quiet", "func", "command")
+RUN_ARGS = ("output", "scene", "resume", "device", "checkpoint", "reference", "quiet", "allow_changed_scene", "func",
+            "command")
 
 
 def _show_loading() -> None:
@@ -56,7 +57,7 @@ def cmd_render(args) -> int:
         if args.scene is not None:
             raise OptionError(f"--resume {args.resume} continues the checkpoint's own scene; "
                              f"leave out the scene argument ({args.scene})")
-        res = run.resume(args.resume, args.output, **common, **options)
+        res = run.resume(args.resume, args.output, **common, allow_changed_scene=args.allow_changed_scene, **options)
     else:
         if args.scene is None:
             raise OptionError("render: a SCENE is needed (or --resume CHECKPOINT)")
@@ -100,6 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="NAME or NAME.exr: writes NAME.exr, NAME.json, NAME.png, NAME.jsonl and NAME.ckpt.npz")
     r.add_argument("--device", help="pocl, P:D, all, a name substring (default: $PPM_CL_DEVICE or PoCL CPU)")
     r.add_argument("--resume", metavar="CHECKPOINT", help="continue from a checkpoint")
+    r.add_argument("--allow-changed-scene", action="store_true",
+                   help="with --resume: continue although the scene file or a file it loads changed")
     r.add_argument("--checkpoint", help="checkpoint path (default NAME.ckpt.npz)")
     r.add_argument("--reference", help="reference EXR (linear, same size): the log gets the actual error per pass")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

@@ -17,6 +17,7 @@ import numpy as np
 
 from . import smoothing
 from .device import Device, open_devices
+from .errors import PpmClError
 from .estimate import ErrorEstimate, estimate
 from .limits import check_resources
 from .options import OptionError, RenderOptions, from_sources
@@ -31,6 +32,23 @@ def photon_shares(n: int, n_devices: int) -> list[int]:
     """Photons per device: an equal split, the remainder to the first devices."""
     base, extra = divmod(int(n), n_devices)
     return [base + (1 if i < extra else 0) for i in range(n_devices)]
+
+
+class NonFiniteError(PpmClError, ArithmeticError):
+    """A pass produced NaN or infinity: it is not folded into the statistics."""
+
+
+def check_finite(pass_index: int, weight, direct, flux, count, lap, width: int) -> None:
+    """Raise :class:`NonFiniteError` naming the quantity, the count and the first pixel when any
+    per-pixel result of a pass is not finite (float32 overflow, a 0/0 in a kernel)."""
+    for name, a in (("eye weight", weight), ("direct emission", direct), ("gathered flux", flux),
+                    ("photon count", count), ("gathered Laplacian", lap)):
+        bad = ~np.isfinite(a)
+        if bad.any():
+            rows = np.flatnonzero(bad.reshape(len(a), -1).any(axis=1))
+            p = int(rows[0])
+            raise NonFiniteError(f"pass {pass_index}: the {name} is not finite at {len(rows)} pixel(s), first at "
+                                 f"(x, y) = ({p % width}, {p // width}): {np.asarray(a)[p].tolist()}")
 
 
 class PassGroup:
@@ -203,6 +221,7 @@ class Renderer:
         self.group.place_grids(r2, rl2, eye.valid)
         self.group.photons(o.seed, j)
         g = self.group.gather(r2, rl2)
+        check_finite(j, eye.weight, eye.direct, g.flux, g.count, g.lap, width=self.width)
         t1 = time.perf_counter()
         self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap, o.photons_per_pass)
         est = self.estimate(luminance_only=(o.channel == "luminance")) if o.estimate_error else None

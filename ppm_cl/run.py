@@ -31,7 +31,7 @@ from .errors import PpmClError
 from .estimate import ErrorEstimate
 from .film import FilmError, JsonlLog, read_exr, read_jsonl, write_exr, write_png
 from .outputs import OutputError, OutputSet
-from .render import Renderer
+from .render import NonFiniteError, Renderer
 
 
 @dataclass
@@ -69,11 +69,18 @@ def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
                 return "passes"
             if o.max_time is not None and r.elapsed >= o.max_time:
                 return "max_time"
-            rec = r.step()
+            try:
+                rec = r.step()
+            except NonFiniteError as err:           # that pass is dropped; what came before stays
+                rec = {"pass": r.state.passes + 1, "non_finite": str(err)}
+                r.log.append(rec)
+                if on_pass:
+                    on_pass(r, rec)
+                return "non_finite"
             if on_pass:
                 on_pass(r, rec)
             if checkpoint and o.checkpoint_every and r.state.passes % o.checkpoint_every == 0:
-                ckpt.save(r, checkpoint)
+                ckpt.save(r, checkpoint, compress=False)      # fast; the final one is compressed
             if stop["signal"]:
                 return f"interrupted:{stop['signal']}"
             if o.error is None or r.state.passes < max(o.min_passes, 2):
@@ -103,6 +110,9 @@ def verdict(r: Renderer, reason: str) -> str:
     if reason == "no_light":
         return (f"no light reaches what the camera sees: {r.state.passes} passes of {o.photons_per_pass} photons "
                 f"put no photon at any hitpoint and no emitter is in view")
+    if reason == "non_finite":
+        return (f"stopped: {r.log[-1]['non_finite']}; that pass was dropped and the outputs hold the "
+                f"{r.state.passes} passes before it")
     if not r.log or "error" not in r.log[-1]:
         return "no error estimate"
     rec = r.log[-1]
@@ -273,12 +283,13 @@ def render(scene, output: str | os.PathLike | None = None, device=None, *, check
 
 
 def resume(path: str | os.PathLike, output: str | os.PathLike | None = None, device=None, *, checkpoint=None,
-           reference=None, progress: bool = False, handle_signals: bool = False, **options) -> RenderResult:
+           reference=None, progress: bool = False, handle_signals: bool = False, allow_changed_scene: bool = False,
+           **options) -> RenderResult:
     """Continue the checkpoint at ``path`` (``options``: only those that may change on resume)."""
     files = OutputSet.for_output(output, checkpoint) if output is not None else None
     if files is not None:
         files.check()
-    r = ckpt.load(path, device=device, **options)
+    r = ckpt.load(path, device=device, allow_changed_scene=allow_changed_scene, **options)
     return run(r, files, reference=reference, progress=progress, handle_signals=handle_signals, resumed=True)
 
 

@@ -109,3 +109,17 @@ def test_probe_outside_the_image_is_refused_before_the_first_pass(device):
         Renderer("scenes/point-plane.toml", device=device, resolution=(16, 16), photons_per_pass=1000, probes=[(99, 99)])
     with pytest.raises(OptionError, match="pixel coordinates are >= 0"):
         RenderOptions(probes=[(-1, -1)])
+
+
+def test_resume_refuses_a_changed_scene_file(tmp_path, device):
+    scene = tmp_path / "s.toml"
+    scene.write_text(SCENE_HEAD)
+    r = Renderer(scene, device=device, passes=2, photons_per_pass=2000, resolution=(8, 8))
+    r.step()
+    ck = checkpoint.save(r, tmp_path / "c.ckpt.npz")
+    assert checkpoint.load(ck, device=device).state.passes == 1             # unchanged: resumes
+    scene.write_text(SCENE_HEAD.replace("albedo = 0.5", "albedo = 0.6"))
+    with pytest.raises(checkpoint.CheckpointError, match=r"the scene changed since the checkpoint: .*s\.toml \(changed\)"):
+        checkpoint.load(ck, device=device)
+    assert checkpoint.load(ck, device=device, allow_changed_scene=True).state.passes == 1
+    assert main(["render", "--resume", str(ck), "-o", str(tmp_path / "o.exr"), "-q"]) == 2

@@ -59,3 +59,27 @@ def test_mean_error_target_is_wired_and_stops_before_the_bound(tmp_path):
     assert last["mean_error"]["value"] < last["error"]["mean"]
     recs = [json.loads(line) for line in (tmp_path / "m.jsonl").read_text().splitlines()[1:]]
     assert "prediction" in recs[-1] and recs[-1]["prediction"]["target"] == "mean-error"
+
+
+def test_a_non_finite_pass_is_named_dropped_and_the_rest_written(tmp_path, monkeypatch):
+    """A NaN from a kernel (simulated in the gather's output of pass 3) stops the render with a
+    message naming the quantity and the pixel; passes 1-2 are kept and every output is finite."""
+    from ppm_cl import run
+    from ppm_cl.film import read_exr
+    from ppm_cl.render import PassGroup
+    real = PassGroup.gather
+    calls = {"n": 0}
+
+    def gather(self, r2, rl2):
+        g = real(self, r2, rl2)
+        calls["n"] += 1
+        if calls["n"] == 3:
+            g.flux[5, 1] = np.nan
+        return g
+    monkeypatch.setattr(PassGroup, "gather", gather)
+    res = run.render("scenes/point-plane.toml", tmp_path / "x.exr", passes=6, photons_per_pass=2000,
+                     resolution=(8, 8), radius=0.1)
+    assert res.stop_reason == "non_finite" and res.passes == 2
+    assert "gathered flux is not finite at 1 pixel(s), first at (x, y) = (5, 0)" in res.verdict
+    layers, _ = read_exr(tmp_path / "x.exr")
+    assert all(np.isfinite(a).all() for a in layers.values())

@@ -601,7 +601,7 @@ class _Builder:
         spheres = np.array(self.spheres, np.float32).reshape(-1, 4)
         return Scene(path=path, camera=camera, materials=self.materials, tri_verts=tris, tri_mat=tri_mat,
                      spheres=spheres, sphere_mat=np.array(self.sphere_mat, np.int32), lights=self.lights,
-                     name=name)
+                     name=name, files=[Path(path).resolve(), *self._meshes])
 
 
 def _array_of_tables(top: _Table, key: str) -> list[_Table]:

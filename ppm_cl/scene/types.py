@@ -111,6 +111,7 @@ class Scene:
     lights: list = field(default_factory=list)
     name: str = ""
     render_settings: dict = field(default_factory=dict)   # the scene file's [render] table, unchecked
+    files: list = field(default_factory=list)   # every file the scene was read from: the scene, its meshes
 
     # --- flat arrays for the device -------------------------------------------------
     @property
