@@ -262,7 +262,7 @@ def canonical_names(values: dict, source: str) -> dict:
         if name not in OPTIONS:
             hint = difflib.get_close_matches(k, list(OPTIONS) + list(OLD_NAMES), n=1)
             raise OptionError(f"{source}: unknown option {k!r}" + (f" (did you mean {hint[0]!r}?)" if hint else "")
-                              + f"; options are {', '.join(OPTIONS)}")
+                              + "; `ppm-cl render --help` lists every option")
         out[name] = v
     return out
 

@@ -12,6 +12,7 @@ import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import fields
+from functools import cached_property
 
 import numpy as np
 
@@ -169,42 +170,61 @@ class Renderer:
             raise OptionError(f"render option radius = {radius!r}: must be between {1e-6 * diag:.3g} and "
                               f"{10 * diag:.3g} (1e-6 to 10 times the scene's diagonal {diag:.3g})")
 
+    def scene_radius_sq(self) -> float | None:
+        """R^2 = k A / (pi n): the radius at which a disc holds k = ``radius_photons`` photons of one
+        pass on average over the whole diffuse area A, from the n photons a pilot photon pass
+        (pass index 0, which no render pass uses) stores; None when it stores none."""
+        stored = self.group.photons(self.options.seed, 0)
+        area = self.scene.diffuse_area()
+        return None if stored == 0 or area <= 0 else self.options.radius_photons * area / (np.pi * stored)
+
+    def pilot_count(self, r2: float) -> float:
+        """The mean photon count of the pilot pass within radius sqrt(r2) of the pixel-centre
+        hitpoints (0 where the camera sees no diffuse surface)."""
+        o, g = self.options, self.group
+        eye = g.eye(o.seed, 0, jitter=False)
+        if not eye.valid.any():
+            return 0.0
+        disc = np.full(self.width * self.height, r2)
+        g.place_grids(disc, disc, eye.valid)
+        g.photons(o.seed, 0)
+        return float(g.gather(disc, disc).count[eye.valid].mean())
+
     def default_radius(self, iterations: int = 4) -> float:
         """The radius at which a disc holds ``radius_photons`` photons of one pass on average,
         *where the camera looks*: R^2 = k / (pi rho), with rho the photon density of one pass at
-        the pixel-centre hitpoints, measured by gathering a pilot photon pass (pass index 0,
-        which no render pass uses) at a trial radius and refined by fixed-point iteration
-        (R^2 <- k R^2 / n, n the mean count per disc; up to ``iterations`` pilot passes, until R
-        changes by less than 10 %). The trial radius is the whole scene's average,
-        R^2 = k A / (pi n_stored) with A the diffuse area: a large unseen ground, or a stage seen
-        through a door, no longer sets the radius. It never exceeds that average either: where
-        what is seen is dim (the outside of a lit box, a shadow) a larger disc would only leak
-        light across edges. It follows the photon count and the scale of what is seen, so one
-        default fits every scene; where no hitpoint sees a photon the trial radius stays."""
-        o, g = self.options, self.group
-        stored = g.photons(o.seed, 0)
-        area = self.scene.diffuse_area()
-        if stored == 0 or area <= 0:
+        the pixel-centre hitpoints (:meth:`pilot_count` at a trial radius), refined by fixed-point
+        iteration (R^2 <- k R^2 / n, n the mean count per disc; up to ``iterations`` pilot passes,
+        until R changes by less than 10 %). The trial radius is the whole scene's average
+        (:meth:`scene_radius_sq`): a large unseen ground, or a stage seen through a door, no
+        longer sets the radius (scenes/fail-big-ground.toml: 4.4 cm instead of 7 m). It never
+        exceeds that average either: where what is seen is dim (the outside of a lit box, a
+        shadow) a larger disc would only leak light across edges. It follows the photon count and
+        the scale of what is seen, so one default fits every scene; where no hitpoint sees a photon
+        the trial radius stays."""
+        r2_scene = self.scene_radius_sq()
+        if r2_scene is None:
             lo, hi = self.scene.bounds()
             return 0.01 * float(np.linalg.norm(hi - lo)) or 1.0
-        r2 = r2_scene = o.radius_photons * area / (np.pi * stored)
-        eye = g.eye(o.seed, 0, jitter=False)
-        if not eye.valid.any():
-            return float(np.sqrt(r2))
+        r2 = r2_scene
         for _ in range(iterations):
-            disc = np.full(self.width * self.height, r2)
-            g.place_grids(disc, disc, eye.valid)
-            g.photons(o.seed, 0)
-            n = float(g.gather(disc, disc).count[eye.valid].mean())
+            n = self.pilot_count(r2)
             if n <= 0:
                 break
-            new = min(r2 * o.radius_photons / n, r2_scene)
+            new = min(r2 * self.options.radius_photons / n, r2_scene)
             done = abs(np.sqrt(new / r2) - 1.0) < 0.1
             r2 = new
             if done:
                 break
-        self.pilot_radius_iterations = _ + 1
         return float(np.sqrt(r2))
+
+    @cached_property
+    def pilot_dark(self) -> bool:
+        """No photon of the pilot pass lies within the scene-average radius of any pixel-centre
+        hitpoint (or the pilot stores none): what the camera sees gets no light, whatever the
+        render's own radius (a tiny user radius finds no photon in lit scenes too)."""
+        r2 = self.scene_radius_sq()
+        return r2 is None or self.pilot_count(r2) == 0
 
     # one pass ---------------------------------------------------------------------------
     def step(self) -> dict:

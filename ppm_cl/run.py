@@ -95,13 +95,14 @@ def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
 
 
 def no_light(r: Renderer) -> bool:
-    """No photon has reached any hitpoint in any pass (the pilot's and ``min_passes`` at least)
-    and no emission is seen: at confidence 1 - beta each disc's expected photon count per pass is
-    below -ln(beta) / passes (Poisson), and the image is black to that confidence. An error
-    target would never be met (there is no covered pixel with light to bound), so the loop stops
-    with ``no_light`` instead of running forever."""
+    """No photon has reached any hitpoint in any of the ``min_passes`` passes, no emission is seen,
+    and the pilot pass gathered at the scene-average radius finds no photon near any pixel-centre
+    hitpoint either (:attr:`Renderer.pilot_dark`; so a radius too small to catch photons is not
+    mistaken for darkness). At confidence 1 - beta each disc's expected photon count per pass is
+    then below -ln(beta) / passes (Poisson), and the image is black to that confidence. An error
+    target would never be met, so the loop stops with ``no_light`` instead of running forever."""
     st = r.state
-    return not st.s_count.any() and not st.direct_sum.any()
+    return not st.s_count.any() and not st.direct_sum.any() and r.pilot_dark
 
 
 def verdict(r: Renderer, reason: str) -> str:

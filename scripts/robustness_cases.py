@@ -30,6 +30,12 @@ def main() -> None:
         ck = t / "c.ckpt.npz"
         subprocess.run([sys.executable, "-m", "ppm_cl.cli", "render", str(scene), "-o", str(t / "c.exr"), *FAST,
                         "--checkpoint", str(ck)], cwd=ROOT, capture_output=True)
+        edited = t / "edited.toml"
+        edited.write_text(scene.read_text())
+        changed_ck = t / "s.ckpt.npz"
+        subprocess.run([sys.executable, "-m", "ppm_cl.cli", "render", str(edited), "-o", str(t / "s.exr"), *FAST],
+                       cwd=ROOT, capture_output=True)
+        edited.write_text(scene.read_text().replace("albedo = 0.5", "albedo = 0.6"))
         cases = [
             ("`-o x.hdr`", [str(scene), "-o", str(t / "x.hdr"), *FAST]),
             ("`-o folder.exr` (a folder)", [str(scene), "-o", str(t / "folder.exr"), *FAST]),
@@ -39,6 +45,7 @@ def main() -> None:
             ("`[render]` with `photon_per_pass`", [str(bad_table), "-o", str(t / "y.exr"), *FAST]),
             ("`--resume` with a different `--kernel`", ["--resume", str(ck), "-o", str(t / "c.exr"), "--kernel", "box", "-q"]),
             ("`--resume` with a different `--resolution`", ["--resume", str(ck), "-o", str(t / "c.exr"), "--resolution", "8x8", "-q"]),
+            ("`--resume` after the scene file changed", ["--resume", str(changed_ck), "-o", str(t / "s.exr"), "-q"]),
             ("`--resume` with a scene argument", [str(scene), "--resume", str(ck), "-o", str(t / "c.exr"), "-q"]),
             ("`--reference` a PNG", [str(scene), "-o", str(t / "r.exr"), "--reference", str(t / "c.png"), *FAST]),
             ("`--reference` of the wrong size", [str(scene), "-o", str(t / "r.exr"), "--reference", str(t / "c.exr"),
@@ -48,6 +55,13 @@ def main() -> None:
             ("camera sees no light, `--error 0.01`", [str(away), "-o", str(t / "a.exr"), "--error", "0.01",
                                                     "--photons-per-pass", "2000", "--resolution", "16x16", "-q"]),
         ]
+        options = [[], ["--passes", "0"], ["--photons-per-pass", "0"], ["--resolution", "0x10"], ["--resolution", "abc"],
+                   ["--confidence", "1.5"], ["--error", "-1"], ["--radius", "0"], ["--radius", "nan"],
+                   ["--kernel", "gaussian"], ["--laplacian-kernel", "box"], ["--alpha", "1.5"],
+                   ["--alpha-laplacian", "0"], ["--max-time", "0"], ["--mode", "x"], ["--radius-schedule", "pppn"],
+                   ["--seed", "-1"], ["--seed", "4294967296"], ["--min-passes", "-1"], ["--checkpoint-every", "-1"],
+                   ["--max-flagged", "2"], ["--target", "actual"], ["--radius", "1e-12"], ["--radius", "1e19"]]
+        cases = [(f"`{' '.join(o)}`", [str(scene), "-o", str(t / "o.exr"), *FAST, *o]) for o in options[1:]] + cases
         print("| input | exit | message |\n|---|---|---|")
         for name, args in cases:
             p = subprocess.run([sys.executable, "-m", "ppm_cl.cli", "render", *args], cwd=ROOT, capture_output=True,

@@ -83,3 +83,11 @@ def test_a_non_finite_pass_is_named_dropped_and_the_rest_written(tmp_path, monke
     assert "gathered flux is not finite at 1 pixel(s), first at (x, y) = (5, 0)" in res.verdict
     layers, _ = read_exr(tmp_path / "x.exr")
     assert all(np.isfinite(a).all() for a in layers.values())
+
+
+def test_a_radius_too_small_for_any_photon_is_not_darkness(device):
+    """Point-plane is lit; at R = 1e-3 no photon lands in a disc, but the pilot at the scene-average
+    radius sees light, so the render is not stopped as no_light (its zero-count bound stays)."""
+    r = Renderer("scenes/point-plane.toml", device=device, resolution=(16, 16), photons_per_pass=2000, radius=1e-3,
+                 error=0.05, passes=6)
+    assert loop(r) == "passes" and not r.state.s_count.any()
