@@ -486,18 +486,22 @@ IES_BAD = [   # name, text, words the message must contain, line (None: not chec
 ]
 
 
-@pytest.mark.parametrize("name, text, words, line", IES_BAD, ids=[b[0] for b in IES_BAD])
-def test_bad_ies(tmp_path, name, text, words, line):
-    path = tmp_path / f"{name}.ies"
+def check_bad_file(path, text, reader, words, line):
+    """``reader(path)`` refuses ``text`` with a PhotometryError naming the path, the line and ``words``."""
     path.write_text(text)
     with pytest.raises(PhotometryError) as e:
-        read_ies(path)
+        reader(path)
     msg = str(e.value)
     assert str(path) in msg, msg
     for w in words:
         assert w in msg, (w, msg)
     if line is not None:
         assert e.value.line == line and f"{path}:{line}:" in msg, msg
+
+
+@pytest.mark.parametrize("name, text, words, line", IES_BAD, ids=[b[0] for b in IES_BAD])
+def test_bad_ies(tmp_path, name, text, words, line):
+    check_bad_file(tmp_path / f"{name}.ies", text, read_ies, words, line)
 
 
 LDT = (DATA / "ldt_isym2.ldt").read_text().splitlines()   # C angles on 43..66, gamma 67..79, values 80..248
@@ -532,16 +536,7 @@ LDT_BAD = [
 
 @pytest.mark.parametrize("name, text, words, line", LDT_BAD, ids=[b[0] for b in LDT_BAD])
 def test_bad_ldt(tmp_path, name, text, words, line):
-    path = tmp_path / f"{name}.ldt"
-    path.write_text(text)
-    with pytest.raises(PhotometryError) as e:
-        read_ldt(path)
-    msg = str(e.value)
-    assert str(path) in msg, msg
-    for w in words:
-        assert w in msg, (w, msg)
-    if line is not None:
-        assert e.value.line == line and f"{path}:{line}:" in msg, msg
+    check_bad_file(tmp_path / f"{name}.ldt", text, read_ldt, words, line)
 
 
 def test_bad_table_and_extension(tmp_path):
