@@ -121,8 +121,11 @@ def verdict(r: Renderer, reason: str) -> str:
     what = f"{kind} {'relative ' if o.relative else ''}error {outputs.target_value(rec, o):.4g} " \
            f"at {o.confidence:.0%} confidence"
     if rec["flagged"] > o.max_flagged:
-        return (f"not converged: {rec['flagged']:.0%} of the pixels are flagged (the bound's assumptions fail "
-                f"there; more than max_flagged = {o.max_flagged:.0%}), {what} not to be trusted")
+        flags = (f"{rec['flagged']:.0%} of the pixels are flagged (the bound's assumptions fail there; more than "
+                 f"max_flagged = {o.max_flagged:.0%})")
+        if o.error is None:
+            return f"{what}; {flags}: not to be trusted there"
+        return f"not converged: {flags}, {what} not to be trusted"
     if o.error is not None and reason != "error":
         return f"not converged: {what} above the target {o.error:.4g}"
     return what
