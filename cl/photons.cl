@@ -14,7 +14,8 @@
  * gather scales their flux by lap_every); the c-th such path of this launch (laplacian_column)
  * puts its k-th key at ph_lkey[k * lap_stride + c].
  * Every photon of a pass carries total_power / n_total (for emitters picked by power this is the
- * unbiased flux); index_offset lets several devices share one pass.
+ * unbiased flux), a luminaire's photon that times I / (Phi pdf) (expectation 1); index_offset lets
+ * several devices share one pass. `lum` holds every luminaire's sampling table (Scene.luminaire_table).
  * The low PPM_COUNT_SHIFT bits of ph_info[i]: the ray segments (closest-hit queries) photon i
  * traced, for throughput figures (one uint per photon with the stored count, no atomics). Built
  * with PPM_DUMP_RAYS, the kernel also writes every segment's origin and direction (benchmarks: the
@@ -36,15 +37,24 @@ inline int pick_emitter(__global const float* cdf, int n_emitters, float u) {
     return lo;
 }
 
-/* Emission: origin, direction and RGB flux of one photon from emitter e. */
-inline void emit(__global const float4* emitters, int e, float total_scalar, float inv_n, Rng* rng,
-                 float eps, float3* o, float3* d, float3* flux)
+/* Emission: origin, direction and RGB flux of one photon from emitter e. A row whose scalar power
+ * is 0 gives flux 0, never 0/0 (the host floors it anyway: Scene.emitters). A luminaire (rows:
+ * position, its local +x and the offset of its table in lum, its local +y) emits from its centre
+ * with sample_luminaire_local's weight I / (Phi pdf). */
+inline void emit(__global const float4* emitters, __global const float* lum, int e, float total_scalar,
+                 float inv_n, Rng* rng, float eps, float3* o, float3* d, float3* flux)
 {
     const float4 a = emitters[4 * e], b = emitters[4 * e + 1], c = emitters[4 * e + 2], pw = emitters[4 * e + 3];
     const int type = (int)a.w;
     const float u1 = rng_next(rng), u2 = rng_next(rng);
-    *flux = pw.xyz * (total_scalar / pw.w) * inv_n;
-    if (type == EMITTER_POINT) {
+    *flux = pw.w > 0.0f ? pw.xyz * (total_scalar / pw.w) * inv_n : (float3)(0.0f);
+    if (type == EMITTER_LUMINAIRE) {
+        float w;
+        const float3 l = sample_luminaire_local(lum, (uint)b.w, u1, u2, &w);
+        *o = a.xyz;
+        *d = l.x * b.xyz + l.y * c.xyz + l.z * cross(b.xyz, c.xyz);
+        *flux *= w;
+    } else if (type == EMITTER_POINT) {
         *o = a.xyz;
         *d = sample_sphere(u1, u2);
     } else if (type == EMITTER_SPOT) {
@@ -61,6 +71,7 @@ inline void emit(__global const float4* emitters, int e, float total_scalar, flo
 __kernel void trace_photons(const int n, SCENE_PARAMS,
                             __global const Material* mats, __global const int* prim_mat,
                             __global const float4* emitters, __global const float* cdf, const int n_emitters,
+                            __global const float* lum,
                             const float total_scalar, const float inv_n_total,
                             const uint seed, const uint pass, const uint index_offset,
                             const int max_depth, const int slots, const uint slot_stride, const uint lap_stride,
@@ -78,7 +89,7 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
     Rng rng = rng_init(seed, pass, STREAM_PHOTON, index_offset + (uint)gid);
     float3 o, d, flux;
     const int e = pick_emitter(cdf, n_emitters, rng_next(&rng));
-    emit(emitters, e, total_scalar, inv_n_total, &rng, eps, &o, &d, &flux);
+    emit(emitters, lum, e, total_scalar, inv_n_total, &rng, eps, &o, &d, &flux);
 
     int stored = 0, segments = 0;
     const uint g = index_offset + (uint)gid;

@@ -34,6 +34,53 @@ inline float2 sample_triangle(float u1, float u2) {
     return (float2)(s * (1.0f - u2), s * u2);
 }
 
+/* The last bin j in [0, n - 2] of a CDF cdf[0 .. n-1] (cdf[0] = 0, cdf[n-1] = 1) with cdf[j] <= u:
+ * numpy's searchsorted(cdf, u, "right") - 1 clipped to the bins, so a bin of zero width (equal
+ * bounds) is never chosen. Binary search. */
+inline int cdf_bin(__global const float* cdf, int n, float u) {
+    int lo = 0, hi = n - 2;
+    while (lo < hi) {
+        const int mid = (lo + hi + 1) / 2;
+        if (cdf[mid] <= u) lo = mid; else hi = mid - 1;
+    }
+    return lo;
+}
+
+/* A measured luminaire: a direction in its local frame (gamma = 0 is -z, C = 0 is +x, C = 90 is
+ * +y) drawn from the piecewise-constant distribution of ppm_cl.photometry.SamplingTable, whose
+ * arrays are at lum[off ..] (layout: ppm_cl.scene.types.Scene.luminaire_table): u1 picks the C
+ * column j from the marginal CDF, u2 the gamma row k from column j's conditional CDF; each,
+ * rescaled in its bin, places C linearly and cos(gamma) linearly in the cell (uniform in solid
+ * angle), so pdf = cell_pdf[j, k] (1/sr). *w is I(w) / (Phi pdf(w)) with I bilinear in (C, gamma)
+ * and Phi the table's flux: E[*w] = 1, so a photon's flux is the light's power times *w. */
+inline float3 sample_luminaire_local(__global const float* lum, uint off, float u1, float u2, float* w) {
+    __global const float* t = lum + off;
+    const int nc = (int)t[0], ng = (int)t[1];
+    __global const float* c_edges = t + PPM_LUMINAIRE_HEADER;
+    __global const float* g_edges = c_edges + nc;
+    __global const float* cos_edges = g_edges + ng;
+    __global const float* marg = cos_edges + ng;
+    __global const float* cond = marg + nc;
+    __global const float* inorm = cond + (nc - 1) * ng;
+    __global const float* pdf = inorm + nc * ng;
+    const int j = cdf_bin(marg, nc, u1);
+    const float tc = clamp((u1 - marg[j]) / (marg[j + 1] - marg[j]), 0.0f, 1.0f);
+    __global const float* cj = cond + j * ng;
+    const int k = cdf_bin(cj, ng, u2);
+    const float sk = clamp((u2 - cj[k]) / (cj[k + 1] - cj[k]), 0.0f, 1.0f);
+    const float c = c_edges[j] + tc * (c_edges[j + 1] - c_edges[j]);
+    const float cg = cos_edges[k] + sk * (cos_edges[k + 1] - cos_edges[k]);
+    const float sg = sqrt(fmax(0.0f, 1.0f - cg * cg));
+    const float g = acos(clamp(cg, -1.0f, 1.0f));
+    const float s = clamp((g - g_edges[k]) / (g_edges[k + 1] - g_edges[k]), 0.0f, 1.0f);
+    __global const float* i0 = inorm + j * ng;
+    __global const float* i1 = i0 + ng;
+    const float I = (1.0f - tc) * ((1.0f - s) * i0[k] + s * i0[k + 1]) + tc * ((1.0f - s) * i1[k] + s * i1[k + 1]);
+    const float p = pdf[j * (ng - 1) + k];
+    *w = p > 0.0f ? I / p : 0.0f;
+    return (float3)(sg * cos(c), sg * sin(c), -cg);
+}
+
 inline float3 to_world(float3 l, float3 n) {
     float3 t, b;
     onb(n, &t, &b);

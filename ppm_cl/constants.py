@@ -16,7 +16,10 @@ LUMINANCE_WEIGHTS = (0.2126, 0.7152, 0.0722)
 #: Material kinds (``Material.color.w`` in the kernels: MAT_DIFFUSE, MAT_MIRROR, MAT_GLASS).
 MATERIAL_KINDS = {"diffuse": 0, "mirror": 1, "glass": 2}
 #: Emitter types (row 0, w of an emitter in the kernels: EMITTER_POINT, ...).
-EMITTER_POINT, EMITTER_SPOT, EMITTER_AREA = 0, 1, 2
+EMITTER_POINT, EMITTER_SPOT, EMITTER_AREA, EMITTER_LUMINAIRE = 0, 1, 2, 3
+#: Floats before a luminaire's arrays in the luminaire table buffer (nC, nG); see
+#: ``ppm_cl.scene.types.luminaire_table``.
+LUMINAIRE_HEADER = 2
 
 #: A hash-grid key that stands for "no photon" (the grid build's key-list input skips it).
 EMPTY_KEY = 0xFFFFFFFF
@@ -78,6 +81,7 @@ def defines() -> dict[str, str]:
     return {
         **{f"MAT_{kind.upper()}": str(v) for kind, v in MATERIAL_KINDS.items()},
         "EMITTER_POINT": str(EMITTER_POINT), "EMITTER_SPOT": str(EMITTER_SPOT), "EMITTER_AREA": str(EMITTER_AREA),
+        "EMITTER_LUMINAIRE": str(EMITTER_LUMINAIRE), "PPM_LUMINAIRE_HEADER": str(LUMINAIRE_HEADER),
         "PPM_LUMA_R": f"{r!r}f", "PPM_LUMA_G": f"{g!r}f", "PPM_LUMA_B": f"{b!r}f",
         "PPM_EMPTY_KEY": f"{EMPTY_KEY:#x}u",
         "PPM_COUNT_SHIFT": str(COUNT_SHIFT),

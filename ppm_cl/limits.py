@@ -136,6 +136,10 @@ def _scene_buffers(r: Resources, scene) -> None:
             for light in scene.lights)                                  # area lights: one row per triangle
     r.add("scene emitters (4 float4)", E, 4 * F4)
     r.add("scene emitter cdf (float)", E, 4)
+    from .scene.types import LuminaireLight, luminaire_table_size
+    L = sum(luminaire_table_size(x.photometry.c_angles.size, x.photometry.gamma_angles.size)
+            for x in scene.lights if isinstance(x, LuminaireLight))
+    r.add("scene luminaire tables (float)", max(L, 1), 4)            # Scene.luminaire_table
 
 
 def device_limits(device: Any) -> tuple[str, int, int]:

@@ -294,7 +294,7 @@ class PassKernels:
             bufs += [g.pos, g.flux, g.dir, g.cell_start, g.count] + ([g._rows] if g._rows is not None else [])
         ds = self.dscene
         bufs += [ds.bvh_nodes, ds.bvh_prims, ds.tri_verts, ds.spheres, ds.materials, ds.prim_mat, ds.emitters,
-                 ds.emitter_cdf]
+                 ds.emitter_cdf, ds.luminaires]
         for b in bufs:
             if id(b) not in seen:
                 seen.add(id(b))
@@ -333,7 +333,7 @@ class PassKernels:
         ray buffers after them."""
         ds = self.dscene
         return (*ds.scene_args, ds.materials, ds.prim_mat, ds.emitters, ds.emitter_cdf,
-                np.int32(ds.n_emitters), np.float32(self.total_scalar_power), np.float32(1.0 / n_total),
+                np.int32(ds.n_emitters), ds.luminaires, np.float32(self.total_scalar_power), np.float32(1.0 / n_total),
                 np.uint32(seed), np.uint32(pass_index), np.uint32(index_offset),
                 np.int32(self.photon_depth), np.int32(self.photon_slots), np.uint32(self.photons_per_pass),
                 np.uint32(self.lap_photons), self.eps,

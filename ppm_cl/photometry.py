@@ -174,15 +174,17 @@ def normalise_colour(colour: Any = (1.0, 1.0, 1.0), *, what: str = "colour",
     return c / y
 
 
-def _check_efficacy(efficacy: float) -> float:
-    k = float(efficacy)
+def _check_efficacy(efficacy: float | None) -> float:
+    """``efficacy``, or :data:`LUMINOUS_EFFICACY` read *now* when it is ``None`` (so the one
+    constant is looked up at call time: a test may monkeypatch it, and every conversion follows)."""
+    k = float(LUMINOUS_EFFICACY if efficacy is None else efficacy)
     if not (math.isfinite(k) and k > 0):
         raise PhotometryError(None, "must be a finite number > 0 (lm/W)", field="efficacy", value=efficacy)
     return k
 
 
 def photometric_to_radiometric(value: Any, colour: Any = (1.0, 1.0, 1.0), *,
-                               efficacy: float = LUMINOUS_EFFICACY, what: str = "value") -> np.ndarray:
+                               efficacy: float | None = None, what: str = "value") -> np.ndarray:
     """A photometric value (cd, lm, cd/m^2 or lux; scalar or array) -> radiometric RGB (W/sr, W,
     W/(m^2 sr) or W/m^2), ``value / efficacy * normalise_colour(colour)``; the RGB is the last axis.
     Negative or non-finite values are refused."""
@@ -192,48 +194,48 @@ def photometric_to_radiometric(value: Any, colour: Any = (1.0, 1.0, 1.0), *,
     return v[..., None] / _check_efficacy(efficacy) * normalise_colour(colour)
 
 
-def radiometric_to_photometric(rgb: Any, *, efficacy: float = LUMINOUS_EFFICACY) -> np.ndarray | float:
+def radiometric_to_photometric(rgb: Any, *, efficacy: float | None = None) -> np.ndarray | float:
     """Radiometric RGB (last axis) -> photometric value, ``efficacy * luminance(rgb)``: W/sr -> cd,
     W -> lm, W/(m^2 sr) -> cd/m^2, W/m^2 -> lux."""
     return _check_efficacy(efficacy) * luminance(rgb)
 
 
-def candela_to_radiant_intensity(cd, colour=(1.0, 1.0, 1.0), *, efficacy=LUMINOUS_EFFICACY):
+def candela_to_radiant_intensity(cd, colour=(1.0, 1.0, 1.0), *, efficacy=None):
     """Luminous intensity (cd) -> radiant intensity RGB (W/sr)."""
     return photometric_to_radiometric(cd, colour, efficacy=efficacy, what="intensity")
 
 
-def lumens_to_watts(lm, colour=(1.0, 1.0, 1.0), *, efficacy=LUMINOUS_EFFICACY):
+def lumens_to_watts(lm, colour=(1.0, 1.0, 1.0), *, efficacy=None):
     """Luminous flux (lm) -> radiant flux RGB (W)."""
     return photometric_to_radiometric(lm, colour, efficacy=efficacy, what="flux")
 
 
-def nits_to_radiance(cd_m2, colour=(1.0, 1.0, 1.0), *, efficacy=LUMINOUS_EFFICACY):
+def nits_to_radiance(cd_m2, colour=(1.0, 1.0, 1.0), *, efficacy=None):
     """Luminance (cd/m^2) -> radiance RGB (W/(m^2 sr))."""
     return photometric_to_radiometric(cd_m2, colour, efficacy=efficacy, what="luminance")
 
 
-def lux_to_irradiance(lux, colour=(1.0, 1.0, 1.0), *, efficacy=LUMINOUS_EFFICACY):
+def lux_to_irradiance(lux, colour=(1.0, 1.0, 1.0), *, efficacy=None):
     """Illuminance (lux) -> irradiance RGB (W/m^2)."""
     return photometric_to_radiometric(lux, colour, efficacy=efficacy, what="illuminance")
 
 
-def radiant_intensity_to_candela(rgb, *, efficacy=LUMINOUS_EFFICACY):
+def radiant_intensity_to_candela(rgb, *, efficacy=None):
     """Radiant intensity RGB (W/sr) -> luminous intensity (cd)."""
     return radiometric_to_photometric(rgb, efficacy=efficacy)
 
 
-def watts_to_lumens(rgb, *, efficacy=LUMINOUS_EFFICACY):
+def watts_to_lumens(rgb, *, efficacy=None):
     """Radiant flux RGB (W) -> luminous flux (lm)."""
     return radiometric_to_photometric(rgb, efficacy=efficacy)
 
 
-def radiance_to_nits(rgb, *, efficacy=LUMINOUS_EFFICACY):
+def radiance_to_nits(rgb, *, efficacy=None):
     """Radiance RGB (W/(m^2 sr)) -> luminance (cd/m^2)."""
     return radiometric_to_photometric(rgb, efficacy=efficacy)
 
 
-def irradiance_to_lux(rgb, *, efficacy=LUMINOUS_EFFICACY):
+def irradiance_to_lux(rgb, *, efficacy=None):
     """Irradiance RGB (W/m^2) -> illuminance (lux)."""
     return radiometric_to_photometric(rgb, efficacy=efficacy)
 

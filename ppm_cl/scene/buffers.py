@@ -11,7 +11,10 @@ the material and emitter tables ride along as attributes. Layouts:
 * ``materials`` (M,) :data:`ppm_cl.layouts.MATERIAL` structs (``Scene.material_table``; the
   kernels' ``Material`` is generated from that dtype), ``prim_mat`` (P,) int32,
 * ``emitters`` (E, 4, 4) float32, four float4 rows per emitter that the kernels index by hand
-  (not a struct), and ``emitter_cdf`` (E,) float32 (``Scene.emitters``).
+  (not a struct), and ``emitter_cdf`` (E,) float32 (``Scene.emitters``);
+* ``luminaires``: every luminaire's sampling table in one flat float32 buffer, each emitter row of
+  a luminaire holding its offset (``Scene.luminaire_table``; read by ``sample_luminaire_local`` in
+  ``cl/sampling.h``).
 
 Empty arrays become 4-byte placeholder buffers (OpenCL has no zero-size buffers).
 """
@@ -64,6 +67,7 @@ class DeviceScene:
         self.emitters = up(np.asarray(table, np.float32))
         self.emitter_cdf = up(np.asarray(cdf, np.float32))
         self.total_power = np.asarray(total, np.float64)
+        self.luminaires = up(np.asarray(scene.luminaire_table()[0], np.float32))
 
     @property
     def scene_args(self) -> tuple:

@@ -36,7 +36,8 @@ from typing import Any, NoReturn
 import numpy as np
 
 from . import geometry
-from .types import AreaLight, Camera, Material, PointLight, Scene, SpotLight
+from .. import photometry
+from .types import AreaLight, Camera, LuminaireLight, Material, PointLight, Scene, SpotLight
 
 # --- the schema --------------------------------------------------------------------------------
 
@@ -56,11 +57,24 @@ SHAPE_FIELDS = {
     "sphere": ("type", "material", "center", "radius"),
     "mesh": ("type", "material", *MESH_FIELDS),
 }
+#: A light's emission: exactly one of its radiometric field (RGB), its photometric field (one
+#: number) or ``flux`` (lm, one number: the light's total luminous flux); ``colour`` (linear RGB,
+#: normalised to luminance 1) goes with the photometric ones only.
+PHOTOMETRIC_FIELDS = ("flux", "colour")
+LUMINAIRE_FIELDS = ("type", "file", "position", "aim", "look_at", "roll", "multiplier", "maintenance_factor",
+                    "flux", "colour")
 LIGHT_FIELDS = {
-    "point": ("type", "position", "intensity"),
-    "spot": ("type", "position", "direction", "look_at", "intensity", "cone_angle", "falloff"),
-    "area": ("type", "radiance", "shape", "material"),          # + the fields of its shape
+    "point": ("type", "position", "intensity", "candela", *PHOTOMETRIC_FIELDS),
+    "spot": ("type", "position", "direction", "look_at", "intensity", "candela", *PHOTOMETRIC_FIELDS,
+             "cone_angle", "falloff"),
+    "area": ("type", "radiance", "luminance", *PHOTOMETRIC_FIELDS, "shape", "material"),   # + its shape's
+    "luminaire": LUMINAIRE_FIELDS,
+    "ies": LUMINAIRE_FIELDS,                                     # an alias of "luminaire"
 }
+#: (radiometric field, its unit; photometric field, its unit) of each light type with both.
+EMISSION_FIELDS = {"point": ("intensity", "W/sr", "candela", "cd"), "spot": ("intensity", "W/sr", "candela", "cd"),
+                   "area": ("radiance", "W/(m^2 sr)", "luminance", "cd/m^2")}
+LUMINAIRE_EXTENSIONS = (".ies", ".ldt")
 AREA_SHAPE_FIELDS = {"quad": QUAD_FIELDS, "mesh": MESH_FIELDS}
 
 DEFAULT_RESOLUTION = (512, 384)
@@ -378,6 +392,8 @@ class _Builder:
         self.lights: list = []
         self.warnings: list[str] = []             # issued by load_scene, once the scene is valid
         self._meshes: dict[Path, tuple[np.ndarray, np.ndarray]] = {}
+        self._luminaires: dict[Path, photometry.Photometry] = {}
+        self.files: list[Path] = []               # every file loaded, once each (Scene.files)
         #: (table, field, size, what) of every shape, checked against the scene's extent at the end
         self.sizes: list[tuple[_Table, str, float, str]] = []
 
@@ -479,6 +495,8 @@ class _Builder:
         if path not in self._meshes:
             self.report(f"loading mesh {name}")
             t0 = time.perf_counter()
+            if path not in self.files:
+                self.files.append(path)
             try:
                 self._meshes[path] = geometry.read_mesh(path)
             except (KeyboardInterrupt, SystemExit):
@@ -541,27 +559,134 @@ class _Builder:
     def light(self, t: _Table, i: int):
         kind = t.choice("type", LIGHT_FIELDS, "light type")
         family = {"point lights": LIGHT_FIELDS["point"], "spot lights": LIGHT_FIELDS["spot"],
-                  **{f"{s} area lights": LIGHT_FIELDS["area"] + f for s, f in AREA_SHAPE_FIELDS.items()}}
+                  **{f"{s} area lights": LIGHT_FIELDS["area"] + f for s, f in AREA_SHAPE_FIELDS.items()},
+                  "luminaire lights": LUMINAIRE_FIELDS}
         if kind == "point":
             t.allow(LIGHT_FIELDS[kind], "a point light", family)
-            return self.powered(t, "intensity", PointLight(position=t.vec3("position"),
-                                                           intensity=t.emission("intensity")))
+            position = t.vec3("position")
+            rgb, key = self.emission(t, kind, lambda: 4.0 * math.pi)
+            return self.powered(t, key, PointLight(position=position, intensity=rgb))
         if kind == "spot":
             t.allow(LIGHT_FIELDS[kind], "a spot light", family)
-            return self.powered(t, "intensity", self.spot(t))
+            return self.spot(t)
+        if kind in ("luminaire", "ies"):
+            t.allow(LIGHT_FIELDS[kind], "a luminaire light", family)
+            return self.luminaire(t)
         shape = t.choice("shape", AREA_SHAPE_FIELDS, "area light shape", default="quad")
         t.allow(LIGHT_FIELDS["area"] + AREA_SHAPE_FIELDS[shape], f"a {shape} area light", family)
-        radiance = t.emission("radiance")
+        self.emission_key(t, kind)                      # exactly one emission field, before the shape
         ref = self.material_ref(t, default=None)
         surface = None if ref is None else self.materials[ref]
         if surface is not None and surface.kind != "diffuse":
             t.fail("material", f"must name a diffuse material (an emitter's surface is diffuse); "
                                f"this one is {surface.kind}", t.data["material"])
         tris = self.quad(t, "the light") if shape == "quad" else self.mesh(t)
+        area = AreaLight(triangles=tris.copy(), radiance=np.ones(3))
+        radiance, key = self.emission(t, kind, lambda: float(np.pi * area.areas().sum()))
+        area.radiance = radiance
         color = surface.color.copy() if surface is not None else np.zeros(3)
         index = self.add_material(Material(f"{LIGHT_MATERIAL_PREFIX}{i}", "diffuse", color, emission=radiance))
         self.add_triangles(tris, index)
-        return self.powered(t, "radiance", AreaLight(triangles=tris.copy(), radiance=radiance))
+        return self.powered(t, key, area)
+
+    # -- emission: radiometric or photometric ------------------------------------------------
+
+    def emission_key(self, t: _Table, kind: str) -> str:
+        """The one emission field of a point, spot or area light (its radiometric field, its
+        photometric field or ``flux``); refuses none, two, and ``colour`` beside a radiometric one."""
+        radio, runit, photo, punit = EMISSION_FIELDS[kind]
+        given = [k for k in (radio, photo, "flux") if t.has(k)]
+        if len(given) != 1:
+            what = (f"give exactly one of '{radio}' ({runit}, RGB), '{photo}' ({punit}) and 'flux' (lm, the "
+                    f"light's total luminous flux)")
+            if not given:
+                t.fail(radio, what + ": the light has no emission")
+            t.fail(given[1], what + f": both '{given[0]}' and '{given[1]}' are given", t.data[given[1]])
+        if given[0] == radio and t.has("colour"):
+            t.fail("colour", f"goes only with a photometric emission ('{photo}' or 'flux'): '{radio}' is "
+                             f"already a radiometric RGB with its own colour", t.data["colour"])
+        return given[0]
+
+    def colour(self, t: _Table) -> np.ndarray:
+        """The ``colour`` field (default white) normalised to luminance 1 (ppm_cl.photometry)."""
+        c = t.rgb("colour", 1.0)
+        try:
+            return photometry.normalise_colour(c)
+        except photometry.PhotometryError as e:
+            t.fail("colour", e.reason, t.data.get("colour"))
+
+    def photometric_number(self, t: _Table, key: str, unit: str) -> float:
+        v = t.raw(key)
+        if isinstance(v, list):
+            t.fail(key, f"must be one number ({unit}): a photometric value has no channels; give its colour "
+                        "in 'colour' (linear RGB, normalised to luminance 1)", v)
+        return t.number(key, gt=0)
+
+    def emission(self, t: _Table, kind: str, unit_power) -> tuple[np.ndarray, str]:
+        """(radiometric RGB, the field it came from) of a point, spot or area light.
+
+        ``unit_power()`` is the light's power (W) per unit of its radiometric field (4 pi sr for a
+        point light, the spot's cone integral, pi x area for an area light): ``flux`` (lm) becomes
+        ``lumens_to_watts(flux, colour) / unit_power()``. The one conversion is
+        :func:`ppm_cl.photometry.photometric_to_radiometric` (K = LUMINOUS_EFFICACY, read now)."""
+        radio, _, photo, punit = EMISSION_FIELDS[kind]
+        key = self.emission_key(t, kind)
+        if key == radio:
+            return t.emission(radio), key
+        colour = self.colour(t)
+        if key == photo:
+            return photometry.photometric_to_radiometric(self.photometric_number(t, photo, punit), colour), key
+        lm = self.photometric_number(t, "flux", "lm")
+        g = float(unit_power())
+        if not g > 0:
+            t.fail("flux", "cannot be met: the light's shape emits nothing per unit intensity", t.data["flux"])
+        return photometry.photometric_to_radiometric(lm, colour) / g, key
+
+    # -- measured luminaires ------------------------------------------------------------------
+
+    def luminaire(self, t: _Table) -> LuminaireLight:
+        name = t.string("file")
+        path = (self.base / name).resolve()
+        if path.suffix.lower() not in LUMINAIRE_EXTENSIONS:
+            t.fail("file", f"must be an IES LM-63 ('.ies') or EULUMDAT ('.ldt') file; this one has extension "
+                           f"{path.suffix or '(none)'!r}", name)
+        if not path.is_file():
+            t.fail("file", f"luminaire file not found: {path} (paths are relative to the scene file)", name)
+        position = t.vec3("position")
+        if t.has("aim") and t.has("look_at"):
+            t.fail("aim", "give at most one of 'aim' (a direction) and 'look_at' (a point); without either "
+                          "the luminaire hangs straight down (aim [0, -1, 0])", t.data["aim"])
+        if t.has("look_at"):
+            aim = t.vec3("look_at") - position
+            if not np.linalg.norm(aim) > 1e-6 * max(1.0, np.linalg.norm(position)):
+                t.fail("look_at", "equals the luminaire's position: no aim direction", t.data["look_at"])
+        else:
+            aim = t.vec3("aim", [0.0, -1.0, 0.0], nonzero=True)
+        roll = t.number("roll", 0.0)
+        multiplier = t.number("multiplier", 1.0, gt=0)
+        maintenance = t.number("maintenance_factor", 1.0, gt=0, le=1, why={"le": (
+            "a maintenance (light loss) factor models depreciation and dirt: it only lowers the output")})
+        target = t.number("flux", gt=0) if t.has("flux") else None
+        colour = self.colour(t)
+        if path not in self._luminaires:
+            if path not in self.files:
+                self.files.append(path)
+            self.report(f"loading luminaire {name}")
+            try:
+                self._luminaires[path] = photometry.read_photometry(path)
+            except photometry.PhotometryError as e:
+                t.fail("file", f"cannot read the luminaire file: {e}", name)
+        table = self._luminaires[path]
+        if not table.flux() > 0:
+            t.fail("file", f"the luminaire emits nothing: every candela value in {path} is 0", name)
+        try:
+            table = table.scaled(multiplier, maintenance_factor=maintenance, target_flux=target)
+        except photometry.PhotometryError as e:         # not expected after the checks above
+            t.fail(e.field, e.reason, e.value)
+        frame = photometry.luminaire_frame(aim, roll)
+        light = LuminaireLight(position=position, frame=frame, photometry=table, colour=colour, file=str(path))
+        key = "flux" if t.has("flux") else "multiplier" if t.has("multiplier") else "file"
+        return self.powered(t, key, light)
 
     def powered(self, t: _Table, key: str, light):
         """``light``, unless its power leaves what float32 photon fluxes can carry."""
@@ -592,8 +717,10 @@ class _Builder:
         falloff = t.number("falloff", 0.0, ge=0, le=MAX_FALLOFF, why={"le": (
             f"cos^n confines the beam to about sqrt(2 / n) radians, below {math.degrees(math.sqrt(2 / MAX_FALLOFF)):.2g} "
             f"degrees for n > {MAX_FALLOFF:g}, narrower than float32 directions resolve")})
-        return SpotLight(position=position, direction=direction / np.linalg.norm(direction),
-                         intensity=t.emission("intensity"), cone_angle=cone, falloff=falloff)
+        light = SpotLight(position=position, direction=direction / np.linalg.norm(direction),
+                          intensity=np.ones(3), cone_angle=cone, falloff=falloff)
+        light.intensity, key = self.emission(t, "spot", lambda: float(np.mean(light.power())))
+        return self.powered(t, key, light)
 
     def scene(self, path: str, camera: Camera, name: str) -> Scene:
         tris = np.concatenate(self.tris).astype(np.float32) if self.tris else np.zeros((0, 3, 3), np.float32)
@@ -601,7 +728,7 @@ class _Builder:
         spheres = np.array(self.spheres, np.float32).reshape(-1, 4)
         return Scene(path=path, camera=camera, materials=self.materials, tri_verts=tris, tri_mat=tri_mat,
                      spheres=spheres, sphere_mat=np.array(self.sphere_mat, np.int32), lights=self.lights,
-                     name=name)
+                     name=name, files=list(self.files))
 
 
 def _array_of_tables(top: _Table, key: str) -> list[_Table]:

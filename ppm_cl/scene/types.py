@@ -2,6 +2,11 @@
 
 Units: lengths in scene units (metres by convention), point and spot intensity in W/sr (RGB),
 area-light radiance in W/(m^2 sr) (RGB), emitted power in W (RGB). Colours are linear RGB.
+Lights given photometrically (cd, lm, cd/m^2) are converted to these units by the loader with
+:func:`ppm_cl.photometry.photometric_to_radiometric` (the one conversion: ``rgb = value / K *
+colour / luminance(colour)``, K = :data:`ppm_cl.photometry.LUMINOUS_EFFICACY` = 179 lm/W), so
+every light below is radiometric; a :class:`LuminaireLight` keeps its candela table (cd) and
+converts with the same function (:meth:`LuminaireLight.watts_per_lumen`).
 
 Geometry is flat: ``tri_verts`` (T, 3, 3) triangles and ``spheres`` (S, 4) centre + radius, each
 with a material index. The global primitive id space is triangles ``[0, T)`` then spheres
@@ -12,11 +17,14 @@ and also listed in :class:`AreaLight` for photon emission.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-from ..constants import EMITTER_AREA, EMITTER_POINT, EMITTER_SPOT, MATERIAL_KINDS  # noqa: F401
+from ..constants import (EMITTER_AREA, EMITTER_LUMINAIRE, EMITTER_POINT, EMITTER_SPOT,  # noqa: F401
+                         LUMINAIRE_HEADER, MATERIAL_KINDS)
 from ..layouts import MATERIAL
+from ..photometry import Photometry, photometric_to_radiometric
 
 #: The smallest share of the total power an emitter row's scalar power is given in the device
 #: table (see :meth:`Scene.emitters`): the kernel's total / scalar stays <= 2^40, finite in float32.
@@ -99,6 +107,63 @@ class AreaLight:
         return np.pi * self.areas().sum() * np.asarray(self.radiance, float)
 
 
+@dataclass(eq=False)
+class LuminaireLight:
+    """A measured luminaire (IES LM-63 or EULUMDAT), emitting from the point ``position``.
+
+    ``photometry`` is its candela table (cd, type C, already scaled by the scene's multiplier,
+    maintenance factor and target flux; :func:`ppm_cl.photometry.load_luminaire`), ``frame`` the
+    3x3 matrix whose columns are the world directions of the luminaire's local +X (C = 0), +Y
+    (C = 90) and +Z (zenith; gamma = 0 is -Z, the aim) from
+    :func:`ppm_cl.photometry.luminaire_frame`, ``colour`` its linear RGB normalised to luminance 1.
+    Its radiant intensity towards a world direction w is ``I(C, gamma) * watts_per_lumen()``
+    (W/sr, RGB), with I bilinear in (C, gamma); the luminous dimensions in the file are not used
+    (the light is a point: docs/scene-format.md)."""
+
+    position: np.ndarray
+    frame: np.ndarray
+    photometry: Photometry
+    colour: np.ndarray = field(default_factory=lambda: np.ones(3))
+    file: str = ""
+
+    def watts_per_lumen(self) -> np.ndarray:
+        """RGB W per lm (and W/sr per cd) of this light's colour: the one photometric conversion."""
+        return photometric_to_radiometric(1.0, self.colour)
+
+    def flux(self) -> float:
+        """Luminous flux (lm): the exact integral of the bilinear candela table."""
+        return self.photometry.flux()
+
+    def power(self) -> np.ndarray:
+        """Radiant flux, RGB W."""
+        return self.flux() * self.watts_per_lumen()
+
+    def to_local(self, d) -> np.ndarray:
+        """World directions (..., 3) in the luminaire frame."""
+        return np.asarray(d, float) @ np.asarray(self.frame, float)
+
+    def intensity(self, d) -> np.ndarray:
+        """Luminous intensity (cd) towards world directions (..., 3)."""
+        return self.photometry.intensity_local(self.to_local(d))
+
+    def table(self) -> np.ndarray:
+        """This luminaire's part of the device's luminaire table (float64; see :func:`luminaire_table`)."""
+        st = self.photometry.sampling_table()
+        nc, ng = st.c_edges.size, st.gamma_edges.size
+        inorm = np.asarray(self.photometry.candela, float) / st.flux       # cd / lm = 1/sr
+        return np.concatenate([[nc, ng], st.c_edges, st.gamma_edges, st.cos_edges, st.marginal_cdf,
+                               st.conditional_cdf.ravel(), inorm.ravel(), st.cell_pdf.ravel()])
+
+
+def luminaire_table_size(n_c: int, n_g: int) -> int:
+    """Floats of one luminaire's entry in the luminaire table (``cl/sampling.h`` reads the same)."""
+    return LUMINAIRE_HEADER + 2 * n_c + 2 * n_g + (n_c - 1) * n_g + n_c * n_g + (n_c - 1) * (n_g - 1)
+
+
+#: Luminaire table offsets are carried as float32 in the emitter row: exact below 2^24.
+MAX_LUMINAIRE_TABLE = 1 << 24
+
+
 @dataclass
 class Scene:
     path: str
@@ -111,6 +176,9 @@ class Scene:
     lights: list = field(default_factory=list)
     name: str = ""
     render_settings: dict = field(default_factory=dict)   # the scene file's [render] table, unchecked
+    #: every file the scene loaded (meshes, luminaires), resolved, each once, in the order first
+    #: loaded: what a checkpoint must hash besides the scene file itself
+    files: list[Path] = field(default_factory=list)
 
     # --- flat arrays for the device -------------------------------------------------
     @property
@@ -135,11 +203,46 @@ class Scene:
             out["emission"][i, 3] = m.ior
         return out
 
+    def luminaire_table(self) -> tuple[np.ndarray, list[int]]:
+        """The luminaires' sampling tables, one after the other, as the device reads them: a flat
+        float32 array and the offset of each :class:`LuminaireLight` (in ``self.lights`` order).
+
+        One luminaire's entry at offset ``o`` (floats): ``nC, nG``, then the C edges (nC, radians),
+        the gamma edges (nG, radians), their cosines (nG), the marginal CDF over the C columns
+        (nC), the conditional CDFs over gamma ((nC - 1) x nG, column-major by C), the candela
+        divided by the table's flux (nC x nG, 1/sr), and the cell pdf ((nC - 1) x (nG - 1), 1/sr),
+        all from :class:`ppm_cl.photometry.SamplingTable`. At least one float (OpenCL has no
+        empty buffers)."""
+        parts, offsets, n = [], [], 0
+        for light in self.lights:
+            if isinstance(light, LuminaireLight):
+                t = light.table()
+                offsets.append(n)
+                parts.append(t)
+                n += t.size
+        if n >= MAX_LUMINAIRE_TABLE:
+            raise ValueError(f"the luminaire tables hold {n} floats: at most {MAX_LUMINAIRE_TABLE - 1} "
+                             f"(offsets travel as float32)")
+        out = np.concatenate(parts).astype(np.float32) if parts else np.zeros(1, np.float32)
+        return out, offsets
+
+    def luminaire_offsets(self) -> list[int]:
+        """The offset of each luminaire's entry in :meth:`luminaire_table` (without building it)."""
+        out, n = [], 0
+        for light in self.lights:
+            if isinstance(light, LuminaireLight):
+                p = light.photometry
+                out.append(n)
+                n += luminaire_table_size(p.c_angles.size, p.gamma_angles.size)
+        return out
+
     def emitters(self):
         """Every emitter as one row, and the CDF to pick them in proportion to power.
 
         Returns ``(table, cdf, total_power)``: ``table`` (E, 4, 4) float32 with rows
         [position or v0, type], [direction or edge1, cos cone], [edge2, falloff], [power RGB, scalar power];
+        a luminaire's rows are [position, type], [its local +X (C = 0) in the world, offset of its
+        sampling table in :meth:`luminaire_table`], [its local +Y (C = 90), 0], [power, scalar];
         ``cdf`` (E,) float32 cumulative scalar power normalised to end at 1; ``total_power`` RGB float64.
         Scalar power is the mean of the RGB power. Area lights contribute one row per triangle.
 
@@ -150,6 +253,7 @@ class Scene:
         probability ~its share, so the floor changes the expected power by less than its share.
         """
         rows = []
+        lum_offsets = iter(self.luminaire_offsets())
         for light in self.lights:
             if isinstance(light, PointLight):
                 rows.append(([*light.position, EMITTER_POINT], [0, 0, 0, 0], [0, 0, 0, 0], light.power()))
@@ -163,6 +267,10 @@ class Scene:
                 for tri, area in zip(t, light.areas()):
                     rows.append(([*tri[0], EMITTER_AREA], [*(tri[1] - tri[0]), 0], [*(tri[2] - tri[0]), 0],
                                  np.pi * area * np.asarray(light.radiance, float)))
+            elif isinstance(light, LuminaireLight):
+                m = np.asarray(light.frame, float)
+                rows.append(([*light.position, EMITTER_LUMINAIRE], [*m[:, 0], next(lum_offsets)],
+                             [*m[:, 1], 0], light.power()))
             else:
                 raise TypeError(f"unknown light {light!r}")
         table = np.zeros((len(rows), 4, 4), np.float32)
