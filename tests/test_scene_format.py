@@ -237,7 +237,33 @@ MESHES = {
 }
 
 
+_IES_HEAD = "IESNA:LM-63-2002\n[TEST] scene-format tests\nTILT=NONE\n"
+#: luminaire files next to the scene (photometry: a 7-angle axial table)
+LUMINAIRE_FILES = {
+    "lamp.ies": _IES_HEAD + "1 1000.0 1.0 7 1 1 2 0.1 0.1 0.05\n1.0 1.0 20\n"
+                "0.0 30.0 60.0 90.0 120.0 150.0 180.0\n0.0\n100.0 90.0 70.0 40.0 20.0 10.0 5.0\n",
+    "broken.ies": _IES_HEAD + "1 1000.0 1.0 7 1 1 2 0.1 0.1 0.05\n1.0 1.0 20\n"
+                  "0.0 30.0 60.0 90.0 120.0 150.0 180.0\n0.0\n100.0 90.0 seventy 40.0 20.0 10.0 5.0\n",
+    "dark.ies": _IES_HEAD + "1 1000.0 1.0 2 1 1 2 0.1 0.1 0.05\n1.0 1.0 20\n0.0 90.0\n0.0\n0.0 0.0\n",
+}
+#: a luminaire light appended to BASE (it is then [lights[3]])
+LUMINAIRE = '\n[[lights]]\ntype = "luminaire"\nfile = "lamp.ies"\nposition = [0.0, 2.5, 0.0]\n'
+
+
+def with_luminaire(*edits):
+    """BASE plus :data:`LUMINAIRE`, then ``edits`` (old, new) inside the luminaire's block only."""
+    def apply(text):
+        block = LUMINAIRE
+        for old, new in edits:
+            assert old in block, old
+            block = block.replace(old, new, 1)
+        return text + block
+    return apply
+
+
 def write_scene(folder: Path, text: str, name: str = "scene.toml") -> Path:
+    for lum, content in LUMINAIRE_FILES.items():
+        (folder / lum).write_text(content)
     for mesh, content in MESHES.items():
         if isinstance(content, bytes):
             (folder / mesh).write_bytes(content)
@@ -422,6 +448,71 @@ BAD_INPUTS = [
      '"chrome"', "diffuse"),
     ("area-quad-field-on-mesh", edit('shape = "quad"', 'shape = "mesh"'), "lights[2]", "corner",
      "[-0.25, 2.9, -0.25]", "mesh area light"),
+    # photometric emission (cd, lm, cd/m^2) and its colour
+    ("point-intensity-and-candela", section(8, "intensity = [10.0, 10.0, 10.0]",
+                                            "intensity = [10.0, 10.0, 10.0]\ncandela = 100.0"),
+     "lights[0]", "candela", "100.0", "exactly one of 'intensity' (W/sr, RGB), 'candela' (cd) and 'flux'"),
+    ("point-no-emission", section(8, "\nintensity = [10.0, 10.0, 10.0]", ""), "lights[0]", "intensity", None,
+     "the light has no emission"),
+    ("point-candela-rgb", section(8, "intensity = [10.0, 10.0, 10.0]", "candela = [100.0, 90.0, 80.0]"),
+     "lights[0]", "candela", "[100.0, 90.0, 80.0]", "one number (cd)"),
+    ("point-candela-zero", section(8, "intensity = [10.0, 10.0, 10.0]", "candela = 0.0"), "lights[0]", "candela",
+     "0.0", "must be a finite number > 0"),
+    ("point-colour-with-intensity", section(8, "intensity = [10.0, 10.0, 10.0]",
+                                            "intensity = [10.0, 10.0, 10.0]\ncolour = [1.0, 0.5, 0.2]"),
+     "lights[0]", "colour", "[1.0, 0.5, 0.2]", "goes only with a photometric emission"),
+    ("point-colour-black", section(8, "intensity = [10.0, 10.0, 10.0]", "candela = 100.0\ncolour = 0.0"),
+     "lights[0]", "colour", "0.0", "is black"),
+    ("point-flux-too-small", section(8, "intensity = [10.0, 10.0, 10.0]", "flux = 1e-18"), "lights[0]", "flux",
+     "1e-18", "the light emits 5.59e-21 W"),
+    ("spot-flux-and-intensity", section(9, "intensity = 20.0", "intensity = 20.0\nflux = 500.0"), "lights[1]",
+     "flux", "500.0", "exactly one of 'intensity'"),
+    ("area-luminance-negative", edit("radiance = 5.0", "luminance = -5.0"), "lights[2]", "luminance", "-5.0",
+     "must be a finite number > 0"),
+    ("area-radiance-and-luminance", edit("radiance = 5.0", "radiance = 5.0\nluminance = 800.0"), "lights[2]",
+     "luminance", "800.0", "exactly one of 'radiance' (W/(m^2 sr), RGB), 'luminance' (cd/m^2) and 'flux'"),
+    # measured luminaires
+    ("luminaire-type-typo", with_luminaire(('"luminaire"', '"luminare"')), "lights[3]", "type", '"luminare"',
+     "did you mean 'luminaire'?"),
+    ("luminaire-no-file", with_luminaire(('file = "lamp.ies"\n', "")), "lights[3]", "file", None, "missing"),
+    ("luminaire-file-missing", with_luminaire(("lamp.ies", "nope.ies")), "lights[3]", "file", '"nope.ies"',
+     "luminaire file not found"),
+    ("luminaire-file-extension", with_luminaire(("lamp.ies", "tri.obj")), "lights[3]", "file", '"tri.obj"',
+     "must be an IES LM-63 ('.ies') or EULUMDAT ('.ldt') file"),
+    ("luminaire-file-broken", with_luminaire(("lamp.ies", "broken.ies")), "lights[3]", "file", '"broken.ies"',
+     "broken.ies:8: field 'candela value 3 of 7' = 'seventy': is not a number"),
+    ("luminaire-file-dark", with_luminaire(("lamp.ies", "dark.ies")), "lights[3]", "file", '"dark.ies"',
+     "emits nothing"),
+    ("luminaire-intensity-field", with_luminaire(("position", "intensity = 10.0\nposition")), "lights[3]",
+     "intensity", "10.0", "unknown field for a luminaire light"),
+    ("luminaire-aim-and-look-at", with_luminaire(("position = [0.0, 2.5, 0.0]",
+                                                   "position = [0.0, 2.5, 0.0]\naim = [0.0, -1.0, 0.0]\n"
+                                                   "look_at = [1.0, 0.0, 0.0]")),
+     "lights[3]", "aim", "[0.0, -1.0, 0.0]", "at most one of 'aim'"),
+    ("luminaire-aim-zero", with_luminaire(("position = [0.0, 2.5, 0.0]",
+                                           "position = [0.0, 2.5, 0.0]\naim = [0.0, 0.0, 0.0]")),
+     "lights[3]", "aim", "[0.0, 0.0, 0.0]", "must not be the zero vector"),
+    ("luminaire-looks-at-itself", with_luminaire(("position = [0.0, 2.5, 0.0]",
+                                                   "position = [0.0, 2.5, 0.0]\nlook_at = [0.0, 2.5, 0.0]")),
+     "lights[3]", "look_at", "[0.0, 2.5, 0.0]", "equals the luminaire's position"),
+    ("luminaire-roll-nan", with_luminaire(("position = [0.0, 2.5, 0.0]",
+                                           "position = [0.0, 2.5, 0.0]\nroll = nan")),
+     "lights[3]", "roll", "nan", "must be a finite number"),
+    ("luminaire-multiplier-zero", with_luminaire(("position = [0.0, 2.5, 0.0]",
+                                                  "position = [0.0, 2.5, 0.0]\nmultiplier = 0.0")),
+     "lights[3]", "multiplier", "0.0", "must be a finite number > 0"),
+    ("luminaire-maintenance-above-one", with_luminaire(("position = [0.0, 2.5, 0.0]",
+                                                        "position = [0.0, 2.5, 0.0]\nmaintenance_factor = 1.2")),
+     "lights[3]", "maintenance_factor", "1.2", "it only lowers the output"),
+    ("luminaire-flux-negative", with_luminaire(("position = [0.0, 2.5, 0.0]",
+                                                "position = [0.0, 2.5, 0.0]\nflux = -100.0")),
+     "lights[3]", "flux", "-100.0", "must be a finite number > 0"),
+    ("luminaire-colour-negative", with_luminaire(("position = [0.0, 2.5, 0.0]",
+                                                  "position = [0.0, 2.5, 0.0]\ncolour = [1.0, -0.5, 1.0]")),
+     "lights[3]", "colour", "[1.0, -0.5, 1.0]", "component 1 is negative"),
+    ("luminaire-power-too-large", with_luminaire(("position = [0.0, 2.5, 0.0]",
+                                                  "position = [0.0, 2.5, 0.0]\nflux = 1e20\nmultiplier = 1e3")),
+     "lights[3]", "flux", "1e+20", "the light emits 5.59e+20 W"),
 ]
 
 
@@ -795,6 +886,7 @@ def fuzz_dir():
         d = Path(d)
         (d / "meshes").mkdir()
         shutil.copy(SCENES / "meshes" / "ring.obj", d / "meshes" / "ring.obj")
+        shutil.copytree(SCENES / "luminaires", d / "luminaires")     # scenes/luminaires.toml's files
         write_scene(d, "")
         yield d
 
