@@ -58,8 +58,9 @@ inline float3 sample_luminaire_local(__global const float* lum, uint off, float 
     const int nc = (int)t[0], ng = (int)t[1];
     __global const float* c_edges = t + PPM_LUMINAIRE_HEADER;
     __global const float* g_edges = c_edges + nc;
-    __global const float* cos_edges = g_edges + ng;
-    __global const float* marg = cos_edges + ng;
+    __global const float* omc = g_edges + ng;           /* 1 - cos(gamma edge) */
+    __global const float* opc = omc + ng;               /* 1 + cos(gamma edge) */
+    __global const float* marg = opc + ng;
     __global const float* cond = marg + nc;
     __global const float* inorm = cond + (nc - 1) * ng;
     __global const float* pdf = inorm + nc * ng;
@@ -69,9 +70,13 @@ inline float3 sample_luminaire_local(__global const float* lum, uint off, float 
     const int k = cdf_bin(cj, ng, u2);
     const float sk = clamp((u2 - cj[k]) / (cj[k + 1] - cj[k]), 0.0f, 1.0f);
     const float c = c_edges[j] + tc * (c_edges[j + 1] - c_edges[j]);
-    const float cg = cos_edges[k] + sk * (cos_edges[k + 1] - cos_edges[k]);
-    const float sg = sqrt(fmax(0.0f, 1.0f - cg * cg));
-    const float g = acos(clamp(cg, -1.0f, 1.0f));
+    /* cos(gamma) linear in the cell, carried as 1 - cos and 1 + cos: sin = sqrt((1 - cos)(1 + cos))
+     * and gamma = atan2(sin, cos) keep float32's relative precision at both poles */
+    const float om = fmax(0.0f, omc[k] + sk * (omc[k + 1] - omc[k]));
+    const float op = fmax(0.0f, opc[k] + sk * (opc[k + 1] - opc[k]));
+    const float cg = 0.5f * (op - om);
+    const float sg = sqrt(om * op);
+    const float g = atan2(sg, cg);
     const float s = clamp((g - g_edges[k]) / (g_edges[k + 1] - g_edges[k]), 0.0f, 1.0f);
     __global const float* i0 = inorm + j * ng;
     __global const float* i1 = i0 + ng;

@@ -151,13 +151,14 @@ class LuminaireLight:
         st = self.photometry.sampling_table()
         nc, ng = st.c_edges.size, st.gamma_edges.size
         inorm = np.asarray(self.photometry.candela, float) / st.flux       # cd / lm = 1/sr
-        return np.concatenate([[nc, ng], st.c_edges, st.gamma_edges, st.cos_edges, st.marginal_cdf,
-                               st.conditional_cdf.ravel(), inorm.ravel(), st.cell_pdf.ravel()])
+        half = 0.5 * st.gamma_edges           # 1 -+ cos g as 2 sin^2(g/2), 2 cos^2(g/2): exact near both poles
+        return np.concatenate([[nc, ng], st.c_edges, st.gamma_edges, 2.0 * np.sin(half) ** 2, 2.0 * np.cos(half) ** 2,
+                               st.marginal_cdf, st.conditional_cdf.ravel(), inorm.ravel(), st.cell_pdf.ravel()])
 
 
 def luminaire_table_size(n_c: int, n_g: int) -> int:
     """Floats of one luminaire's entry in the luminaire table (``cl/sampling.h`` reads the same)."""
-    return LUMINAIRE_HEADER + 2 * n_c + 2 * n_g + (n_c - 1) * n_g + n_c * n_g + (n_c - 1) * (n_g - 1)
+    return LUMINAIRE_HEADER + 2 * n_c + 3 * n_g + (n_c - 1) * n_g + n_c * n_g + (n_c - 1) * (n_g - 1)
 
 
 #: Luminaire table offsets are carried as float32 in the emitter row: exact below 2^24.
@@ -208,7 +209,9 @@ class Scene:
         float32 array and the offset of each :class:`LuminaireLight` (in ``self.lights`` order).
 
         One luminaire's entry at offset ``o`` (floats): ``nC, nG``, then the C edges (nC, radians),
-        the gamma edges (nG, radians), their cosines (nG), the marginal CDF over the C columns
+        the gamma edges (nG, radians), ``1 - cos`` and ``1 + cos`` of them (nG each, as
+        2 sin^2(g/2) and 2 cos^2(g/2), so that float32 keeps sin g and g exact near the nadir and
+        the zenith, where 1 - cos^2 would cancel), the marginal CDF over the C columns
         (nC), the conditional CDFs over gamma ((nC - 1) x nG, column-major by C), the candela
         divided by the table's flux (nC x nG, 1/sr), and the cell pdf ((nC - 1) x (nG - 1), 1/sr),
         all from :class:`ppm_cl.photometry.SamplingTable`. At least one float (OpenCL has no

@@ -128,3 +128,17 @@ __kernel void t_kernel_eval(const int n, __global const float* t, __global float
     lap[gid] = kernel_laplacian(t[gid]);
 }
 #endif
+
+/* sample_luminaire_local (sampling.h) on the luminaire table `lum` at offset `off`, with the first two
+ * numbers of stream (seed, pass, STREAM_TEST, gid) (t_rng's): direction xyz, weight I / (Phi pdf) in w. */
+__kernel void t_luminaire(const int n, const uint seed, const uint pass, __global const float* lum,
+                          const uint off, __global float4* out)
+{
+    const int gid = get_global_id(0);
+    if (gid >= n) return;
+    Rng r = rng_init(seed, pass, STREAM_TEST, (uint)gid);
+    const float u1 = rng_next(&r), u2 = rng_next(&r);
+    float w;
+    const float3 d = sample_luminaire_local(lum, off, u1, u2, &w);
+    out[gid] = (float4)(d, w);
+}
