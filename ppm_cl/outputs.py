@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from . import __version__, photometry
 from .constants import LUMINANCE_WEIGHTS
 from .errors import PpmClError
 from .estimate import ErrorEstimate
@@ -183,4 +183,8 @@ def metadata(r) -> dict:
             "devices": [d.info for d in r.devices], "photon_shares": list(r.group.shares),
             "options": json.loads(json.dumps(asdict(o), default=list)),
             "passes": r.state.passes, "photons": r.state.emitted, "seconds": r.elapsed,
-            "k2": r.radiance_kernel.k2, "nu": "passes - 1"}
+            "k2": r.radiance_kernel.k2, "nu": "passes - 1",
+            # R, G, B are W/(m^2 sr); luminance in cd/m^2 = K (w . RGB) (docs/scene-format.md)
+            "luminous_efficacy_lm_per_W": photometry.LUMINOUS_EFFICACY,
+            "luminance_weights": list(photometry.LUMINANCE_WEIGHTS),
+            "scene_files": [str(f) for f in getattr(r.scene, "files", [])]}

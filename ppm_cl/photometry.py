@@ -668,7 +668,7 @@ def _strictly_increasing(a: np.ndarray, lines: list[int], source: str, what: str
 
 
 def _intensities_ok(vals: np.ndarray, lines: list[int], source: str, what: str) -> None:
-    for x, line in zip(vals, lines):
+    for x, line in zip(vals.tolist(), lines):                     # Python floats: plain reprs
         if not math.isfinite(x):
             raise PhotometryError(source, "is not a finite number", line=line, field=what, value=x)
         if x < 0:

@@ -368,6 +368,38 @@ def test_image_luminance_reads_in_cd_per_m2(device, tmp_path):
     assert abs(nits.mean() / truth.mean() - 1.0) < 0.01
 
 
+def test_luminaire_over_a_plane_matches_the_direct_closed_form(device, tmp_path):
+    """point-plane with its point light replaced by the (asymmetric, tilted and rolled) wall-washer:
+    the plane's radiance is direct light only, rho / pi x I(w) cos / d^2 with I the table's
+    bilinear intensity towards each point (ppm_cl.validation.closed_form.direct_radiance, pixel
+    averages on a 4 x 4 grid). The image mean within 1.5 % (photon noise ~0.3 % at 16 x 50k
+    photons, kernel bias on the beam's edges ~0.5 %; measured 0.02 %, 0.13 %, 0.24 % for seeds 21,
+    22, 23); per pixel where the beam is (reference > 5 % of its peak), the z-scores (error minus
+    the estimated bias, over the estimated noise) have a spread in 0.7..1.4, as tests/test_render.py
+    asks of the radiometric point-plane (measured 1.07..1.11). The beam's dark fringe, a few photons
+    per disc in 16 passes, is left out: its per-pixel statistics are not yet normal (spread 1.8
+    there). A wrong frame or weighting moves the beam and breaks both."""
+    from ppm_cl.validation.closed_form import reference_image
+    shutil.copy(EXAMPLES / "wall-washer.ldt", tmp_path / "ww.ldt")
+    text = (ROOT / "scenes/point-plane.toml").read_text().replace(
+        '[[lights]]\ntype = "point"\nposition = [0.0, 1.0, 0.0]\nintensity = [10.0, 10.0, 10.0]   # W/sr',
+        lum_block("ww.ldt", (0.3, 1.0, -0.2), aim=[0.2, -1.0, 0.1], roll=-40.0, colour=[1.0, 0.7, 0.5]))
+    assert "ww.ldt" in text
+    path = tmp_path / "lp.toml"
+    path.write_text(text)
+    r = Renderer(path, passes=16, photons_per_pass=50_000, resolution=(48, 48), seed=21, device=device)
+    loop(r)
+    est = r.estimate()
+    ref = reference_image(r.scene, ss=4, device=device).reshape(-1, 3)
+    Yref = ref @ np.array(photometry.LUMINANCE_WEIGHTS)
+    Y = est.radiance[:, 3]
+    assert est.covered.all()
+    assert abs(Y.mean() / Yref.mean() - 1.0) < 0.015, (Y.mean(), Yref.mean())
+    z = (Y - Yref - est.bias[:, 3]) / (est.noise[:, 3] / est.t_quantile)
+    lit = Yref > 0.05 * Yref.max()                 # 54 % of the pixels: the beam, not its dark fringe
+    assert 0.7 < np.std(z[lit]) < 1.4, np.std(z[lit])
+
+
 # --- the parser against Radiance's ies2rad ------------------------------------------------------
 
 def _ies2rad() -> str | None:

@@ -11,7 +11,8 @@ Two textbook cases and one small evaluator cover every analytic scene in ``scene
   where you stand), each bounce adds the same uniform fraction rho:
   ``L = rho E_d / (pi (1 - rho))`` (the direct part alone: ``rho E_d / pi``).
 * **direct-only scenes** (:func:`direct_radiance`, used by :func:`reference_image`): point lights
-  (with shadow rays, so black occluders give exact hard shadows), small area lights (Lambert's
+  and measured luminaires (with shadow rays, so black occluders give exact hard shadows; a
+  luminaire's intensity towards each point is its table's bilinear interpolant), small area lights (Lambert's
   polygon formula, unoccluded) and the image of each point light in each planar mirror quad
   (the exact one-bounce caustic, with its sharp edges), at diffuse points reached from the camera
   through mirror chains. It is exact only for scenes without diffuse interreflection, which the
@@ -36,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..constants import LUMINANCE_WEIGHTS
-from ..scene.types import AreaLight, PointLight, Scene, SpotLight
+from ..scene.types import AreaLight, LuminaireLight, PointLight, Scene, SpotLight
 
 LUMA = np.array(LUMINANCE_WEIGHTS)
 EPS = 1e-4   # ray offset, scene units (the shipped analytic scenes are O(1) in size)
@@ -294,6 +295,18 @@ def direct_radiance(scene: Scene, hits: Hits, device=None) -> np.ndarray:
                                     device=device, tmax=l2 * (1 - 1e-4))
                     ok[idx] = ~(occ1 | occ2)
                 E += np.where(ok, cos / d2, 0.0)[:, None] * I * refl
+        elif isinstance(light, LuminaireLight):
+            # a point source with the table's bilinear intensity towards x (shadow rays, no mirrors)
+            P = np.asarray(light.position, float)
+            w = P - x
+            d2 = np.einsum("ij,ij->i", w, w)
+            dist = np.sqrt(d2)
+            cos = np.einsum("ij,ij->i", w, nrm) / dist
+            lit = cos > 0
+            occ = occluded(scene, x + EPS * nrm, w / dist[:, None], device=device, tmax=dist * (1 - 1e-5))
+            lit &= ~occ
+            cd = light.intensity(-w / dist[:, None])
+            E += np.where(lit, cd * cos / d2, 0.0)[:, None] * light.watts_per_lumen()
         elif isinstance(light, AreaLight):
             Le = np.asarray(light.radiance, float)
             for tri in np.asarray(light.triangles, float):

@@ -40,7 +40,7 @@ import warnings
 import numpy as np
 
 from ..constants import LUMINANCE_WEIGHTS
-from ..scene.types import AreaLight, PointLight, Scene, SpotLight
+from ..scene.types import AreaLight, LuminaireLight, PointLight, Scene, SpotLight
 
 
 def _mi(variant: str | None):
@@ -156,6 +156,9 @@ def to_mitsuba(scene: Scene, spp: int = 64, seed: int = 0, max_depth: int = -1, 
             out[f"light_{i}"] = _spot(light, approximate_spots)
         elif isinstance(light, AreaLight):
             pass   # emitted by its mesh above
+        elif isinstance(light, LuminaireLight):
+            raise ValueError(f"{scene.path}: light {i} is a measured luminaire ({light.file}): Mitsuba 3 has "
+                             f"no goniometric emitter to export it to")
         else:
             raise TypeError(f"unknown light {light!r}")
     return out
