@@ -216,6 +216,7 @@ def test_photon_directions_chi_square_against_the_candela_table(sphere_passes, n
         e[big] += e[-1]
         o, e = o[:-1], e[:-1]
     res = stats.chisquare(o, e * o.sum() / e.sum())
+    print(f"{name}: chi-square {res.statistic:.1f} on {len(o) - 1} dof, p = {res.pvalue:.3g}")
     assert res.pvalue > P_MIN, f"chi-square {res.statistic:.1f} on {len(o) - 1} dof, p = {res.pvalue:.3g}"
 
 
