@@ -2,7 +2,7 @@
  *
  * Built only through ppm_cl.device.Device.program, which passes the shared constants of
  * ppm_cl/constants.py as -D defines (MAT_*, EMITTER_*, PPM_LUMA_R/G/B, PPM_EMPTY_KEY,
- * PPM_COUNT_SHIFT, RADIX_MAX_BINS, PPM_PLANE_PAD) and starts every source with the struct
+ * PPM_COUNT_SHIFT, RADIX_MAX_BINS, PPM_PLANE_PAD, PPM_LUMINAIRE_HEADER) and starts every source with the struct
  * declarations generated from the numpy dtypes of ppm_cl/layouts.py (PPM_LAYOUTS): Material.
  *
  * Buffer layouts. The one struct:
@@ -10,7 +10,12 @@
  *             tint rgb, kind (MAT_*)], emission = [emitted radiance rgb, ior]
  * Everything else is float4 (or uint, int) arrays, indexed by hand:
  *   emitters  4 float4 per emitter (Scene.emitters): [pos or v0, type (EMITTER_*)],
- *             [dir or edge1, cos cone], [edge2, falloff], [power rgb, scalar power]; emitter_cdf floats
+ *             [dir or edge1, cos cone], [edge2, falloff], [power rgb, scalar power]; emitter_cdf floats;
+ *             a luminaire (EMITTER_LUMINAIRE): [pos, type], [local +x (C0), offset of its table in lum],
+ *             [local +y (C90), 0], [power rgb, scalar power]
+ *   lum       (photons.cl) every luminaire's sampling table, floats (Scene.luminaire_table): nC, nG
+ *             (PPM_LUMINAIRE_HEADER floats), C edges, gamma edges, 1 - cos and 1 + cos of them, marginal
+ *             CDF, conditional CDFs, candela / flux, cell pdf; read by sample_luminaire_local (sampling.h)
  *   scene     bvh_nodes, bvh_prims, tri_verts, spheres: see intersect.h (ppm_cl/scene/buffers.py)
  *   hitpoints (eye.cl) one float4 per pixel in each of hp_pos (position, w = 0), hp_nrm (normal facing
  *             the eye ray, w = 1 if there is a hitpoint, else 0), hp_wgt (throughput * diffuse BRDF,
