@@ -561,7 +561,7 @@ def test_unreadable_and_non_utf8_files(tmp_path):
 
 def test_documented_example_loads(tmp_path):
     doc = (ROOT / "docs/scene-format.md").read_text()
-    example = doc.split("```toml\n", 1)[1].split("```", 1)[0]
+    example = doc.split("## A complete example", 1)[1].split("```toml\n", 1)[1].split("```", 1)[0]
     (tmp_path / "meshes").mkdir()
     shutil.copy(SCENES / "meshes/ring.obj", tmp_path / "meshes/ring.obj")
     (tmp_path / "example.toml").write_text(example)
