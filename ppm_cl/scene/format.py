@@ -392,7 +392,6 @@ class _Builder:
         self.lights: list = []
         self.warnings: list[str] = []             # issued by load_scene, once the scene is valid
         self._meshes: dict[Path, tuple[np.ndarray, np.ndarray]] = {}
-        self._luminaires: dict[Path, photometry.Photometry] = {}
         self.files: list[Path] = []               # every file loaded, once each (Scene.files)
         #: (table, field, size, what) of every shape, checked against the scene's extent at the end
         self.sizes: list[tuple[_Table, str, float, str]] = []
@@ -556,6 +555,23 @@ class _Builder:
                 "mesh": lambda: self.mesh(t)}[kind]()
         self.add_triangles(tris, material)
 
+    def scene(self, path: str, camera: Camera, name: str) -> Scene:
+        tris = np.concatenate(self.tris).astype(np.float32) if self.tris else np.zeros((0, 3, 3), np.float32)
+        tri_mat = np.concatenate(self.tri_mat).astype(np.int32) if self.tri_mat else np.zeros(0, np.int32)
+        spheres = np.array(self.spheres, np.float32).reshape(-1, 4)
+        return Scene(path=path, camera=camera, materials=self.materials, tri_verts=tris, tri_mat=tri_mat,
+                     spheres=spheres, sphere_mat=np.array(self.sphere_mat, np.int32), lights=self.lights,
+                     name=name, files=list(self.files))
+
+
+class _Lights:
+    """Reads ``[[lights]]`` tables into light objects (radiometric or photometric emission, measured
+    luminaires), adding area lights' triangles and materials to the builder ``b``."""
+
+    def __init__(self, b: _Builder):
+        self.b = b
+        self.cache: dict[Path, photometry.Photometry] = {}     # luminaire files, read once each
+
     def light(self, t: _Table, i: int):
         kind = t.choice("type", LIGHT_FIELDS, "light type")
         family = {"point lights": LIGHT_FIELDS["point"], "spot lights": LIGHT_FIELDS["spot"],
@@ -575,18 +591,18 @@ class _Builder:
         shape = t.choice("shape", AREA_SHAPE_FIELDS, "area light shape", default="quad")
         t.allow(LIGHT_FIELDS["area"] + AREA_SHAPE_FIELDS[shape], f"a {shape} area light", family)
         self.emission_key(t, kind)                      # exactly one emission field, before the shape
-        ref = self.material_ref(t, default=None)
-        surface = None if ref is None else self.materials[ref]
+        ref = self.b.material_ref(t, default=None)
+        surface = None if ref is None else self.b.materials[ref]
         if surface is not None and surface.kind != "diffuse":
             t.fail("material", f"must name a diffuse material (an emitter's surface is diffuse); "
                                f"this one is {surface.kind}", t.data["material"])
-        tris = self.quad(t, "the light") if shape == "quad" else self.mesh(t)
+        tris = self.b.quad(t, "the light") if shape == "quad" else self.b.mesh(t)
         area = AreaLight(triangles=tris.copy(), radiance=np.ones(3))
         radiance, key = self.emission(t, kind, lambda: float(np.pi * area.areas().sum()))
         area.radiance = radiance
         color = surface.color.copy() if surface is not None else np.zeros(3)
-        index = self.add_material(Material(f"{LIGHT_MATERIAL_PREFIX}{i}", "diffuse", color, emission=radiance))
-        self.add_triangles(tris, index)
+        index = self.b.add_material(Material(f"{LIGHT_MATERIAL_PREFIX}{i}", "diffuse", color, emission=radiance))
+        self.b.add_triangles(tris, index)
         return self.powered(t, key, area)
 
     # -- emission: radiometric or photometric ------------------------------------------------
@@ -646,7 +662,7 @@ class _Builder:
 
     def luminaire(self, t: _Table) -> LuminaireLight:
         name = t.string("file")
-        path = (self.base / name).resolve()
+        path = (self.b.base / name).resolve()
         if path.suffix.lower() not in LUMINAIRE_EXTENSIONS:
             t.fail("file", f"must be an IES LM-63 ('.ies') or EULUMDAT ('.ldt') file; this one has extension "
                            f"{path.suffix or '(none)'!r}", name)
@@ -668,15 +684,15 @@ class _Builder:
             "a maintenance (light loss) factor models depreciation and dirt: it only lowers the output")})
         target = t.number("flux", gt=0) if t.has("flux") else None
         colour = self.colour(t)
-        if path not in self._luminaires:
-            if path not in self.files:
-                self.files.append(path)
-            self.report(f"loading luminaire {name}")
+        if path not in self.cache:
+            if path not in self.b.files:
+                self.b.files.append(path)
+            self.b.report(f"loading luminaire {name}")
             try:
-                self._luminaires[path] = photometry.read_photometry(path)
+                self.cache[path] = photometry.read_photometry(path)
             except photometry.PhotometryError as e:
                 t.fail("file", f"cannot read the luminaire file: {e}", name)
-        table = self._luminaires[path]
+        table = self.cache[path]
         if not table.flux() > 0:
             t.fail("file", f"the luminaire emits nothing: every candela value in {path} is 0", name)
         try:
@@ -721,14 +737,6 @@ class _Builder:
                           intensity=np.ones(3), cone_angle=cone, falloff=falloff)
         light.intensity, key = self.emission(t, "spot", lambda: float(np.mean(light.power())))
         return self.powered(t, key, light)
-
-    def scene(self, path: str, camera: Camera, name: str) -> Scene:
-        tris = np.concatenate(self.tris).astype(np.float32) if self.tris else np.zeros((0, 3, 3), np.float32)
-        tri_mat = np.concatenate(self.tri_mat).astype(np.int32) if self.tri_mat else np.zeros(0, np.int32)
-        spheres = np.array(self.spheres, np.float32).reshape(-1, 4)
-        return Scene(path=path, camera=camera, materials=self.materials, tri_verts=tris, tri_mat=tri_mat,
-                     spheres=spheres, sphere_mat=np.array(self.sphere_mat, np.int32), lights=self.lights,
-                     name=name, files=list(self.files))
 
 
 def _array_of_tables(top: _Table, key: str) -> list[_Table]:
@@ -849,8 +857,9 @@ def _load(path, file: str, resolution, progress) -> Scene:
             b.add_material(_material(materials.sub_table(mname, f"materials.{mname}"), mname))
     for t in _array_of_tables(top, "shapes"):
         b.shape(t)
+    lights = _Lights(b)
     for i, t in enumerate(_array_of_tables(top, "lights")):
-        b.lights.append(b.light(t, i))
+        b.lights.append(lights.light(t, i))
     if not b.lights:
         raise SceneError(file, "lights", None, None, "the scene has no light: add at least one [[lights]] table")
     _check_extent(b, camera)
