@@ -48,7 +48,9 @@ __kernel void eye_pass(const int n, SCENE_PARAMS,
             wgt = (float4)(thr * m.color.xyz * PPM_INV_PI, 0.0f);
             break;
         } else {
-            specular_bounce(&m, kind, p, ng, nf, eps, 1, &rng, &o, &d, &thr);   /* radiance: eta^2 scaling */
+            float3 ns = ng;
+            const int smooth = prim_shading_normal(SCENE_ARGS, hit.prim, o, d, &ns);   /* before o, d move */
+            specular_bounce(&m, kind, p, ng, nf, ns, smooth, eps, 1, &rng, &o, &d, &thr);   /* radiance: eta^2 scaling */
         }
         if (max3(thr) <= 0.0f) break;
     }

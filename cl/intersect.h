@@ -5,13 +5,20 @@
  *   int    trace_closest(SCENE_PARAMS, o, d, tmin, tmax, Hit*)  1 on a hit with t in (tmin, tmax)
  *   int    trace_any    (SCENE_PARAMS, o, d, tmin, tmax)        1 if anything is hit in (tmin, tmax)
  *   float3 prim_normal  (SCENE_PARAMS, prim, p)                 unit geometric normal, not flipped
+ *   float3 hit_barycentrics   (SCENE_PARAMS, prim, o, d)        weights of v0, v1, v2 at the hit of a triangle
+ *   int    prim_shading_normal(SCENE_PARAMS, prim, o, d, float3*) 1 and the interpolated unit shading
+ *                                                                 normal where prim has one, else 0
  * t is parametric (hit = o + t d); d need not be unit length.
  *
  * Buffers (built in ppm_cl/scene/bvh.py and ppm_cl/scene/buffers.py):
  *   bvh_nodes  2 float4 per node: [bmin, as_float(right child | first prim)], [bmax, as_float(count)];
  *              count 0 = interior node, whose left child is the next node. Root at 0.
  *   bvh_prims  global prim ids in leaf order: triangles [0, n_tris), then spheres.
- *   tri_verts  3 float4 per triangle: v0, v1, v2 (w unused).
+ *   tri_verts  3 float4 per triangle: v0, v1, v2. v0.w holds the bits of an int: 0 for a flat
+ *              triangle (the bits of 0.0f), j + 1 for one with shading normals in row j of tri_nrm;
+ *              the intersection tests never read w.
+ *   tri_nrm    3 float4 per triangle with shading normals: its unit corner normals n0, n1, n2
+ *              (w = 0), on the side of the winding normal (a 4-byte placeholder when there are none).
  *   spheres    1 float4 per sphere: centre, radius; sphere k is prim n_tris + k.
  *
  * Traversal: a private stack of node indices with their entry distances; both children's boxes
@@ -43,8 +50,9 @@
 typedef struct { float t; int prim; } Hit;
 
 #define SCENE_PARAMS const int n_tris, __global const float4* bvh_nodes, __global const int* bvh_prims, \
-                     __global const float4* tri_verts, __global const float4* spheres
-#define SCENE_ARGS n_tris, bvh_nodes, bvh_prims, tri_verts, spheres
+                     __global const float4* tri_verts, __global const float4* spheres, \
+                     __global const float4* tri_nrm
+#define SCENE_ARGS n_tris, bvh_nodes, bvh_prims, tri_verts, spheres, tri_nrm
 
 #define BVH_STACK_SIZE 64
 /* 1 + 2 gamma(3), gamma(n) = n u / (1 - n u), u = 2^-24, rounded up to a float. */
@@ -99,9 +107,12 @@ static inline float isect_box(float4 lo, float4 hi, const IsectRay* r, float tmi
     return t0 <= t1 ? t0 : INFINITY;
 }
 
-/* Watertight triangle test; the hit distance in (tmin, tmax) or INFINITY. */
-static inline float isect_triangle(__global const float4* tri_verts, int k, const IsectRay* r,
-                                   float tmin, float tmax) {
+/* Triangle k in the ray space of r: the edge functions u, v, w (the unnormalised barycentric
+ * weights of v0, v1, v2) and the vertices' ray-space z before the shear. Shared by isect_triangle
+ * and hit_barycentrics, so that both see the same bits. */
+typedef struct { float u, v, w, az, bz, cz; } TriRaySpace;
+
+static inline TriRaySpace tri_ray_space(__global const float4* tri_verts, int k, const IsectRay* r) {
 #pragma OPENCL FP_CONTRACT OFF
     /* to ray space: translate to the origin, then permute so that z is the major axis */
     float4 A = tri_verts[3 * k + 0] - r->o4, B = tri_verts[3 * k + 1] - r->o4, C = tri_verts[3 * k + 2] - r->o4;
@@ -111,13 +122,24 @@ static inline float isect_triangle(__global const float4* tri_verts, int k, cons
     float ax = A.x - r->sx * A.z, ay = A.y - r->sy * A.z;
     float bx = B.x - r->sx * B.z, by = B.y - r->sy * B.z;
     float cx = C.x - r->sx * C.z, cy = C.y - r->sy * C.z;
-    float u = cx * by - cy * bx;
-    float v = ax * cy - ay * cx;
-    float w = bx * ay - by * ax;
+    TriRaySpace s;
+    s.u = cx * by - cy * bx;
+    s.v = ax * cy - ay * cx;
+    s.w = bx * ay - by * ax;
+    s.az = A.z; s.bz = B.z; s.cz = C.z;
+    return s;
+}
+
+/* Watertight triangle test; the hit distance in (tmin, tmax) or INFINITY. */
+static inline float isect_triangle(__global const float4* tri_verts, int k, const IsectRay* r,
+                                   float tmin, float tmax) {
+#pragma OPENCL FP_CONTRACT OFF
+    const TriRaySpace s = tri_ray_space(tri_verts, k, r);
+    float u = s.u, v = s.v, w = s.w;
     if ((u < 0.0f || v < 0.0f || w < 0.0f) && (u > 0.0f || v > 0.0f || w > 0.0f)) return INFINITY;
     float det = u + v + w;
     if (det == 0.0f) return INFINITY;
-    float T = r->sz * (u * A.z + v * B.z + w * C.z);
+    float T = r->sz * (u * s.az + v * s.bz + w * s.cz);
     /* compare t = T / det against (tmin, tmax) without dividing: flip both by det's sign */
     int sgn = as_int(det) & 0x80000000;
     float Ts = as_float(as_int(T) ^ sgn);
@@ -232,6 +254,30 @@ float3 prim_normal(SCENE_PARAMS, int prim, float3 p) {
     }
     float4 s = spheres[prim - n_tris];
     return (p - s.xyz) / s.w;
+}
+
+/* Barycentric weights (b0, b1, b2) of v0, v1, v2 at the hit of the ray o + t d on triangle prim:
+ * the watertight test's own edge functions (recomputed for this one triangle, bit for bit those
+ * of the traversal, so nothing is added to the traversal) over their sum. Only for a triangle the
+ * ray hits (the sum is not 0). */
+float3 hit_barycentrics(SCENE_PARAMS, int prim, float3 o, float3 d) {
+    const IsectRay r = isect_ray(o, d);
+    const TriRaySpace s = tri_ray_space(tri_verts, prim, &r);
+    return (float3)(s.u, s.v, s.w) / (s.u + s.v + s.w);
+}
+
+/* Shading normal at the hit of the ray o + t d on prim: 1 and *ns = the unit interpolation of its
+ * corner normals where prim is a triangle with shading normals (on the side of its winding normal:
+ * the loader turns every corner normal there, so the interpolation never vanishes), else 0 and
+ * *ns untouched (flat triangles and spheres: the geometric normal is the shading normal). */
+int prim_shading_normal(SCENE_PARAMS, int prim, float3 o, float3 d, float3* ns) {
+    if (prim >= n_tris) return 0;
+    const int slot = as_int(tri_verts[3 * prim].w);
+    if (slot <= 0) return 0;
+    const float3 b = hit_barycentrics(SCENE_ARGS, prim, o, d);
+    const int j = 3 * (slot - 1);
+    *ns = normalize(b.x * tri_nrm[j].xyz + b.y * tri_nrm[j + 1].xyz + b.z * tri_nrm[j + 2].xyz);
+    return 1;
 }
 
 #endif

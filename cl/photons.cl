@@ -112,7 +112,9 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
             d = to_world(sample_cosine_local(u1, u2), nf);
             o = p + eps * nf;
         } else {
-            specular_bounce(&m, kind, p, ng, nf, eps, 0, &rng, &o, &d, &flux);  /* flux: no eta^2 */
+            float3 ns = ng;
+            const int smooth = prim_shading_normal(SCENE_ARGS, hit.prim, o, d, &ns);   /* before o, d move */
+            specular_bounce(&m, kind, p, ng, nf, ns, smooth, eps, 0, &rng, &o, &d, &flux);  /* flux: no eta^2 */
         }
         if (max3(flux) <= 0.0f) break;
     }

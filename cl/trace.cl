@@ -4,6 +4,9 @@
  * intersect_rays: closest hit; t_out = INFINITY and prim_out = -1 on a miss, nrm_out = unit
  *                 geometric normal (not flipped toward the ray), w = 0; zero on a miss.
  * occluded_rays:  occ_out = 1 if anything is hit in (tmin, tmax), else 0.
+ * shade_rays:     intersect_rays, and sh_out = the shading normal at the hit (prim_shading_normal),
+ *                 w = 1 where the triangle has shading normals; the geometric normal, w = 0, where
+ *                 not; zero on a miss.
  */
 #include "intersect.h"
 
@@ -30,4 +33,25 @@ __kernel void occluded_rays(const int n, SCENE_PARAMS,
     if (i >= n) return;
     float4 o = org[i], d = dir[i];
     occ_out[i] = trace_any(SCENE_ARGS, o.xyz, d.xyz, o.w, d.w);
+}
+
+__kernel void shade_rays(const int n, SCENE_PARAMS,
+                         __global const float4* org, __global const float4* dir,
+                         __global float* t_out, __global int* prim_out, __global float4* nrm_out,
+                         __global float4* sh_out) {
+    int i = get_global_id(0);
+    if (i >= n) return;
+    float4 o = org[i], d = dir[i];
+    Hit h;
+    float3 nrm = (float3)(0.0f), ns = (float3)(0.0f);
+    int smooth = 0;
+    if (trace_closest(SCENE_ARGS, o.xyz, d.xyz, o.w, d.w, &h)) {
+        nrm = prim_normal(SCENE_ARGS, h.prim, o.xyz + h.t * d.xyz);
+        ns = nrm;
+        smooth = prim_shading_normal(SCENE_ARGS, h.prim, o.xyz, d.xyz, &ns);
+    }
+    t_out[i] = h.t;
+    prim_out[i] = h.prim;
+    nrm_out[i] = (float4)(nrm, 0.0f);
+    sh_out[i] = (float4)(ns, (float)smooth);
 }

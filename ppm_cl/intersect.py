@@ -36,6 +36,10 @@ class Intersections:
     prim: np.ndarray       # (n,) int32, global prim id
     normal: np.ndarray     # (n, 3) float32
     material: np.ndarray   # (n,) int32
+    #: with ``shading=True``: (n, 3) float32 shading normal (the interpolated corner normals of a
+    #: triangle that has them, on its winding side; else the geometric normal; 0 on a miss)
+    shading_normal: np.ndarray | None = None
+    smooth: np.ndarray | None = None      # with ``shading=True``: (n,) bool, the hit has shading normals
 
     @property
     def hit(self) -> np.ndarray:
@@ -196,14 +200,15 @@ def _launch(ds: DeviceScene, kernel: str, org, dirs, outs):
             host[a:b] = dev.read(buf, host[a:b].shape, host.dtype)
 
 
-def intersect(scene, origins, directions, device=None, tmax=np.inf, tmin=0.0) -> Intersections:
+def intersect(scene, origins, directions, device=None, tmax=np.inf, tmin=0.0, shading: bool = False) -> Intersections:
     """Closest hit of each ray ``origins[i] + t directions[i]``, t in ``(tmin, tmax)``.
 
     ``scene``: a Scene, a DeviceScene (then ``device`` is ignored) or bare geometry (module
     docstring); ``device``: None, a device spec string or a :class:`~ppm_cl.device.Device`;
     ``origins``, ``directions``: (n, 3) arrays, or one (3,) vector for every ray (a (3, n) array
     is refused, not reshaped); ``tmin``/``tmax``: scalars or (n,) arrays. Wrong types raise
-    TypeError and wrong shapes ValueError, naming the argument. Returns :class:`Intersections`.
+    TypeError and wrong shapes ValueError, naming the argument. ``shading``: also return the
+    shading normals (``Intersections.shading_normal``, ``.smooth``). Returns :class:`Intersections`.
     """
     org, dirs = _rays(origins, directions, tmin, tmax)
     ds = _prepare(scene, device)
@@ -211,12 +216,19 @@ def intersect(scene, origins, directions, device=None, tmax=np.inf, tmin=0.0) ->
     t = np.full(n, np.inf, np.float32)
     prim = np.full(n, -1, np.int32)
     nrm = np.zeros((n, 4), np.float32)
+    sh = np.zeros((n, 4), np.float32)
     if n and ds.n_prims:
-        _launch(ds, "intersect_rays", org, dirs, [(t, 4), (prim, 4), (nrm, 16)])
+        if shading:
+            _launch(ds, "shade_rays", org, dirs, [(t, 4), (prim, 4), (nrm, 16), (sh, 16)])
+        else:
+            _launch(ds, "intersect_rays", org, dirs, [(t, 4), (prim, 4), (nrm, 16)])
     mat = np.full(n, -1, np.int32)
     hit = prim >= 0
     mat[hit] = ds.prim_mat_host[prim[hit]]
-    return Intersections(t=t, prim=prim, normal=nrm[:, :3].copy(), material=mat)
+    out = Intersections(t=t, prim=prim, normal=nrm[:, :3].copy(), material=mat)
+    if shading:
+        out.shading_normal, out.smooth = sh[:, :3].copy(), sh[:, 3] > 0
+    return out
 
 
 def occluded(scene, origins, directions, device=None, tmax=np.inf, tmin=0.0) -> np.ndarray:

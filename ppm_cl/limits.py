@@ -130,6 +130,7 @@ def _scene_buffers(r: Resources, scene) -> None:
     r.add("scene BVH primitive ids (int)", prims, 4)
     r.add("scene triangles (3 float4)", T, 3 * F4)
     r.add("scene spheres (float4)", Sp, F4)
+    r.add("scene shading normals (3 float4)", int(getattr(scene, "n_smooth", 0)), 3 * F4)   # smooth triangles only
     r.add("scene materials (2 float4)", len(scene.materials), MATERIAL.itemsize)   # layouts.MATERIAL
     r.add("scene primitive materials (int)", prims, 4)
     E = sum(len(np.asarray(getattr(light, "triangles", np.zeros((1, 3, 3)))).reshape(-1, 9))

@@ -293,8 +293,8 @@ class PassKernels:
         for g in (self.grid, self.lgrid):
             bufs += [g.pos, g.flux, g.dir, g.cell_start, g.count] + ([g._rows] if g._rows is not None else [])
         ds = self.dscene
-        bufs += [ds.bvh_nodes, ds.bvh_prims, ds.tri_verts, ds.spheres, ds.materials, ds.prim_mat, ds.emitters,
-                 ds.emitter_cdf]
+        bufs += [ds.bvh_nodes, ds.bvh_prims, ds.tri_verts, ds.spheres, ds.tri_nrm, ds.materials, ds.prim_mat,
+                 ds.emitters, ds.emitter_cdf]
         for b in bufs:
             if id(b) not in seen:
                 seen.add(id(b))

@@ -386,7 +386,7 @@ def test_device_scene_is_cached(dev):
     o, d = np.float32([[0, 0, 3]]), np.float32([[0, 0, -1]])
     intersect(scene, o, d, device=dev)
     assert device_scene(scene, dev) is ds
-    assert ds.scene_args[0] == scene.n_tris and len(ds.scene_args) == 5
+    assert ds.scene_args[0] == scene.n_tris and len(ds.scene_args) == 6   # SCENE_PARAMS of cl/intersect.h
     assert ds.n_emitters == 0 and ds.build_time >= 0
     assert device_scene(geometry_scene(scene.tri_verts), dev) is not ds
 

@@ -1,12 +1,17 @@
 """Device copies of a scene: BVH, geometry, materials and emitters as OpenCL buffers.
 
 :class:`DeviceScene` is what every pass binds: ``scene_args`` is the argument tuple in the order
-of ``SCENE_PARAMS`` in ``cl/intersect.h`` (``n_tris, bvh_nodes, bvh_prims, tri_verts, spheres``);
+of ``SCENE_PARAMS`` in ``cl/intersect.h`` (``n_tris, bvh_nodes, bvh_prims, tri_verts, spheres,
+tri_nrm``);
 the material and emitter tables ride along as attributes. Layouts:
 
 * ``bvh_nodes``: ``BVH.nodes`` (N, 2, 4) float32, see :mod:`ppm_cl.scene.bvh`;
 * ``bvh_prims``: ``BVH.prims`` int32;
-* ``tri_verts``: (T, 3, 4) float32, v0 v1 v2 with w = 0;
+* ``tri_verts``: (T, 3, 4) float32, v0 v1 v2; v0's w holds the bits of an int32 ``j + 1`` when
+  triangle has shading normals in row ``j`` of ``tri_nrm``, else 0 (flat, the bits of 0.0f:
+  a scene without shading normals has exactly the buffer it had before they existed); v1, v2: w = 0;
+* ``tri_nrm``: (K, 3, 4) float32, the unit corner normals n0 n1 n2 (w = 0) of the K triangles with
+  shading normals (``Scene.tri_normals``' non-zero rows, in triangle order);
 * ``spheres``: (S, 4) float32 centre, radius;
 * ``materials`` (M,) :data:`ppm_cl.layouts.MATERIAL` structs (``Scene.material_table``; the
   kernels' ``Material`` is generated from that dtype), ``prim_mat`` (P,) int32,
@@ -23,11 +28,35 @@ from ..layouts import MATERIAL
 from .bvh import BVH, build_bvh
 
 
-def tri_buffer(tri_verts) -> np.ndarray:
-    """(T, 3, 4) float32 with w = 0: the device layout of triangles."""
+def tri_buffer(tri_verts, tri_normals=None) -> np.ndarray:
+    """(T, 3, 4) float32: the device layout of triangles; w = 0, except v0's w of a triangle with
+    shading normals (the int32 bits of its row in :func:`normal_buffer` + 1)."""
     tv = np.asarray(tri_verts, np.float32).reshape(-1, 3, 3)
     out = np.zeros((len(tv), 3, 4), np.float32)
     out[:, :, :3] = tv
+    smooth = smooth_mask(tri_normals, len(tv))
+    slot = np.zeros(len(tv), np.int32)
+    slot[smooth] = np.arange(1, int(smooth.sum()) + 1, dtype=np.int32)
+    out[:, 0, 3] = slot.view(np.float32)
+    return out
+
+
+def smooth_mask(tri_normals, n_tris: int) -> np.ndarray:
+    """(T,) bool: the triangles with shading normals (a non-zero row of ``tri_normals``)."""
+    if tri_normals is None:
+        return np.zeros(n_tris, bool)
+    n = np.asarray(tri_normals, np.float32).reshape(-1, 9)
+    if len(n) != n_tris:
+        raise ValueError(f"tri_normals has {len(n)} rows, the scene has {n_tris} triangles")
+    return np.any(n != 0, axis=1)
+
+
+def normal_buffer(tri_normals, n_tris: int) -> np.ndarray:
+    """(K, 3, 4) float32, w = 0: the corner normals of the K triangles with shading normals."""
+    smooth = smooth_mask(tri_normals, n_tris)
+    out = np.zeros((int(smooth.sum()), 3, 4), np.float32)
+    if len(out):
+        out[:, :, :3] = np.asarray(tri_normals, np.float32).reshape(-1, 3, 3)[smooth]
     return out
 
 
@@ -53,8 +82,12 @@ class DeviceScene:
         up = device.to_device
         self.bvh_nodes = up(bvh.nodes)
         self.bvh_prims = up(bvh.prims)
-        self.tri_verts = up(tri_buffer(tv))
+        normals = getattr(scene, "tri_normals", None)
+        self.tri_verts = up(tri_buffer(tv, normals))
         self.spheres = up(sp)
+        nb = normal_buffer(normals, len(tv))
+        self.n_smooth = int(len(nb))
+        self.tri_nrm = up(nb)                   # a 4-byte placeholder when no triangle is smooth
 
         self.materials = up(np.asarray(scene.material_table(), MATERIAL))
         self.prim_mat_host = np.asarray(scene.prim_material(), np.int32)
@@ -68,7 +101,7 @@ class DeviceScene:
     @property
     def scene_args(self) -> tuple:
         """Kernel arguments in ``SCENE_PARAMS`` order."""
-        return (np.int32(self.n_tris), self.bvh_nodes, self.bvh_prims, self.tri_verts, self.spheres)
+        return (np.int32(self.n_tris), self.bvh_nodes, self.bvh_prims, self.tri_verts, self.spheres, self.tri_nrm)
 
     def __repr__(self) -> str:
         return (f"DeviceScene({self.n_tris} triangles, {self.n_spheres} spheres, "

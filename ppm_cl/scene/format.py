@@ -50,11 +50,19 @@ MATERIAL_FIELDS = {
 TRANSFORM_FIELDS = ("translate", "scale", "rotate", "matrix")
 QUAD_FIELDS = ("corner", "u", "v")
 MESH_FIELDS = ("file", *TRANSFORM_FIELDS)
+#: Shading normals of a mesh shape (not of an area light's mesh): "flat" (the geometric normal of
+#: each triangle), "file" (the file's vertex normals) or "smooth" (computed, with a crease angle).
+NORMALS = ("flat", "file", "smooth")
+MESH_SHADING_FIELDS = ("normals", "crease_angle")
+#: Default crease angle (degrees) of normals = "smooth": edges where the triangles' normals differ
+#: by less are smoothed over. 60 keeps a cube's edges (90) and a coarse cylinder's (360/n for n >= 7
+#: segments smooth) apart; the common default of modelling tools (Blender's auto smooth: 30 to 60).
+DEFAULT_CREASE_ANGLE = 60.0
 SHAPE_FIELDS = {
     "quad": ("type", "material", *QUAD_FIELDS),
     "box": ("type", "material", "min", "max"),
     "sphere": ("type", "material", "center", "radius"),
-    "mesh": ("type", "material", *MESH_FIELDS),
+    "mesh": ("type", "material", *MESH_FIELDS, *MESH_SHADING_FIELDS),
 }
 LIGHT_FIELDS = {
     "point": ("type", "position", "intensity"),
@@ -373,11 +381,12 @@ class _Builder:
         self.index: dict[str, int] = {}
         self.tris: list[np.ndarray] = []
         self.tri_mat: list[np.ndarray] = []
+        self.tri_nrm: list[np.ndarray | None] = []     # per entry of tris: corner normals, or None (flat)
         self.spheres: list[list[float]] = []
         self.sphere_mat: list[int] = []
         self.lights: list = []
         self.warnings: list[str] = []             # issued by load_scene, once the scene is valid
-        self._meshes: dict[Path, tuple[np.ndarray, np.ndarray]] = {}
+        self._meshes: dict[Path, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
         #: (table, field, size, what) of every shape, checked against the scene's extent at the end
         self.sizes: list[tuple[_Table, str, float, str]] = []
 
@@ -400,9 +409,10 @@ class _Builder:
                                                  else "the scene defines no [materials.NAME] table"), name)
         return self.index[name]
 
-    def add_triangles(self, tris: np.ndarray, material: int) -> None:
+    def add_triangles(self, tris: np.ndarray, material: int, normals: np.ndarray | None = None) -> None:
         self.tris.append(tris)
         self.tri_mat.append(np.full(len(tris), material, np.int32))
+        self.tri_nrm.append(normals)
 
     # -- geometry with validation --------------------------------------------------------------
 
@@ -472,6 +482,12 @@ class _Builder:
         return m
 
     def mesh(self, t: _Table) -> np.ndarray:
+        """The mesh's cleaned float32 triangles (K, 3, 3)."""
+        return self._mesh(t)[0]
+
+    def _mesh(self, t: _Table):
+        """(kept float32 triangles, (T,) bool mask of the file's triangles kept, the file's vertex
+        normals moved by the transform in the kept triangles' corner order, or None)."""
         name = t.string("file")
         path = (self.base / name).resolve()
         if not path.is_file():
@@ -480,14 +496,14 @@ class _Builder:
             self.report(f"loading mesh {name}")
             t0 = time.perf_counter()
             try:
-                self._meshes[path] = geometry.read_mesh(path)
+                self._meshes[path] = geometry.read_mesh(path, normals=True)
             except (KeyboardInterrupt, SystemExit):
                 raise
             except BaseException as e:   # trimesh raises anything from a broken file
                 t.fail("file", f"could not load the mesh {path}: {_mesh_problem(e, path)}", name)
             n = len(self._meshes[path][1])
             self.report(f"loaded mesh {name}: {_count(n, 'triangle')} in {time.perf_counter() - t0:.2f} s")
-        vertices, faces = self._meshes[path]
+        vertices, faces, vnormals = self._meshes[path]
         matrix = self.transform(t)
         with np.errstate(over="ignore", invalid="ignore"):
             moved = geometry.transform_points(vertices, matrix)
@@ -506,9 +522,12 @@ class _Builder:
         first_bad = (f"; first non-finite vertex: {int(nonfinite[0])} (0-based) = "
                      f"{format_value([float(x) for x in vertices[nonfinite[0]]])}" if len(nonfinite) else "")
         tris = moved[faces]
+        corners = None if vnormals is None else geometry.transform_normals(vnormals, matrix)[faces]
         if np.linalg.det(matrix[:3, :3]) < 0:              # mirrored: keep the outside outside
             tris = tris[:, [0, 2, 1]]
+            corners = None if corners is None else corners[:, [0, 2, 1]]
         kept, dropped = geometry.clean_triangles(tris)
+        keep = geometry.keep_mask(tris)
         if not len(kept):
             t.fail("file", f"no usable triangle: all {dropped} are degenerate, zero-area or not finite"
                            + first_bad, name)
@@ -519,7 +538,40 @@ class _Builder:
         flat = kept.reshape(-1, 3).astype(float)
         self.sizes.append((t, "file", float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0))),
                            "mesh's bounding-box diagonal"))
-        return kept
+        return kept, keep, None if corners is None else corners[keep]
+
+    def mesh_shape(self, t: _Table, material: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """A mesh shape's triangles and corner normals ((K, 3, 3) float32, or None for flat)."""
+        mode = t.choice("normals", NORMALS, "normals mode", default="flat")
+        if t.has("crease_angle") and mode != "smooth":
+            t.fail("crease_angle", f'is used only with normals = "smooth" (normals = "{mode}" here)',
+                   t.data["crease_angle"])
+        crease = t.number("crease_angle", DEFAULT_CREASE_ANGLE, ge=0, le=180)
+        kind = self.materials[material].kind
+        if mode != "flat" and kind not in ("mirror", "glass"):
+            t.fail("normals", f"shading normals are used by mirror and glass materials only; this mesh's "
+                              f"material {self.materials[material].name!r} is {kind}, which keeps the geometric "
+                              'normal (leave normals out or set it to "flat")', mode)
+        kept, keep, corners = self._mesh(t)
+        name = t.data["file"]
+        if mode == "flat":
+            return kept, None
+        if mode == "smooth":
+            return kept, geometry.smooth_normals(kept, crease).astype(np.float32)
+        if corners is None:
+            t.fail("normals", f'the mesh file {name!r} has no vertex normals (OBJ "vn" lines, PLY nx ny nz, glTF '
+                              'NORMAL; for a file of several objects: not every object has them); use '
+                              'normals = "smooth" to compute them', mode)
+        unit, bad = geometry.orient_corner_normals(kept, corners)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            shown = format_value([[float(f"{x:.6g}") for x in c] for c in corners[i]])
+            self.warnings.append(
+                f"{self.file}: [{t.name}] mesh {name!r}: {int(bad.sum())} of {len(kept)} triangles have a vertex "
+                f"normal in the file that is not finite, zero or in the triangle's plane; they are shaded flat "
+                f"(first: kept triangle {i} (0-based), corner normals after the transform {shown})")
+        unit[bad] = 0.0
+        return kept, unit.astype(np.float32)
 
     # -- tables --------------------------------------------------------------------------------
 
@@ -534,8 +586,11 @@ class _Builder:
             self.spheres.append([*center, radius])
             self.sphere_mat.append(material)
             return
-        tris = {"quad": lambda: self.quad(t, "the quad"), "box": lambda: self.box(t),
-                "mesh": lambda: self.mesh(t)}[kind]()
+        if kind == "mesh":
+            tris, normals = self.mesh_shape(t, material)
+            self.add_triangles(tris, material, normals)
+            return
+        tris = {"quad": lambda: self.quad(t, "the quad"), "box": lambda: self.box(t)}[kind]()
         self.add_triangles(tris, material)
 
     def light(self, t: _Table, i: int):
@@ -599,9 +654,13 @@ class _Builder:
         tris = np.concatenate(self.tris).astype(np.float32) if self.tris else np.zeros((0, 3, 3), np.float32)
         tri_mat = np.concatenate(self.tri_mat).astype(np.int32) if self.tri_mat else np.zeros(0, np.int32)
         spheres = np.array(self.spheres, np.float32).reshape(-1, 4)
+        normals = None
+        if any(n is not None for n in self.tri_nrm):     # zero rows: flat triangles
+            normals = np.concatenate([np.zeros((len(tr), 3, 3), np.float32) if n is None else n
+                                      for tr, n in zip(self.tris, self.tri_nrm)]).astype(np.float32)
         return Scene(path=path, camera=camera, materials=self.materials, tri_verts=tris, tri_mat=tri_mat,
                      spheres=spheres, sphere_mat=np.array(self.sphere_mat, np.int32), lights=self.lights,
-                     name=name)
+                     name=name, tri_normals=normals)
 
 
 def _array_of_tables(top: _Table, key: str) -> list[_Table]:

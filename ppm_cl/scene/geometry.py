@@ -82,14 +82,18 @@ def _text_mesh_bytes(data: bytes, fmt: str) -> bytes | None:
     return data.decode("latin-1").encode("utf-8")
 
 
-def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
-    """``(vertices, faces)`` of the mesh file at ``path``: float64 (V, 3) and int64 (F, 3).
+def read_mesh(path, normals: bool = False):
+    """``(vertices, faces)`` of the mesh file at ``path``: float64 (V, 3) and int64 (F, 3); with
+    ``normals=True``, ``(vertices, faces, vertex_normals)`` where ``vertex_normals`` is the file's
+    own (V, 3) float64 normals as stored (not normalised, NaN and zero rows kept), or ``None``
+    when the file has none (or not every object in it has them).
 
     Any format trimesh reads (OBJ, PLY, STL, glTF/GLB, OFF...); multi-object files (a glTF scene)
-    are flattened into one mesh with their node transforms applied. The data is taken as stored
-    (no vertex merging or repair), so that :func:`clean_triangles` sees and counts every bad
-    triangle. Raises :class:`MeshError` for binary data in a text format, a file without
-    triangles or faces that refer to missing vertices; trimesh's own exceptions pass through.
+    are flattened into one mesh with their node transforms applied (normals with the inverse
+    transpose). The data is taken as stored (no vertex merging or repair), so that
+    :func:`clean_triangles` sees and counts every bad triangle. Raises :class:`MeshError` for
+    binary data in a text format, a file without triangles or faces that refer to missing
+    vertices; trimesh's own exceptions pass through.
     """
     import io
 
@@ -98,18 +102,48 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     path = Path(path)
     fmt = path.suffix.lower().lstrip(".")
     text = _text_mesh_bytes(path.read_bytes(), fmt) if fmt in TEXT_MESH_FORMATS else None
+    # what trimesh.load(force="mesh") does (load_scene(...).to_mesh()), keeping the scene so that
+    # the file's vertex normals can be read before to_mesh()'s copies drop them
     if text is None:
-        mesh = trimesh.load(str(path), force="mesh", process=False)
+        loaded = trimesh.load_scene(str(path), process=False)
     else:
-        mesh = trimesh.load(io.BytesIO(text), file_type=fmt, force="mesh", process=False,
-                            resolver=trimesh.resolvers.FilePathResolver(str(path)))
+        loaded = trimesh.load_scene(io.BytesIO(text), file_type=fmt, process=False,
+                                    resolver=trimesh.resolvers.FilePathResolver(str(path)))
+    mesh = loaded.to_mesh()
     faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64)
     vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=float).reshape(-1, 3)
     if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
         raise MeshError("the file contains no triangles")
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise MeshError("the file has faces that refer to missing vertices")
-    return vertices, faces
+    if not normals:
+        return vertices, faces
+    return vertices, faces, _file_normals(loaded, len(vertices))
+
+
+def _file_normals(loaded, n_vertices: int) -> np.ndarray | None:
+    """The vertex normals the file stored, in the order of ``loaded.to_mesh()``'s vertices (the
+    scene's geometry nodes in order, as ``Scene.dump`` bakes them), or ``None``.
+
+    trimesh keeps loaded normals only in a mesh's cache (``_cache.cache["vertex_normals"]``, the
+    test its own exporters use: an access to ``vertex_normals`` would compute them when absent).
+    """
+    import trimesh
+
+    parts = []
+    for node in loaded.graph.nodes_geometry:
+        transform, name = loaded.graph[node]
+        g = loaded.geometry[name]
+        if not isinstance(g, trimesh.Trimesh):
+            continue
+        vn = g._cache.cache.get("vertex_normals")
+        if vn is None or np.shape(vn) != np.shape(g.vertices):
+            return None
+        parts.append(transform_normals(np.asarray(vn, float), transform))
+    if not parts:
+        return None
+    out = np.concatenate(parts)
+    return out if out.shape == (n_vertices, 3) else None
 
 
 def load_mesh(path) -> np.ndarray:
@@ -146,6 +180,15 @@ def transform_points(points, matrix) -> np.ndarray:
     """Points (..., 3) mapped by the 4x4 affine ``matrix`` (float64)."""
     m = np.asarray(matrix, float)
     return np.asarray(points, float) @ m[:3, :3].T + m[:3, 3]
+
+
+def transform_normals(normals, matrix) -> np.ndarray:
+    """Normals (..., 3) mapped by the 4x4 affine ``matrix``: by the inverse transpose of its linear
+    part, ``n' = M^-T n`` (float64, not normalised), so that they stay perpendicular to the mapped
+    surface under non-uniform scale and shear. Non-finite rows stay non-finite."""
+    m = np.asarray(matrix, float)[:3, :3]
+    with np.errstate(invalid="ignore", over="ignore"):
+        return np.asarray(normals, float) @ np.linalg.inv(m)      # (M^-T n)^T = n^T M^-1
 
 
 def apply_transform(tris: np.ndarray, matrix: np.ndarray) -> np.ndarray:
@@ -188,3 +231,113 @@ def clean_triangles(tris) -> tuple[np.ndarray, int]:
         t32 = np.asarray(tris, float).reshape(-1, 3, 3).astype(np.float32)
     bad = degenerate_mask(t32)
     return np.ascontiguousarray(t32[~bad]), int(bad.sum())
+
+
+def keep_mask(tris) -> np.ndarray:
+    """The triangles :func:`clean_triangles` keeps: (T,) bool."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        t32 = np.asarray(tris, float).reshape(-1, 3, 3).astype(np.float32)
+    return ~degenerate_mask(t32)
+
+
+# --- shading normals ------------------------------------------------------------------------
+#
+# Per-corner normals: (T, 3, 3), normal of corner i of triangle t at [t, i]. The device
+# interpolates them with the hit's barycentrics (cl/intersect.h, prim_shading_normal).
+
+def face_normals(tris) -> np.ndarray:
+    """Unit winding normals (T, 3) float64 of non-degenerate triangles."""
+    t = np.asarray(tris, float).reshape(-1, 3, 3)
+    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def corner_angles(tris) -> np.ndarray:
+    """Interior angle (radians) at each corner (T, 3) of non-degenerate triangles."""
+    t = np.asarray(tris, float).reshape(-1, 3, 3)
+    a = t[:, [1, 2, 0]] - t
+    b = t[:, [2, 0, 1]] - t
+    cos = (a * b).sum(axis=2) / (np.linalg.norm(a, axis=2) * np.linalg.norm(b, axis=2))
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+def smooth_normals(tris, crease_angle: float) -> np.ndarray:
+    """Corner normals (T, 3, 3) of a smooth surface through the triangles, float64 unit vectors.
+
+    Corners at the same position (exact equality: files that repeat vertices per face, such as
+    STL, are smoothed too) share a normal across every edge whose two triangles' normals differ by
+    less than ``crease_angle`` degrees (the dihedral angle; an edge of more than two triangles, or
+    between triangles of opposite winding, is always a crease). Each such group of corners, the
+    corners that can be reached from one another across smooth edges around the vertex, gets the
+    angle-weighted mean of its triangles' normals (Thuermer & Wuethrich 1998: independent of how
+    the fan is cut into triangles). A corner alone in its group keeps its face normal, so
+    ``crease_angle = 0`` gives flat shading. ``tris`` must be non-degenerate (cleaned).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    t = np.asarray(tris, float).reshape(-1, 3, 3)
+    T = len(t)
+    fn = face_normals(t)
+    _, vid = np.unique(t.reshape(-1, 3), axis=0, return_inverse=True)
+    vid = vid.reshape(T, 3)
+    # the 3T directed edges (corner k -> corner k + 1 of face f), grouped by their vertex pair
+    f = np.repeat(np.arange(T), 3)
+    k = np.tile(np.arange(3), T)
+    va, vb = vid[f, k], vid[f, (k + 1) % 3]
+    lo, hi = np.minimum(va, vb), np.maximum(va, vb)
+    order = np.lexsort((hi, lo))
+    lo_s, hi_s = lo[order], hi[order]
+    starts = np.flatnonzero(np.r_[True, (lo_s[1:] != lo_s[:-1]) | (hi_s[1:] != hi_s[:-1])])
+    two = starts[np.diff(np.r_[starts, len(order)]) == 2]     # edges of exactly two faces
+    i1, i2 = order[two], order[two + 1]
+    f1, f2 = f[i1], f[i2]
+    ok = f1 != f2
+    cos_crease = np.cos(np.radians(float(crease_angle)))
+    dot = (fn[f1] * fn[f2]).sum(axis=1)
+    ok &= (va[i1] != va[i2])                     # opposite directions along the edge: consistent winding
+    ok &= dot > cos_crease                        # dihedral angle below the crease angle
+    i1, i2, f1, f2 = i1[ok], i2[ok], f1[ok], f2[ok]
+    k1, k2 = k[i1], k[i2]
+    # corner ids 3 f + k: f1's corner k1 (vertex va1) matches f2's corner k2 + 1 (its vb = va1)
+    a1, b1 = 3 * f1 + k1, 3 * f1 + (k1 + 1) % 3
+    a2, b2 = 3 * f2 + (k2 + 1) % 3, 3 * f2 + k2
+    rows = np.concatenate([a1, b1])
+    cols = np.concatenate([a2, b2])
+    graph = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(3 * T, 3 * T))
+    _, label = connected_components(graph, directed=False)
+    w = (corner_angles(t)[:, :, None] * fn[:, None, :]).reshape(-1, 3)
+    acc = np.zeros((label.max() + 1, 3))
+    np.add.at(acc, label, w)
+    out = acc[label].reshape(T, 3, 3)
+    length = np.linalg.norm(out, axis=2, keepdims=True)
+    out = out / np.where(length > 0, length, 1.0)
+    # a mean that turned away from its own face (possible only across creases above 90 degrees)
+    # is no shading normal for it: that corner keeps the face normal
+    bad = (out * fn[:, None, :]).sum(axis=2) <= 1e-3
+    out[bad] = np.broadcast_to(fn[:, None, :], out.shape)[bad]
+    return out
+
+
+def orient_corner_normals(tris, normals) -> tuple[np.ndarray, np.ndarray]:
+    """Corner normals (T, 3, 3) made unit and turned to their triangle's winding side, and a (T,)
+    bool mask of the triangles whose normals are unusable: a corner normal that is not finite, zero
+    (or below 1e-20 in length) or perpendicular to its triangle (|cos| < 1e-6 with its face normal).
+
+    The flip makes every corner's normal lie within 90 degrees of its face normal, so the
+    interpolated normal never vanishes; which side a normal points to is decided by the geometry
+    (the winding) anyway, so a file whose normals point inward shades like one pointing outward.
+    """
+    t = np.asarray(tris, float).reshape(-1, 3, 3)
+    n = np.asarray(normals, float).reshape(-1, 3, 3)
+    with np.errstate(invalid="ignore", over="ignore"):
+        length = np.linalg.norm(n, axis=2, keepdims=True)
+        finite = np.isfinite(n).all(axis=2) & np.isfinite(length[..., 0])
+        good = finite & (length[..., 0] > 1e-20)
+        u = np.where(good[..., None], n / np.where(good[..., None], length, 1.0), 0.0)
+    c = (u * face_normals(t)[:, None, :]).sum(axis=2)
+    good &= np.abs(c) >= 1e-6
+    u = np.where((c < 0)[..., None], -u, u)
+    bad = ~good.all(axis=1)
+    u[bad] = 0.0
+    return u, bad

@@ -4,7 +4,8 @@ Units: lengths in scene units (metres by convention), point and spot intensity i
 area-light radiance in W/(m^2 sr) (RGB), emitted power in W (RGB). Colours are linear RGB.
 
 Geometry is flat: ``tri_verts`` (T, 3, 3) triangles and ``spheres`` (S, 4) centre + radius, each
-with a material index. The global primitive id space is triangles ``[0, T)`` then spheres
+with a material index; mirror and glass meshes may add per-corner shading normals
+(``tri_normals``). The global primitive id space is triangles ``[0, T)`` then spheres
 ``[T, T+S)``; the BVH, ``intersect`` and the kernels all use it. Area lights are emissive
 triangles: they are part of ``tri_verts`` (with a material whose ``emission`` is their radiance)
 and also listed in :class:`AreaLight` for photon emission.
@@ -111,11 +112,23 @@ class Scene:
     lights: list = field(default_factory=list)
     name: str = ""
     render_settings: dict = field(default_factory=dict)   # the scene file's [render] table, unchecked
+    #: Shading normals: None (every triangle flat, the default), or (T, 3, 3) float32 unit corner
+    #: normals, [t, i] at vertex i of triangle t, turned to the side of the winding normal; an
+    #: all-zero row marks a flat triangle. Only mirror and glass triangles have them (the loader
+    #: refuses them on diffuse meshes); the device interpolates them with the hit's barycentrics.
+    tri_normals: np.ndarray | None = None
 
     # --- flat arrays for the device -------------------------------------------------
     @property
     def n_tris(self) -> int:
         return int(len(self.tri_verts))
+
+    @property
+    def n_smooth(self) -> int:
+        """How many triangles have shading normals."""
+        if self.tri_normals is None:
+            return 0
+        return int(np.any(np.asarray(self.tri_normals).reshape(-1, 9) != 0, axis=1).sum())
 
     @property
     def n_prims(self) -> int:
