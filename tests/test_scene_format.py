@@ -422,6 +422,21 @@ BAD_INPUTS = [
      '"chrome"', "diffuse"),
     ("area-quad-field-on-mesh", edit('shape = "quad"', 'shape = "mesh"'), "lights[2]", "corner",
      "[-0.25, 2.9, -0.25]", "mesh area light"),
+    ("mesh-normals-unknown", edit('file = "tri.obj"', 'file = "tri.obj"\nnormals = "smoth"'), "shapes[3]",
+     "normals", '"smoth"', "did you mean 'smooth'?"),
+    ("mesh-normals-on-diffuse", edit('file = "tri.obj"', 'file = "tri.obj"\nnormals = "smooth"'), "shapes[3]",
+     "normals", '"smooth"', "mirror and glass materials only"),
+    ("mesh-normals-file-without-normals", lambda t: section(7, 'material = "white"', 'material = "chrome"')(
+        edit('file = "tri.obj"', 'file = "tri.obj"\nnormals = "file"')(t)), "shapes[3]", "normals", '"file"',
+     "has no vertex normals"),
+    ("mesh-crease-without-smooth", edit('file = "tri.obj"', 'file = "tri.obj"\ncrease_angle = 30.0'),
+     "shapes[3]", "crease_angle", "30.0", 'is used only with normals = "smooth"'),
+    ("mesh-crease-out-of-range", lambda t: section(7, 'material = "white"', 'material = "chrome"')(
+        edit('file = "tri.obj"', 'file = "tri.obj"\nnormals = "smooth"\ncrease_angle = 200')(t)), "shapes[3]",
+     "crease_angle", "200", ">= 0 and <= 180"),
+    ("area-mesh-normals", lambda t: edit('shape = "quad"', 'shape = "mesh"\nfile = "tri.obj"\nnormals = "smooth"')(
+        t[:t.index("corner = [-0.25, 2.9")] + t[t.index("radiance = 5.0"):]), "lights[2]", "normals", '"smooth"',
+     "unknown field for a mesh area light"),
 ]
 
 
@@ -794,7 +809,8 @@ def fuzz_dir():
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         (d / "meshes").mkdir()
-        shutil.copy(SCENES / "meshes" / "ring.obj", d / "meshes" / "ring.obj")
+        for mesh in ("ring.obj", "paraboloid.obj"):
+            shutil.copy(SCENES / "meshes" / mesh, d / "meshes" / mesh)
         write_scene(d, "")
         yield d
 

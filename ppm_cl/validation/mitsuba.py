@@ -14,7 +14,8 @@ What maps to what, and where the two renderers differ:
   +x along ``forward x up`` as ``Camera.frame()`` does; ``tests/test_mitsuba.py`` checks it on
   the Cornell box (the red wall on the left in both).
 * **Triangles**: one ``mitsuba.Mesh`` per material (face normals, winding kept: Mitsuba's face
-  normal is ``(v1 - v0) x (v2 - v0)`` like ours). **Spheres**: ``sphere`` shapes.
+  normal is ``(v1 - v0) x (v2 - v0)`` like ours). A scene with shading normals (mirror or glass
+  meshes with ``normals = "file"`` or ``"smooth"``) is refused: the export is flat. **Spheres**: ``sphere`` shapes.
 * **Materials**: ``diffuse`` -> ``twosided(diffuse)`` (ours reflect on both sides; Mitsuba's
   ``diffuse`` is one-sided); ``mirror`` -> ``twosided(conductor, material='none',
   specular_reflectance=reflectance)`` (a perfect mirror scaled by the reflectance, no Fresnel);
@@ -113,6 +114,9 @@ def _spot(light: SpotLight, approximate: bool) -> dict:
 def to_mitsuba(scene: Scene, spp: int = 64, seed: int = 0, max_depth: int = -1, rr_depth: int = 5,
                variant: str | None = None, approximate_spots: bool = False) -> dict:
     """The Mitsuba 3 scene dict of ``scene`` (see the module docstring for the mapping)."""
+    if getattr(scene, "n_smooth", 0):
+        raise ValueError(f"{scene.n_smooth} triangles have shading normals (a mesh with normals = \"file\" or "
+                         "\"smooth\"): the export writes flat triangles only, so the reference would differ")
     mi = _mi(variant)
     cam = scene.camera
     out: dict = {"type": "scene"}
