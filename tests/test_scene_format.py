@@ -649,6 +649,7 @@ def test_any_trimesh_exception_is_a_scene_error(tmp_path, monkeypatch):
     def boom(*args, **kwargs):
         raise Odd("inside trimesh")
     monkeypatch.setattr(trimesh, "load", boom)
+    monkeypatch.setattr(trimesh, "load_scene", boom)      # what geometry.read_mesh calls
     with pytest.raises(SceneError, match=r"could not load the mesh .*tri\.obj: Odd: inside trimesh") as e:
         load_scene(write_scene(tmp_path, BASE))
     assert e.value.field == "file"
