@@ -513,6 +513,21 @@ BAD_INPUTS = [
     ("luminaire-power-too-large", with_luminaire(("position = [0.0, 2.5, 0.0]",
                                                   "position = [0.0, 2.5, 0.0]\nflux = 1e20\nmultiplier = 1e3")),
      "lights[3]", "flux", "1e+20", "the light emits 5.59e+20 W"),
+    ("mesh-normals-unknown", edit('file = "tri.obj"', 'file = "tri.obj"\nnormals = "smoth"'), "shapes[3]",
+     "normals", '"smoth"', "did you mean 'smooth'?"),
+    ("mesh-normals-on-diffuse", edit('file = "tri.obj"', 'file = "tri.obj"\nnormals = "smooth"'), "shapes[3]",
+     "normals", '"smooth"', "mirror and glass materials only"),
+    ("mesh-normals-file-without-normals", lambda t: section(7, 'material = "white"', 'material = "chrome"')(
+        edit('file = "tri.obj"', 'file = "tri.obj"\nnormals = "file"')(t)), "shapes[3]", "normals", '"file"',
+     "has no vertex normals"),
+    ("mesh-crease-without-smooth", edit('file = "tri.obj"', 'file = "tri.obj"\ncrease_angle = 30.0'),
+     "shapes[3]", "crease_angle", "30.0", 'is used only with normals = "smooth"'),
+    ("mesh-crease-out-of-range", lambda t: section(7, 'material = "white"', 'material = "chrome"')(
+        edit('file = "tri.obj"', 'file = "tri.obj"\nnormals = "smooth"\ncrease_angle = 200')(t)), "shapes[3]",
+     "crease_angle", "200", ">= 0 and <= 180"),
+    ("area-mesh-normals", lambda t: edit('shape = "quad"', 'shape = "mesh"\nfile = "tri.obj"\nnormals = "smooth"')(
+        t[:t.index("corner = [-0.25, 2.9")] + t[t.index("radiance = 5.0"):]), "lights[2]", "normals", '"smooth"',
+     "unknown field for a mesh area light"),
 ]
 
 
@@ -725,6 +740,7 @@ def test_any_trimesh_exception_is_a_scene_error(tmp_path, monkeypatch):
     def boom(*args, **kwargs):
         raise Odd("inside trimesh")
     monkeypatch.setattr(trimesh, "load", boom)
+    monkeypatch.setattr(trimesh, "load_scene", boom)      # what geometry.read_mesh calls
     with pytest.raises(SceneError, match=r"could not load the mesh .*tri\.obj: Odd: inside trimesh") as e:
         load_scene(write_scene(tmp_path, BASE))
     assert e.value.field == "file"
@@ -885,7 +901,8 @@ def fuzz_dir():
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         (d / "meshes").mkdir()
-        shutil.copy(SCENES / "meshes" / "ring.obj", d / "meshes" / "ring.obj")
+        for mesh in ("ring.obj", "paraboloid.obj"):
+            shutil.copy(SCENES / "meshes" / mesh, d / "meshes" / mesh)
         shutil.copytree(SCENES / "luminaires", d / "luminaires")     # scenes/luminaires.toml's files
         write_scene(d, "")
         yield d
