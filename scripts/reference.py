@@ -13,7 +13,9 @@ independent renders of ``spp / seeds`` samples each. The EXR (``ppm_cl.film.writ
   deviation over the seeds divided by sqrt(seeds): the reference's own noise, to be added to the
   tested renderer's when comparing,
 
-and its header/sidecar the spp, seeds, variant, Mitsuba version and render times.
+and its header/sidecar the spp, seeds, variant, Mitsuba version, render times and the scene file's
+SHA-256 (``ppm_cl.validation.references.load_reference`` refuses the reference once the scene file
+changes). The references the validation scripts use ship in ``scenes/ref/`` (see that module).
 
 Variant: ``--variant auto`` (default) uses ``llvm_ad_rgb`` when a tiny test render works in a
 child process (Dr.Jit's LLVM backend needs a recent libLLVM: with the system's LLVM 15 it aborts
@@ -59,6 +61,7 @@ def main(argv=None) -> int:
     from ppm_cl.film import write_exr, write_png
     from ppm_cl.scene.format import load_scene
     from ppm_cl.validation.mitsuba import render_reference, usable_variant
+    from ppm_cl.validation.references import scene_sha256
 
     scene = load_scene(a.scene, resolution=a.resolution)
     variant = usable_variant(a.variant)
@@ -71,7 +74,8 @@ def main(argv=None) -> int:
     meta = {"reference": "mitsuba", "scene": str(a.scene), "variant": ref["variant"],
             "mitsuba_version": ref["mitsuba_version"], "spp": ref["spp"], "seeds": ref["seeds"],
             "spp_per_seed": ref["spp_per_seed"], "max_depth": a.max_depth, "seconds_per_seed": ref["seconds"],
-            "seconds": total, "resolution": [scene.camera.width, scene.camera.height]}
+            "seconds": total, "resolution": [scene.camera.width, scene.camera.height],
+            "scene_sha256": scene_sha256(a.scene)}
     a.output.parent.mkdir(parents=True, exist_ok=True)
     write_exr(a.output, {"rgb": ref["rgb"], "stderr": ref["stderr"], "stderr_Y": ref["stderr_Y"]}, meta)
     write_png(a.output.with_suffix(".png"), ref["rgb"].astype("float32"))

@@ -200,6 +200,326 @@ def plot(data, path: Path, floor: float):
     plt.close(fig)
 
 
+# --- the termination study (--termination) -------------------------------------------------------
+#: name: (resolution, render options besides the defaults); references: closed forms, or the
+#: Mitsuba EXRs shipped in scenes/ref/ (ppm_cl.validation.references)
+TERM_SCENES = {
+    "point-plane": ((64, 64), {}),
+    "sphere-point": ((48, 48), {"photon_slots": 16}),
+    "cornell-diffuse": ((64, 48), {"photon_slots": 16}),
+    "fail-caustic": ((64, 64), {}),
+    "cornell-caustics": ((64, 48), {"photon_slots": 16}),
+    "fail-shadow": ((64, 64), {}),
+    "fail-tiny-light": ((64, 48), {}),
+    "fail-stripes": ((64, 64), {}),
+}
+MITSUBA_SCENES = ("cornell-diffuse", "cornell-caustics")
+TARGET_KINDS = ("bound", "mean-error")
+KINDS = ("relative", "absolute")
+PREDICT_AT = (0.1, 0.5)
+
+
+def term_reference(name, res, ref_dir: Path | None):
+    """(L, se) per pixel: the closed form (se 0), or the shipped (or ``ref_dir``) Mitsuba EXR."""
+    from ppm_cl.validation import references
+    scene_path = ROOT / "scenes" / f"{name}.toml"
+    if name in MITSUBA_SCENES:
+        path = (ref_dir / f"{name}-{res[0]}x{res[1]}.exr") if ref_dir else references.shipped_reference(name, res)
+        L, se, _ = references.load_reference(path, scene_path.relative_to(ROOT), res)
+        return L, se
+    scene = load_scene(scene_path, resolution=res)
+    return analytic.reference_luminance(scene, res[0], res[1], "sppm"), np.zeros(res[0] * res[1])
+
+
+def _actual(Y, L, cov):
+    """The actual mean absolute and mean relative luminance error over the covered pixels (relative to
+    the reference, floored at 1e-3 of its mean as ErrorEstimate.per_pixel floors the estimate)."""
+    d = np.abs(Y - L)[cov]
+    Lc = np.abs(L[cov])
+    return float(d.mean()), float((d / np.maximum(Lc, 1e-3 * Lc.mean())).mean())
+
+
+def term_render(name, res, extra, L, seed, photons, cap, thresholds):
+    """One render per (scene, seed), replayed against every (kind, threshold, target): the loop's
+    stop rule (``ppm_cl.run.loop``: pass >= max(min_passes, 2), target value <= T and flagged share
+    <= max_flagged) is a function of the log records alone, so the first pass where it holds is
+    where a render with ``error=T`` would have stopped, at the time it would have taken (``elapsed``
+    counts only the renderer's own work). The render goes on until every combination has stopped or
+    the cap. Returns (per-pass rows, per-kind log records, {(kind, T, target): stop pass or None})."""
+    from ppm_cl.termination import mean_error_estimate
+    r = Renderer(ROOT / "scenes" / f"{name}.toml", passes=cap, photons_per_pass=photons, resolution=res,
+                 seed=seed, **extra)
+    o = r.options
+    first = max(o.min_passes, 2)
+    recs = {k: [] for k in KINDS}
+    rows = []
+    stops = {(k, T, t): None for k in KINDS for T in thresholds[k] for t in TARGET_KINDS}
+    for j in range(1, cap + 1):
+        rec = r.step()
+        if "error" not in rec:
+            continue
+        est = r.estimate(luminance_only=True)
+        a_abs, a_rel = _actual(est.radiance[:, -1], L, est.covered)
+        row = {"pass": j, "time": r.elapsed, "flagged": rec["flagged"], "actual": {"absolute": a_abs, "relative": a_rel}}
+        for kind in KINDS:
+            rel = kind == "relative"
+            summ = lambda w: est.summary(w, "luminance", rel)  # noqa: E731
+            me = mean_error_estimate(est, "luminance", rel, o.confidence)
+            kr = {"pass": j, "photons": rec["photons"], "time": rec["time"], "error": summ("bound"),
+                  "bias": summ("bias"), "noise": summ("noise"), "mean_error": me.as_dict(), "flagged": rec["flagged"]}
+            recs[kind].append(kr)
+            row[kind] = {"bound": kr["error"]["mean"], "value": me.value, "upper": me.upper, "se": me.se}
+        rows.append(row)
+        if j >= first and rec["flagged"] <= o.max_flagged:
+            for (kind, T, tgt), s in stops.items():
+                v = row[kind]["bound" if tgt == "bound" else "upper"]
+                if s is None and v <= T:
+                    stops[(kind, T, tgt)] = j
+        if all(s is not None for s in stops.values()):
+            break
+    return rows, recs, stops, o
+
+
+def predict_stop(records, T, target, stop, frac, min_passes, confidence):
+    """The StopPredictor's pass after ``frac`` of the passes to ``stop`` (None: no prediction)."""
+    from ppm_cl.termination import StopPredictor
+    k = max(1, int(round(frac * stop)))
+    pred = StopPredictor(T, target=target, metric="mean", confidence=confidence).predict(
+        [x for x in records if x["pass"] <= k])
+    if not pred.ok:
+        return {"at": k, "passes": None, "reason": pred.reason}
+    p = max(pred.passes, min_passes)
+    return {"at": k, "passes": p, "low": max(pred.passes_low, min_passes), "high": max(pred.passes_high, min_passes),
+            "error": p / stop - 1.0, "inside": bool(max(pred.passes_low, min_passes) <= stop <= pred.passes_high)}
+
+
+def run_termination_study(a):
+    scenes = a.scenes or list(TERM_SCENES)
+    seeds = range(1, (a.seeds or (3 if a.quick else 8)) + 1)
+    cap = a.max_passes or (512 if a.quick else 2048)
+    out, diag = [], []
+    t_start = time.perf_counter()
+    for name in scenes:
+        res, extra = TERM_SCENES[name]
+        try:
+            L, se = term_reference(name, res, a.ref_dir)
+        except (FileNotFoundError, ValueError) as err:
+            print(f"{name}: skipped: {err}", flush=True)
+            continue
+        covered_mean = float(np.abs(L[L > 0]).mean())
+        thresholds = {"relative": list(THRESHOLDS), "absolute": [t * covered_mean for t in THRESHOLDS]}
+        for seed in seeds:
+            t0 = time.perf_counter()
+            rows, recs, stops, o = term_render(name, res, {**extra}, L, seed, a.photons, cap, thresholds)
+            by_pass = {row["pass"]: row for row in rows}
+            for (kind, T, tgt), s in stops.items():
+                frac = THRESHOLDS[thresholds[kind].index(T)]
+                res_row = {"scene": name, "seed": seed, "kind": kind, "threshold": T, "fraction": frac, "target": tgt,
+                           "stop": "error" if s is not None else "cap", "passes": s or rows[-1]["pass"]}
+                at = by_pass[res_row["passes"]]
+                res_row.update(time=at["time"], actual=at["actual"][kind], flagged=at["flagged"],
+                               estimated=at[kind]["bound" if tgt == "bound" else "upper"],
+                               value=at[kind]["value"], se=at[kind]["se"])
+                res_row["actual_over_threshold"] = res_row["actual"] / T
+                res_row["min_passes_stop"] = s is not None and s <= max(o.min_passes, 2)
+                res_row["predictions"] = {str(f): predict_stop(recs[kind], T, tgt, s, f, max(o.min_passes, 2),
+                                                               o.confidence) if s else None for f in PREDICT_AT}
+                out.append(res_row)
+            for row in rows:        # the estimator's own check, at every pass
+                for kind in KINDS:
+                    diag.append({"scene": name, "seed": seed, "pass": row["pass"], "kind": kind,
+                                 "actual": row["actual"][kind], **row[kind], "flagged": row["flagged"]})
+            print(f"{name:16s} seed {seed}: {rows[-1]['pass']} passes, {rows[-1]['time']:.1f} s rendering "
+                  f"({time.perf_counter() - t0:.0f} s with the bookkeeping; total {time.perf_counter() - t_start:.0f} s)",
+                  flush=True)
+    return out, diag
+
+
+def term_cross_check(photons):
+    """The replay's stop pass equals a real ``loop`` with ``error=T, target=mean-error`` (point-plane)."""
+    res, extra = TERM_SCENES["point-plane"]
+    L, _ = term_reference("point-plane", res, None)
+    T = 0.125
+    r = Renderer(ROOT / "scenes" / "point-plane.toml", photons_per_pass=photons, resolution=res, seed=1,
+                 error=T, relative=True, target="mean-error", **extra)
+    reason = loop(r)
+    _, _, stops, _ = term_render("point-plane", res, extra, L, 1, photons, 512,
+                                 {"relative": [T], "absolute": [1e9]})
+    return reason, r.state.passes, stops[("relative", T, "mean-error")]
+
+
+def _fmt_pred(p):
+    if p is None:
+        return "cap"
+    if p["passes"] is None:
+        return "none"
+    return f"{100 * p['error']:+.0f} %"
+
+
+def term_summary(out, diag) -> str:
+    lines = []
+    me = [r for r in out if r["target"] == "mean-error"]
+    bd = [r for r in out if r["target"] == "bound"]
+    lines.append("| scene | kind | T | bound: passes | s | actual / T | mean-error: passes | s | actual / T "
+                 "| prediction @10 % | @50 % | time saved |")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    keys = []
+    for r in me:
+        k = (r["scene"], r["kind"], r["fraction"])
+        if k not in keys:
+            keys.append(k)
+
+    def med(v):
+        v = [x for x in v if x is not None]
+        return float(np.median(v)) if v else float("nan")
+
+    for k in keys:
+        m = [r for r in me if (r["scene"], r["kind"], r["fraction"]) == k]
+        b = [r for r in bd if (r["scene"], r["kind"], r["fraction"]) == k]
+        T = m[0]["threshold"]
+        cell = lambda rs: (f"{'>' if any(x['stop'] == 'cap' for x in rs) else ''}{med([x['passes'] for x in rs]):.0f}",  # noqa: E731
+                           f"{med([x['time'] for x in rs]):.1f}",
+                           " ".join(f"{x['actual_over_threshold']:.2f}" for x in rs))
+        preds = [" ".join(_fmt_pred(x["predictions"][str(f)]) for x in m) for f in PREDICT_AT]
+        saved = [1.0 - x["time"] / y["time"] for x, y in zip(m, b) if y["time"] > 0]
+        capped = any(y["stop"] == "cap" for y in b)
+        lines.append(f"| {k[0]} | {k[1][:3]} | {T:.3g} | " + " | ".join(cell(b)) + " | " + " | ".join(cell(m))
+                     + f" | {preds[0]} | {preds[1]} | {'>=' if capped else ''}{100 * med(saved):.0f} % |")
+    # the rates the issue asks for
+    def rate(rs, f):
+        return (sum(1 for r in rs if f(r)), len(rs))
+    ok = lambda r: r["stop"] == "error"  # noqa: E731
+    met = [r for r in me if ok(r)]
+    binding = [r for r in met if not r["min_passes_stop"]]
+    lines.append("")
+    for lab, rs in (("all mean-error runs", me), ("stopped by the target", met),
+                    ("... after more than min_passes", binding)):
+        n_in, n = rate(rs, lambda r: 0.8 <= r["actual_over_threshold"] <= 1.0)
+        n_hi, _ = rate(rs, lambda r: r["actual_over_threshold"] > 1.0)
+        lines.append(f"- {lab}: {n} runs; actual / T in [0.8, 1.0]: {n_in} ({100 * n_in / max(n, 1):.0f} %), "
+                     f"above 1: {n_hi} ({100 * n_hi / max(n, 1):.0f} %)")
+    for tgt, rs in (("mean-error", met), ("bound", [r for r in bd if ok(r)])):
+        for f in PREDICT_AT:
+            ps = [r["predictions"][str(f)] for r in rs]
+            n_ok = sum(1 for p in ps if p and p["passes"] is not None and abs(p["error"]) <= 0.25)
+            n_pred = sum(1 for p in ps if p and p["passes"] is not None)
+            n_in = sum(1 for p in ps if p and p["passes"] is not None and p["inside"])
+            lines.append(f"- prediction ({tgt} target) after {int(100 * f)} % of the passes: within +-25 % in "
+                         f"{n_ok} of {len(ps)} runs ({100 * n_ok / max(len(ps), 1):.0f} %; {len(ps) - n_pred} without "
+                         f"a prediction); of those predicted, {n_ok} / {n_pred} within +-25 %, the interval holds the "
+                         f"stop in {n_in} / {n_pred}")
+    # the estimator at every pass: actual / value, and how often actual > upper
+    lines.append("\n| scene | kind | passes | actual / estimated value (median) | actual > upper | se / value |")
+    lines.append("|---|---|---|---|---|---|")
+    for sc in dict.fromkeys(d["scene"] for d in diag):
+        for kind in KINDS:
+            for lo, hi in ((4, 16), (17, 64), (65, 10 ** 9)):
+                ds = [d for d in diag if d["scene"] == sc and d["kind"] == kind and lo <= d["pass"] <= hi
+                      and d["value"] == d["value"]]
+                if not ds:
+                    continue
+                ratio = np.median([d["actual"] / d["value"] for d in ds])
+                over = np.mean([d["actual"] > d["upper"] for d in ds])
+                sev = np.median([d["se"] / d["value"] for d in ds])
+                lines.append(f"| {sc} | {kind[:3]} | {lo}-{hi if hi < 10 ** 9 else 'end'} | {ratio:.3f} | "
+                             f"{100 * over:.0f} % | {100 * sev:.1f} % |")
+    return "\n".join(lines) + "\n"
+
+
+def term_plot(out, path: Path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenes = list(dict.fromkeys(r["scene"] for r in out))
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4.4))
+    cols = dict(zip(scenes, plt.rcParams["axes.prop_cycle"].by_key()["color"] * 2))
+    off = {s: 0.9 + 0.2 * k / max(len(scenes) - 1, 1) for k, s in enumerate(scenes)}
+    for r in out:
+        x = r["fraction"] * off[r["scene"]] * (1.0 if r["kind"] == "relative" else 1.04)
+        mk = ("o" if r["kind"] == "relative" else "s")
+        if r["target"] == "mean-error":
+            ax[0].semilogx(x, r["actual_over_threshold"], mk, color=cols[r["scene"]], ms=4,
+                           mfc=cols[r["scene"]] if r["stop"] == "error" else "none")
+        else:
+            ax[0].semilogx(x, r["actual_over_threshold"], mk, color=cols[r["scene"]], ms=3, alpha=0.35,
+                           mfc="none")
+    ax[0].axhspan(0.8, 1.0, color="tab:green", alpha=0.12)
+    ax[0].axhline(1.0, color="k", lw=0.8)
+    for s in scenes:
+        ax[0].plot([], [], "o", color=cols[s], label=s)
+    ax[0].plot([], [], "ko", ms=4, label="mean-error target (filled; hollow: cap)")
+    ax[0].plot([], [], "ko", ms=3, mfc="none", alpha=0.35, label="bound target")
+    ax[0].set_xlabel("threshold (relative; absolute: x mean luminance)  o relative, s absolute")
+    ax[0].set_ylabel("actual mean error at the stop / threshold")
+    ax[0].set_title("actual error at the stop (band: 0.8-1.0)", fontsize=9)
+    ax[0].set_ylim(0, 1.6)
+    ax[0].legend(fontsize=6, loc="upper left")
+    for k, f in enumerate(PREDICT_AT):
+        for r in out:
+            if r["target"] != "mean-error" or r["stop"] != "error":
+                continue
+            p = r["predictions"][str(f)]
+            y = p["error"] if p and p["passes"] is not None else None
+            if y is None:
+                ax[1].semilogx(r["passes"], -0.9, "x", color=cols[r["scene"]], ms=4)
+            else:
+                ax[1].semilogx(r["passes"], np.clip(y, -0.9, 2.0), "o" if k == 0 else "^", color=cols[r["scene"]],
+                               ms=4, mfc="none" if k == 0 else cols[r["scene"]])
+    ax[1].axhspan(-0.25, 0.25, color="tab:green", alpha=0.12)
+    ax[1].axhline(0, color="k", lw=0.8)
+    ax[1].plot([], [], "ko", mfc="none", label="after 10 % of the passes")
+    ax[1].plot([], [], "k^", label="after 50 %")
+    ax[1].plot([], [], "kx", label="no prediction (too few passes)")
+    ax[1].set_ylim(-1.0, 2.05)
+    ax[1].set_xlabel("actual stopping pass (mean-error target)")
+    ax[1].set_ylabel("predicted / actual stopping pass - 1")
+    ax[1].set_title("stop prediction (band: +-25 %)", fontsize=9)
+    ax[1].legend(fontsize=7)
+    for k, s in enumerate(scenes):
+        m = {(r["kind"], r["fraction"], r["seed"]): r for r in out if r["scene"] == s and r["target"] == "mean-error"}
+        b = {(r["kind"], r["fraction"], r["seed"]): r for r in out if r["scene"] == s and r["target"] == "bound"}
+        xs = sorted({key[1] for key in m})
+        for kind, mk in (("relative", "o-"), ("absolute", "s--")):
+            ys = [np.median([b[key]["time"] / max(m[key]["time"], 1e-9) for key in m if key[:2] == (kind, x)])
+                  for x in xs]
+            ax[2].loglog(xs, ys, mk, color=cols[s], ms=4, label=s if kind == "relative" else None)
+    ax[2].set_xlabel("threshold fraction")
+    ax[2].set_ylabel("time to the bound target's stop / mean-error target's")
+    ax[2].set_title("time saved by the mean-error target (o- relative, s-- absolute)", fontsize=9)
+    ax[2].legend(fontsize=6)
+    fig.tight_layout()
+    save_png(fig, path)
+    plt.close(fig)
+
+
+def main_termination(a) -> int:
+    a.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    if a.from_json:
+        data = json.loads(a.from_json.read_text())
+    else:
+        reason, passes, replay = term_cross_check(a.photons)
+        print(f"cross-check (point-plane, relative 0.125, mean-error): loop stopped ({reason}) at pass {passes}, "
+              f"the replay at pass {replay}", flush=True)
+        if replay != passes:
+            raise SystemExit("the replay of the stop rule disagrees with ppm_cl.run.loop")
+        out, diag = run_termination_study(a)
+        data = {"quick": a.quick, "photons_per_pass": a.photons, "runs": out, "per_pass": diag}
+        (a.out / "termination.json").write_text(json.dumps(data))
+    md = term_summary(data["runs"], data["per_pass"])
+    print(md)
+    (a.out / "termination.md").write_text(md)
+    png = a.out / "termination.png"
+    term_plot(data["runs"], png)
+    if a.docs:
+        img = ROOT / "docs" / "img"
+        img.mkdir(parents=True, exist_ok=True)
+        shutil.copy(png, img / f"termination{'-quick' if a.quick else ''}.png")
+    print(f"wrote {a.out}/termination.json, .md, .png in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="actual error against time; termination at thresholds")
     ap.add_argument("--quick", action="store_true")
@@ -215,7 +535,16 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "speed_accuracy")
     ap.add_argument("--docs", action="store_true", help="copy the chart to docs/img/")
     ap.add_argument("--from-json", type=Path, default=None, help="only redraw the chart from a saved .json")
+    ap.add_argument("--termination", action="store_true",
+                    help="the termination study: both targets on every scene with a reference")
+    ap.add_argument("--scenes", nargs="+", default=None, choices=sorted(TERM_SCENES),
+                    help="--termination: these scenes (default all)")
+    ap.add_argument("--seeds", type=int, default=None, help="--termination: seeds per scene (default 8; quick 3)")
+    ap.add_argument("--ref-dir", type=Path, default=None,
+                    help="--termination: Mitsuba references NAME-WxH.exr from here (default: scenes/ref/)")
     a = ap.parse_args(argv)
+    if a.termination:
+        return main_termination(a)
     if a.from_json:
         data = json.loads(a.from_json.read_text())
         png = a.from_json.with_suffix(".png")
