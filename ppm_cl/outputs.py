@@ -112,10 +112,17 @@ def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
         "laplacian_radius": float(np.sqrt(rl2[valid]).mean()) if valid.any() else None,
         "stored_photons": r.group.stored,
         "error": err, "bias": summ("bias"), "noise": summ("noise"),
-        "mean_error": mean_error_estimate(est, o.channel, o.relative, o.confidence).as_dict(),
+        "mean_error": mean_error_estimate(est, o.channel, o.relative, o.confidence, blind=blind_pixels(r)).as_dict(),
         "flagged": float(est.flagged()[valid].mean()) if valid.any() else 0.0,   # unfiltered, cheap
         "probes": probes(r),
     }
+
+
+def blind_pixels(r) -> np.ndarray:
+    """(P,) covered pixels that no photon and no emission has reached in any pass: their estimate
+    is exactly 0 (``termination.mean_error_estimate(blind=)``)."""
+    st = r.state
+    return (st.n_valid > 0) & (st.s_count == 0) & ~np.any(st.direct_sum != 0, axis=1)
 
 
 def probes(r) -> list:

@@ -201,11 +201,14 @@ class MeanError:
     relative: bool
     channel: str
     per_pixel: np.ndarray | None = field(default=None, repr=False)   # (P,) m_hat (relative if asked)
+    blind: int = 0          # pixels in the mean that no photon (and no emission) has reached
+    blind_upper: float = 0.0   # their share of ``upper``: the joint Poisson limit of their radiance
 
     def as_dict(self) -> dict:
         """For the JSON-lines log: ``rec["mean_error"] = me.as_dict()``."""
         return {"value": self.value, "upper": self.upper, "se": self.se, "confidence": self.confidence,
-                "pixels": self.pixels, "relative": self.relative, "channel": self.channel}
+                "pixels": self.pixels, "relative": self.relative, "channel": self.channel,
+                "blind": self.blind, "blind_upper": self.blind_upper}
 
 
 def _as_estimate(x) -> ErrorEstimate:
@@ -235,7 +238,7 @@ def _as_estimate(x) -> ErrorEstimate:
 
 def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative: bool = False,
                         confidence: float | None = None, pixels=None, samples: str = "paired",
-                        footprint: float = 1.0, keep_per_pixel: bool = False) -> MeanError:
+                        footprint: float = 1.0, keep_per_pixel: bool = False, blind=None) -> MeanError:
     """The image's actual mean absolute (``relative``: relative) error, estimated, with its
     one-sided upper confidence limit (module docstring: derivation and measured numbers).
 
@@ -246,7 +249,21 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
     largest expected error; relative: the same floor). ``confidence`` of ``upper`` (default the
     estimate's). ``pixels``: a (P,) mask or indices restricting the mean (a sensor). ``samples``:
     how the estimate's noise was formed (``paired``: s^2 carries the bias noise twice over).
-    ``footprint``: pixels per independent error (1: independent pixels)."""
+    ``footprint``: pixels per independent error (1: independent pixels).
+
+    ``blind``: a (P,) mask of the covered pixels that no photon and no emission has reached in any
+    pass (``Progressive.blind()``-style: ``s_count == 0`` and no direct term). Their estimate is
+    exactly 0 at every pass, so their actual error is their radiance L_p >= 0 itself, and the
+    count 0 is its unbiased estimate: they add 0 to ``value`` and to ``se`` (the Laplacian's bias
+    estimate, gathered over a 3x larger disc that reaches lit neighbours, and the Poisson *bound*
+    that ``estimate`` puts in their noise are no estimate of it). ``upper`` gets their joint
+    Poisson limit instead: no photon landed in the union of their discs, so with confidence
+    1 - beta the expected count there is below -ln(beta), and summed over pixels, each photon
+    counted in at most ``footprint`` discs, ``sum_p L_p <= footprint max_p U_p`` (U_p the per-pixel
+    Poisson bound, ``est.noise`` there); relative, each term is also at most 1 (``|0 - L| / max(L,
+    floor)``). Measured (docs/validation.md): on ``fail-tiny-light`` (19 % of the pixels in true
+    shadow) the relative ``value`` was 3.0x the actual mean error without this, 1.00x with it; on
+    ``fail-caustic`` (27 %) 6.6x. ``None``: no pixel is treated so (the former behaviour)."""
     est = _as_estimate(estimate_or_arrays)
     conf = est.confidence if confidence is None else float(confidence)
     if not 0.0 < conf < 1.0:
@@ -279,6 +296,11 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
     # E[B^2 + s^2 - k tau^2] = beta^2 + sigma_u^2 = E e^2, and E[m_hat^2] = m^2 + Var m_hat
     var_e = np.maximum(b * b + s * s - k * tau * tau - mhat * mhat + var_m, 0.0)
     var = var_e + var_m
+    bl = np.zeros_like(sel) if blind is None else (np.asarray(blind, bool).reshape(-1) & sel)
+    if bl.any():
+        mhat = mhat.copy()
+        mhat[bl] = 0.0
+        var[bl] = 0.0
     e2 = dataclasses.replace(est, bound=mhat)
     v = e2.per_pixel("bound", channel, relative)
     if channel == "rgb":
@@ -296,8 +318,16 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
         return nan
     value = float(vs.mean())
     se = float(math.sqrt(max(footprint, 1.0) * np.nansum(var_sel[sel])) / n)
-    upper = value + float(stats.norm.ppf(conf)) * se
-    return MeanError(value, upper, se, conf, est.passes, n, relative, channel, v if keep_per_pixel else None)
+    extra = 0.0
+    if bl.any():
+        u = est.per_pixel("noise", channel, relative)[bl]       # the Poisson bound (relative: / floor)
+        u = u[np.isfinite(u)]
+        if u.size:
+            total = max(footprint, 1.0) * float(u.max())
+            extra = (min(total, float(u.size)) if relative else total) / n
+    upper = value + float(stats.norm.ppf(conf)) * se + extra
+    return MeanError(value, upper, se, conf, est.passes, n, relative, channel, v if keep_per_pixel else None,
+                     int(bl.sum()), extra)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -403,7 +433,7 @@ class StopPredictor:
     def __init__(self, threshold: float, target: str = "bound", metric: str = "mean", confidence: float = 0.9,
                  alpha: float = 2 / 3, min_records: int = 4, min_pass: int = 2, interval: float = 0.9,
                  max_passes: int = 10 ** 8, target_field: Sequence[str] | None = None,
-                 residual_floor: float = 0.01):
+                 residual_floor: float = 0.01, pixel_noise: bool = True):
         if target not in TARGETS:
             raise ValueError(f"target {target!r}: choose one of {TARGETS}")
         if not threshold > 0:
@@ -421,6 +451,7 @@ class StopPredictor:
         self.target_field = tuple(target_field) if target_field else (
             ("error", metric) if target == "bound" else ("mean_error", "upper"))
         self.residual_floor = float(residual_floor)
+        self.pixel_noise = bool(pixel_noise)
         self.records: list[dict] = []
 
     # model pieces ----------------------------------------------------------------------------
@@ -431,12 +462,13 @@ class StopPredictor:
         tq = stats.t.ppf(1.0 - (1.0 - self.confidence) / 2.0, i - 1.0)
         return F, np.sqrt(G), tq * c4(i - 1.0)
 
-    def _psi(self, i, A, C, C2=0.0, C3=0.0):
+    def _psi(self, i, A, C, C2=0.0, C3=0.0, D=0.0):
         F, g, tc = self.basis(i)
+        i = np.asarray(i, float)
         if self.target == "bound":
-            nu = np.asarray(i, float) - 1.0
-            return A * F + (C + C2 / np.sqrt(nu) + C3 / nu) * g * tc
-        return expected_abs_error(A * F, C * g)
+            nu = i - 1.0
+            return A * F + ((C + C2 / np.sqrt(nu) + C3 / nu) * g + D / np.sqrt(i)) * tc
+        return expected_abs_error(A * F, C * g + D / np.sqrt(i))
 
     # the fit -----------------------------------------------------------------------------------
     def _rows(self, records):
@@ -467,20 +499,24 @@ class StopPredictor:
         wb, wn = rel(b), rel(nz)
         n = len(i)
         quantile = self.metric != "mean"
-        M = np.zeros((2 * n, 4 if quantile else 2))
+        M = np.zeros((2 * n, 5))
         M[:n, 0], M[n:, 1] = F * wb, N * wn
         if quantile:
             # a quantile of t s_p over the pixels also carries the chi_nu spread of s (~ 1/sqrt(nu))
             M[n:, 2] = N * wn / np.sqrt(i - 1.0)
             M[n:, 3] = N * wn / (i - 1.0)
+        if self.pixel_noise:
+            # pixel sampling: the jittered eye ray's own spread (texture, edges, emitters seen) has a
+            # per-pass variance that does not grow as R_j shrinks, so its mean's sd falls as 1/sqrt(i)
+            M[n:, 4] = tc * wn / np.sqrt(i)
         rhs = np.concatenate([b * wb, nz * wn])
-        coef, _ = optimize.nnls(M, rhs)
-        A, C = float(coef[0]), float(coef[1])
-        C2 = float(coef[2]) if quantile else 0.0
-        C3 = float(coef[3]) if quantile else 0.0
-        if not (np.isfinite(A) and np.isfinite(C)) or (A <= 0 and C <= 0):
+        used = np.flatnonzero(M.any(axis=0))
+        coef = np.zeros(5)
+        coef[used], _ = optimize.nnls(M[:, used], rhs)
+        A, C, C2, C3, D = (float(x) for x in coef)
+        if not (np.isfinite(A) and np.isfinite(C) and np.isfinite(D)) or (A <= 0 and C <= 0 and D <= 0):
             return "degenerate fit: the bias and noise amplitudes are both 0"
-        psi = self._psi(i, A, C, C2, C3)
+        psi = self._psi(i, A, C, C2, C3, D)
         if not np.all(psi > 0):
             return "degenerate fit: the model is 0 at a logged pass"
         # kappa: the later passes weigh more (nu), as the aggregate's shape settles with the chi_nu spread
@@ -491,12 +527,12 @@ class StopPredictor:
         res = float(np.sqrt((w * (lr - lk) ** 2).sum()))
         if not (np.isfinite(kappa) and kappa > 0):
             return "degenerate fit: no scale fits the target"
-        return {"A": A, "C": C, "C2": C2, "C3": C3, "kappa": kappa, "residual": res}
+        return {"A": A, "C": C, "C2": C2, "C3": C3, "D": D, "kappa": kappa, "residual": res}
 
     def _cross(self, p: dict, scale: float, start: int) -> int | None:
         """The first pass >= start where kappa * scale * Psi <= threshold (Psi decreases in i)."""
         def f(j):
-            psi = float(self._psi(np.array([float(j)]), p["A"], p["C"], p["C2"], p["C3"])[0])
+            psi = float(self._psi(np.array([float(j)]), p["A"], p["C"], p["C2"], p["C3"], p.get("D", 0.0))[0])
             return p["kappa"] * scale * psi <= self.threshold
         if f(start):
             return start

@@ -9,7 +9,8 @@
 For each scene with a reference -- ``point-plane`` and ``sphere-point`` (closed forms,
 ``ppm_cl.validation.closed_form``; sphere-point rendered with photon_slots = 16 so the photon mapper computes the
 full bounce series) and ``cornell-diffuse`` (photon_slots = 16 too) against the Mitsuba EXR of ``scripts/reference.py``
-(``--cornell-ref``, default ``out/ref/cornell-diffuse.exr``; skipped with a message if absent) --
+(``--cornell-ref``, default the shipped ``scenes/ref/cornell-diffuse-64x48.exr``; skipped with a
+message if absent) --
 and for a one-at-a-time design around the default (radius schedule pppm/ppm, kernel
 biweight/triweight/smoothstep, Laplacian radius scale 1/2/3), several seeds, it renders in
 ``--mode sppm`` (the default; the references are pixel averages) and after passes 4, 8, ..., N
@@ -90,15 +91,15 @@ def plan(quick: bool, seeds: int | None):
 def reference(scene_name: str, res, cornell_ref: Path):
     """(L, se) luminance per pixel in the renderer's order; se = None for closed forms."""
     if scene_name == "cornell-diffuse":
-        from ppm_cl.film import read_exr
-        if not cornell_ref.is_file():
+        from ppm_cl.validation import references
+        path = cornell_ref or references.shipped_reference(scene_name, res)
+        try:
+            L, se, _ = references.load_reference(path, f"scenes/{scene_name}.toml", res)
+        except FileNotFoundError:
             return None
-        layers, meta = read_exr(cornell_ref, required=("rgb", "stderr_Y"))
-        if layers["rgb"].shape[:2] != (res[1], res[0]):
-            raise SystemExit(f"{cornell_ref}: {layers['rgb'].shape[1]}x{layers['rgb'].shape[0]}, "
-                             f"need {res[0]}x{res[1]}: rerun scripts/reference.py --resolution {res[0]}x{res[1]}")
-        L = analytic.luminance(layers["rgb"].astype(float)).ravel()
-        return L, layers["stderr_Y"].astype(float).ravel()
+        except ValueError as err:
+            raise SystemExit(str(err)) from None
+        return L, se
     scene = load_scene(ROOT / "scenes" / f"{scene_name}.toml", resolution=res)
     return analytic.reference_luminance(scene, res[0], res[1], "sppm"), None
 
@@ -136,8 +137,10 @@ def run(args) -> list[dict]:
         res, photons, extra = SCENES[scene_name]
         ref = reference(scene_name, res, args.cornell_ref)
         if ref is None:
-            print(f"{scene_name}: no reference at {args.cornell_ref}: skipped (make one with "
-                  f"python scripts/reference.py scenes/{scene_name}.toml -o {args.cornell_ref} --spp 16384 --seeds 16)")
+            from ppm_cl.validation import references
+            path = args.cornell_ref or references.shipped_reference(scene_name, res)
+            print(f"{scene_name}: no reference at {path}: skipped (make one with "
+                  f"{references.make_command(f'scenes/{scene_name}.toml', path, res)})")
             continue
         L, se = ref
         checkpoints = {2 ** k for k in range(2, 11) if 2 ** k <= max_passes}
@@ -403,7 +406,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="passes up to 64 and fewer combos (~2 min)")
     ap.add_argument("--seeds", type=int, default=None, help="seeds per combo (default 3; quick 3/2)")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "calibrate")
-    ap.add_argument("--cornell-ref", type=Path, default=ROOT / "out" / "ref" / "cornell-diffuse.exr")
+    ap.add_argument("--cornell-ref", type=Path, default=None,
+                    help="Mitsuba reference EXR (default: scenes/ref/cornell-diffuse-64x48.exr, shipped)")
     ap.add_argument("--docs", action="store_true", help="copy the chart to docs/img/calibration-{quick,full}.png")
     ap.add_argument("--from-json", type=Path, default=None, help="redo table and plot from a results.json")
     ap.add_argument("--fail", action="store_true", help="the failure scenes (fail-*.toml) and the flags instead")

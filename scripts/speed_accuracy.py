@@ -6,8 +6,10 @@
     python scripts/speed_accuracy.py --quick --docs    # also docs/img/speed-accuracy*.png
 
 Scene: ``cornell-diffuse`` (64 x 48) against the Mitsuba reference of ``scripts/reference.py``
-(``--ref``, default ``out/ref/cornell-diffuse.exr``), or ``--scene point-plane`` against its
-closed form. Every ppm-cl run is ``--mode sppm`` with 50k photons per pass and ``photon_slots =
+(``--ref``; default the one shipped in ``scenes/ref/cornell-diffuse-64x48.exr``, 16384 spp, so no
+run needs Mitsuba or waits for a reference; ``ppm_cl.validation.references``), or ``--scene
+point-plane`` against its closed form. The Mitsuba *timing* curve needs the ``reference`` extra
+and is left out, with a message, without it. Every ppm-cl run is ``--mode sppm`` with 50k photons per pass and ``photon_slots =
 16`` (``--photon-slots``, explicit; 6 drops the light of paths with more than 6 diffuse photon
 hits, 2 % of this scene's radiance, a bias no error estimate sees):
 
@@ -79,13 +81,18 @@ def errors(Y, L, covered=None):
 
 
 def load_reference(scene_name, res, ref_path):
+    """(L, se) per pixel: the Mitsuba EXR (``--ref``, default the one shipped in scenes/ref/) or the
+    closed form (se 0)."""
     if scene_name == "cornell-diffuse":
-        from ppm_cl.film import read_exr
-        if not ref_path.is_file():
-            raise SystemExit(f"{ref_path} missing: python scripts/reference.py scenes/cornell-diffuse.toml "
-                             f"-o {ref_path} --spp 16384 --seeds 16 (or --scene point-plane)")
-        layers, meta = read_exr(ref_path, required=("rgb", "stderr_Y"))
-        return analytic.luminance(layers["rgb"].astype(float)).ravel(), layers["stderr_Y"].astype(float).ravel()
+        from ppm_cl.validation import references
+        path = ref_path or references.shipped_reference(scene_name, res)
+        try:
+            L, se, meta = references.load_reference(path, f"scenes/{scene_name}.toml", res)
+        except (FileNotFoundError, ValueError) as err:
+            raise SystemExit(f"{err} (or --scene point-plane)") from None
+        print(f"reference: {path} ({meta.get('spp')} spp, {meta.get('seeds')} seeds, Mitsuba "
+              f"{meta.get('mitsuba_version')})", flush=True)
+        return L, se
     scene = load_scene(ROOT / "scenes" / f"{scene_name}.toml", resolution=res)
     return analytic.reference_luminance(scene, res[0], res[1], "sppm"), np.zeros(res[0] * res[1])
 
@@ -246,6 +253,7 @@ def term_render(name, res, extra, L, seed, photons, cap, thresholds):
     where a render with ``error=T`` would have stopped, at the time it would have taken (``elapsed``
     counts only the renderer's own work). The render goes on until every combination has stopped or
     the cap. Returns (per-pass rows, per-kind log records, {(kind, T, target): stop pass or None})."""
+    from ppm_cl.outputs import blind_pixels
     from ppm_cl.termination import mean_error_estimate
     r = Renderer(ROOT / "scenes" / f"{name}.toml", passes=cap, photons_per_pass=photons, resolution=res,
                  seed=seed, **extra)
@@ -264,7 +272,7 @@ def term_render(name, res, extra, L, seed, photons, cap, thresholds):
         for kind in KINDS:
             rel = kind == "relative"
             summ = lambda w: est.summary(w, "luminance", rel)  # noqa: E731
-            me = mean_error_estimate(est, "luminance", rel, o.confidence)
+            me = mean_error_estimate(est, "luminance", rel, o.confidence, blind=blind_pixels(r))
             kr = {"pass": j, "photons": rec["photons"], "time": rec["time"], "error": summ("bound"),
                   "bias": summ("bias"), "noise": summ("noise"), "mean_error": me.as_dict(), "flagged": rec["flagged"]}
             recs[kind].append(kr)
@@ -321,7 +329,13 @@ def run_termination_study(a):
                                estimated=at[kind]["bound" if tgt == "bound" else "upper"],
                                value=at[kind]["value"], se=at[kind]["se"])
                 res_row["actual_over_threshold"] = res_row["actual"] / T
-                res_row["min_passes_stop"] = s is not None and s <= max(o.min_passes, 2)
+                # what held the stop: min_passes (the target was met at the first pass it could be),
+                # flags (the target was met a pass before, the flagged share held it), else the target
+                key = "bound" if tgt == "bound" else "upper"
+                prev = by_pass.get((s or 0) - 1)
+                res_row["limited_by"] = ("cap" if s is None else "min_passes" if s <= max(o.min_passes, 2)
+                                         else "flags" if prev is not None and prev[kind][key] <= T else "target")
+                res_row["min_passes_stop"] = res_row["limited_by"] == "min_passes"
                 res_row["predictions"] = {str(f): predict_stop(recs[kind], T, tgt, s, f, max(o.min_passes, 2),
                                                                o.confidence) if s else None for f in PREDICT_AT}
                 out.append(res_row)
@@ -339,7 +353,7 @@ def term_cross_check(photons):
     """The replay's stop pass equals a real ``loop`` with ``error=T, target=mean-error`` (point-plane)."""
     res, extra = TERM_SCENES["point-plane"]
     L, _ = term_reference("point-plane", res, None)
-    T = 0.125
+    T = 0.0625
     r = Renderer(ROOT / "scenes" / "point-plane.toml", photons_per_pass=photons, resolution=res, seed=1,
                  error=T, relative=True, target="mean-error", **extra)
     reason = loop(r)
@@ -390,14 +404,18 @@ def term_summary(out, diag) -> str:
         return (sum(1 for r in rs if f(r)), len(rs))
     ok = lambda r: r["stop"] == "error"  # noqa: E731
     met = [r for r in me if ok(r)]
-    binding = [r for r in met if not r["min_passes_stop"]]
+    binding = [r for r in met if r["limited_by"] == "target"]
     lines.append("")
-    for lab, rs in (("all mean-error runs", me), ("stopped by the target", met),
-                    ("... after more than min_passes", binding)):
+    for lab, rs in (("all mean-error runs", me), ("stopped by the target (not the cap)", met),
+                    ("... where the target held the stop (not min_passes, not the flags)", binding)):
         n_in, n = rate(rs, lambda r: 0.8 <= r["actual_over_threshold"] <= 1.0)
         n_hi, _ = rate(rs, lambda r: r["actual_over_threshold"] > 1.0)
         lines.append(f"- {lab}: {n} runs; actual / T in [0.8, 1.0]: {n_in} ({100 * n_in / max(n, 1):.0f} %), "
                      f"above 1: {n_hi} ({100 * n_hi / max(n, 1):.0f} %)")
+    lim = {}
+    for r in me:
+        lim[r["limited_by"]] = lim.get(r["limited_by"], 0) + 1
+    lines.append("- what held the mean-error runs' stop: " + ", ".join(f"{k} {v}" for k, v in sorted(lim.items())))
     for tgt, rs in (("mean-error", met), ("bound", [r for r in bd if ok(r)])):
         for f in PREDICT_AT:
             ps = [r["predictions"][str(f)] for r in rs]
@@ -500,7 +518,7 @@ def main_termination(a) -> int:
         data = json.loads(a.from_json.read_text())
     else:
         reason, passes, replay = term_cross_check(a.photons)
-        print(f"cross-check (point-plane, relative 0.125, mean-error): loop stopped ({reason}) at pass {passes}, "
+        print(f"cross-check (point-plane, relative 0.0625, mean-error): loop stopped ({reason}) at pass {passes}, "
               f"the replay at pass {replay}", flush=True)
         if replay != passes:
             raise SystemExit("the replay of the stop rule disagrees with ppm_cl.run.loop")
@@ -524,7 +542,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="actual error against time; termination at thresholds")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--scene", default="cornell-diffuse", choices=sorted(RES))
-    ap.add_argument("--ref", type=Path, default=ROOT / "out" / "ref" / "cornell-diffuse.exr")
+    ap.add_argument("--ref", type=Path, default=None,
+                    help="the Mitsuba reference EXR (default: scenes/ref/cornell-diffuse-64x48.exr, shipped)")
     ap.add_argument("--photons", type=int, default=50_000)
     ap.add_argument("--passes", type=int, default=None, help="passes per ppm-cl run (default 256; quick 64)")
     ap.add_argument("--max-spp", type=int, default=None, help="Mitsuba up to this spp (default 2048; quick 256)")

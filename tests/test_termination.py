@@ -331,6 +331,71 @@ def test_mean_error_edge_cases():
         mean_error_estimate(e, samples="both")
 
 
+def test_mean_error_blind_pixels():
+    """Pixels no photon reached (estimate exactly 0): they add 0 to ``value`` and ``se`` whatever
+    their (Laplacian) bias estimate and Poisson noise bound say, and ``upper`` gets their joint
+    Poisson limit ``footprint max U / n`` (relative: each term at most 1, so at most n_blind / n).
+    Fails if blind pixels' bias or Poisson bound leak into ``value`` (the former behaviour: the
+    check against the estimate without them), or if the upper drops their limit."""
+    rng = np.random.default_rng(5)
+    P, nb = 1000, 250
+    bias = rng.normal(0, 0.02, P)
+    sigma = rng.uniform(0.05, 0.1, P)
+    L = rng.uniform(0.5, 1.5, P)
+    blind = np.zeros(P, bool)
+    blind[:nb] = True
+    L[blind] = 0.0                           # the estimate there is 0; noise = the Poisson bound U
+    U = np.where(blind, rng.uniform(0.01, 0.02, P), 0.0)
+    t = float(stats.t.ppf(0.95, 15))
+    noise = np.where(blind, U, sigma * t)
+    bias[blind] = 0.3                        # a Laplacian that reaches lit neighbours: no estimate here
+    arr = {"passes": 16, "bias": bias, "noise": noise, "t_quantile": t, "radiance": L, "confidence": 0.9}
+    old = mean_error_estimate(arr)
+    me = mean_error_estimate(arr, blind=blind)
+    lit = mean_error_estimate(arr, pixels=np.flatnonzero(~blind))
+    assert me.blind == nb and me.pixels == P
+    assert me.value == pytest.approx(lit.value * (P - nb) / P, rel=1e-12)
+    assert me.se == pytest.approx(lit.se * (P - nb) / P, rel=1e-12)
+    z = float(stats.norm.ppf(0.9))
+    assert me.blind_upper == pytest.approx(U.max() / P, rel=1e-12)
+    assert me.upper == pytest.approx(me.value + z * me.se + U.max() / P, rel=1e-12)
+    assert old.value > me.value + 0.2 * nb / P                      # the bias 0.3 was counted before
+    fp = mean_error_estimate(arr, blind=blind, footprint=9.0)
+    assert fp.blind_upper == pytest.approx(9.0 * U.max() / P, rel=1e-12)
+    # relative: blind pixels divide by the floor (1e-3 of the mean), each term capped at 1
+    rel = mean_error_estimate(arr, relative=True, blind=blind, footprint=1e6)
+    assert rel.blind_upper == pytest.approx(nb / P, rel=1e-12)
+    assert mean_error_estimate(arr, relative=True).value > 5 * rel.value     # U / floor ~ 15 each before
+    assert json.loads(json.dumps(me.as_dict()))["blind"] == nb
+
+
+def test_mean_error_blind_pixels_on_a_render(device):
+    """fail-tiny-light, 64 passes of 50k photons at 64x48 (seed 1): 19 % of the covered pixels are in
+    true shadow (no photon ever). The estimated mean relative error, with the blind pixels as such,
+    is the actual one against the closed form within 5 % (measured 0.0457 vs 0.0458); treated as
+    ordinary pixels their Poisson bound over the 1e-3 floor made it 3x too large (measured 0.138)."""
+    from ppm_cl.outputs import blind_pixels
+    from ppm_cl.render import Renderer
+    from ppm_cl.scene.format import load_scene
+    from ppm_cl.validation import closed_form
+
+    res = (64, 48)
+    L = closed_form.reference_luminance(load_scene("scenes/fail-tiny-light.toml", resolution=res), *res, "sppm")
+    r = Renderer("scenes/fail-tiny-light.toml", device=device, passes=64, photons_per_pass=50_000,
+                 resolution=res, seed=1)
+    for _ in range(64):
+        rec = r.step()
+    est = r.estimate(luminance_only=True)
+    cov, bl = est.covered, blind_pixels(r)
+    assert 0.1 < bl[cov].mean() < 0.3
+    d, Lc = np.abs(est.radiance[:, -1] - L)[cov], np.abs(L[cov])
+    actual = float((d / np.maximum(Lc, 1e-3 * Lc.mean())).mean())
+    me = mean_error_estimate(est, relative=True, blind=bl)
+    assert me.value == pytest.approx(actual, rel=0.05)
+    assert mean_error_estimate(est, relative=True).value > 2 * actual
+    assert rec["mean_error"]["blind"] == int(bl.sum())         # the log record uses them too
+
+
 # ---------------------------------------------------------------------------------------------
 # the schedule and the stop predictor
 # ---------------------------------------------------------------------------------------------
@@ -444,6 +509,32 @@ def test_predictor_exact_model():
     assert p.passes_low < truth < p.passes_high and p.passes_high / p.passes_low < 1.15
     assert p.seconds == pytest.approx(2.0 * truth) and p.seconds_per_pass == pytest.approx(2.0)
     assert "stop ~ pass" in p.describe() and json.dumps(p.as_dict())
+
+
+def test_predictor_pixel_sampling_noise():
+    """Records whose noise has a pixel-sampling part (the jittered eye ray over an emitter edge or a
+    sub-pixel texture: a per-pass variance that does not grow as R_j shrinks, so its mean's sd falls
+    as 1/sqrt(i); measured on cornell-diffuse and fail-stripes, where the logged noise falls as
+    i^-0.42..-0.47 instead of sqrt(G_i)'s i^-0.34): noise ``(C sqrt(G_i) + D / sqrt(i)) t c4``. After
+    50 % of the passes the predictor with the D term is within 3 % and recovers D to 2 %; without it
+    (``pixel_noise=False``, the former model) it is more than 10 % late. On records without such noise
+    (``_model_records``) the D term stays 0 (test_predictor_exact_model)."""
+    A, C, D = 0.01, 0.05, 0.4
+    i = np.arange(2, 4001, dtype=float)
+    F, G = schedule_sums(i)
+    tc = stats.t.ppf(0.95, i - 1) * c4(i - 1)
+    b, nz = A * F, (C * np.sqrt(G) + D / np.sqrt(i)) * tc
+    recs = [{"pass": int(j), "photons": int(j), "time": float(j), "error": {"mean": float(x + y)},
+             "bias": {"mean": float(x)}, "noise": {"mean": float(y)}} for j, x, y in zip(i, b, nz)]
+    thr = recs[400 - 2]["error"]["mean"]
+    truth = next(r["pass"] for r in recs if r["error"]["mean"] <= thr)
+    k = truth // 2
+    p = StopPredictor(thr, "bound", "mean").predict(recs[:k - 1])
+    assert p.ok and abs(p.passes / truth - 1) <= 0.03, (p.passes, truth)
+    assert p.amplitudes["D"] == pytest.approx(D, rel=0.02)
+    old = StopPredictor(thr, "bound", "mean", pixel_noise=False).predict(recs[:k - 1])
+    assert old.passes / truth - 1 > 0.10, (old.passes, truth)
+    assert StopPredictor(thr, "bound", "mean").predict(_model_records(60, A, C)).amplitudes["D"] < 1e-6
 
 
 def test_predictor_refuses_and_explains():

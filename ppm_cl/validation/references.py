@@ -30,6 +30,7 @@ SHIPPED = ROOT / "scenes" / "ref"
 
 
 def scene_sha256(scene_path) -> str:
+    """The SHA-256 of the scene file's bytes (recorded by ``scripts/reference.py``)."""
     return hashlib.sha256(Path(scene_path).read_bytes()).hexdigest()
 
 
@@ -51,6 +52,8 @@ def load_reference(path, scene_path, resolution):
     makes it) if absent, ``ValueError`` if its size or its scene's hash does not match."""
     from ..film import read_exr
     path = Path(path)
+    if not Path(scene_path).is_file() and (ROOT / scene_path).is_file():
+        scene_path = ROOT / scene_path          # a repository-relative path, from another folder
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no reference; make it with {make_command(scene_path, path, resolution)}")
     layers, meta = read_exr(path, required=("rgb", "stderr_Y"))
