@@ -151,14 +151,16 @@ class RenderOptions:
     error: float | None = option(None, "stop when the estimated image error reaches this (default: no target)",
                                  kind="float", unit="radiance (or relative with --relative)", resume=True,
                                  check=_positive, group="termination")
-    target: str = option("bound", "what --error is compared with: bound (the metric of the per-pixel bounds: "
-                         "each pixel within its bound at the confidence; about twice the actual error) or "
-                         "mean-error (an upper confidence limit of the image's actual mean absolute error)",
-                         kind="str", choices=TARGETS, resume=True, group="termination")
+    target: str = option("mean-error", "what --error is compared with: mean-error (an upper confidence limit of "
+                         "the image's actual mean absolute, or relative, error: stops with the actual error at "
+                         "0.8-1.0 of the target) or bound (the --metric of the per-pixel bounds: each pixel within "
+                         "its bound at the confidence; stops with the actual mean error at about half the target, "
+                         "5-10x later)", kind="str", choices=TARGETS, resume=True, group="termination")
     relative: bool = option(False, "error relative to each pixel's radiance (floored at 1e-3 of the image mean)",
                             kind="bool", resume=True, group="termination")
-    metric: str = option("mean", "image aggregate of the per-pixel bound that the target compares with",
-                         kind="str", choices=METRICS, resume=True, group="termination")
+    metric: str = option("mean", "image aggregate of the per-pixel bound that the target compares with "
+                         "(median, p95, max: with --target bound)", kind="str", choices=METRICS, resume=True,
+                         group="termination")
     channel: str = option("luminance", "per-pixel error of the luminance or of the worst RGB channel",
                           kind="str", choices=CHANNELS, resume=True, group="termination")
     confidence: float = option(0.9, "confidence 1 - beta of the bound", kind="float", resume=True,
@@ -236,6 +238,9 @@ class RenderOptions:
         if self.error is not None and not self.estimate_error:
             raise OptionError(f"{source} error = {self.error!r}: a target needs the error estimate "
                               f"(estimate_error = true)")
+        if self.error is not None and self.target == "mean-error" and self.metric != "mean":
+            raise OptionError(f"{source} metric = {self.metric!r}: aggregates the per-pixel bounds, so it needs "
+                              f"target = 'bound' (the mean-error target is the image's mean error)")
         return self
 
     def as_dict(self) -> dict:

@@ -105,7 +105,7 @@ def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
         return base
     summ = lambda w: est.summary(w, o.channel, o.relative)  # noqa: E731
     err = summ("bound")
-    err.update(target=o.error, metric=o.metric, relative=o.relative, channel=o.channel)
+    err.update(target=o.error, metric=o.metric, relative=o.relative, channel=o.channel, target_kind=o.target)
     return {
         **base,
         "mean_radius": float(np.sqrt(r2[valid]).mean()) if valid.any() else None,

@@ -245,13 +245,19 @@ def _draw_error_panel(ax: Any, records: Sequence[Mapping[str, Any]]) -> None:
     _line(ax, photons, series(records, "error", "p95"), color=_EST, lw=2.2, ls="--", label="estimated (p95)")
     _line(ax, photons, series(records, "bias", "mean"), color=_BIAS, lw=1.0, label="bias (mean)")
     _line(ax, photons, series(records, "noise", "mean"), color=_NOISE, lw=1.0, label="noise (mean)")
+    _line(ax, photons, series(records, "mean_error", "value"), color=_ACTUAL, lw=1.4, ls="--",
+          label="estimated actual (mean)")
+    _line(ax, photons, series(records, "mean_error", "upper"), color=_ACTUAL, lw=0.9, ls="-.",
+          label="estimated actual, upper limit")
     actual_mean = series(records, "actual", "mean")
     _line(ax, photons, actual_mean, color=_ACTUAL, lw=2.2, label=slope_label("actual (mean)", actual_mean))
     _line(ax, photons, series(records, "actual", "rmse"), color=_ACTUAL, lw=1.0, ls=":", label="actual (RMSE)")
 
     target = _number(_last_value(records, "error", "target"))
     if _positive(target):
-        ax.axhline(target, color="0.3", lw=1.0, ls="-.", label=f"target ({metric}) = {target:.3g}")
+        kind = _last_value(records, "error", "target_kind") or "bound"
+        what = "upper limit of the mean actual error" if kind == "mean-error" else f"{metric} bound"
+        ax.axhline(target, color="0.3", lw=1.0, ls="-.", label=f"target ({what}) = {target:.3g}")
 
     ax.set_xscale("log")
     ax.set_yscale("log")

@@ -5,6 +5,7 @@
     python scripts/calibrate.py                  # passes 4..1024, every combo (3 seeds: ~40 min)
     python scripts/calibrate.py --quick --docs   # also write docs/img/calibration-quick.png
     python scripts/calibrate.py --fail [--quick] [--docs]   # the failure cases (fail-*.toml), maps
+    python scripts/calibrate.py --framework-table  # docs/error-framework.md's point-plane table (~2 min)
 
 For each scene with a reference -- ``point-plane`` and ``sphere-point`` (closed forms,
 ``ppm_cl.validation.closed_form``; sphere-point rendered with photon_slots = 16 so the photon mapper computes the
@@ -401,6 +402,31 @@ def main_fail(a) -> int:
     return 0
 
 
+def main_framework_table(a) -> int:
+    """docs/error-framework.md's table: point-plane at 128 x 128, 100k photons a pass, seed 1, default
+    options, radius schedules global (pppm) and per-pixel (ppm); coverage of the bound and of the
+    centred interval at 50/90/95/99 % after 4, 16, 64, 256 passes (~1-2 min on 2 cores)."""
+    res, checks = (128, 128), (4, 16, 64, 256)
+    L, _ = reference("point-plane", res, None)
+    lines = ["| schedule | passes | 50 % | 90 % | 95 % | 99 % |", "|---|---|---|---|---|---|"]
+    t0 = time.perf_counter()
+    for sched in ("pppm", "ppm"):
+        r = Renderer(ROOT / "scenes" / "point-plane.toml", passes=max(checks), photons_per_pass=100_000,
+                     resolution=res, seed=1, radius_schedule=sched)
+        for j in range(1, max(checks) + 1):
+            r.step()
+            if j in checks:
+                rows = {row["confidence"]: row for row in evaluate(r, L, None, j) if row["samples"] == "paired"}
+                lines.append(f"| {sched} | {j} | " + " | ".join(
+                    f"{rows[c]['coverage']:.3f} ({rows[c]['centred']:.3f})" for c in CONFIDENCES) + " |")
+        print(f"{sched}: R_1 = {float(np.sqrt(r.state.r1_sq[0])):.4f}, {max(checks)} passes "
+              f"(total {time.perf_counter() - t0:.0f} s)", flush=True)
+    md = "\n".join(lines) + "\n"
+    print(md)
+    (a.out / "framework-table.md").write_text(md)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="coverage of the error bound against references")
     ap.add_argument("--quick", action="store_true", help="passes up to 64 and fewer combos (~2 min)")
@@ -412,8 +438,12 @@ def main(argv=None) -> int:
     ap.add_argument("--from-json", type=Path, default=None, help="redo table and plot from a results.json")
     ap.add_argument("--fail", action="store_true", help="the failure scenes (fail-*.toml) and the flags instead")
     ap.add_argument("--resume", action="store_true", help="keep the combos already in OUT/results.json")
+    ap.add_argument("--framework-table", action="store_true",
+                    help="only docs/error-framework.md's point-plane table (128x128, 100k photons, seed 1)")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
+    if a.framework_table:
+        return main_framework_table(a)
     if a.fail:
         return main_fail(a)
     t0 = time.perf_counter()

@@ -4,6 +4,7 @@
     python scripts/speed_accuracy.py --quick           # ~5 min on 2 cores
     python scripts/speed_accuracy.py                   # longer runs (~25 min)
     python scripts/speed_accuracy.py --quick --docs    # also docs/img/speed-accuracy*.png
+    python scripts/speed_accuracy.py --termination --quick [--docs]   # both targets, every scene
 
 Scene: ``cornell-diffuse`` (64 x 48) against the Mitsuba reference of ``scripts/reference.py``
 (``--ref``; default the one shipped in ``scenes/ref/cornell-diffuse-64x48.exr``, 16384 spp, so no
@@ -30,15 +31,27 @@ every ppm-cl variant (same eye rays). The termination runs use all covered pixel
 renderer's own stopping rule does. The reference's own noise
 puts a floor under the measured error of everything (its RMS standard error, drawn as a line).
 
-Termination: ppm-cl (default options) rendered with ``error=T`` for relative thresholds
-T = 0.5, 0.25, 0.125, 0.0625 (mean relative bound at 90 %; the seed's figure uses these numbers)
-and absolute thresholds T x ``--abs-scale`` (default 0.2, i.e. 0.1 ... 0.0125 W/(m^2 sr): the
-image's mean luminance is 0.26, so they are 38 % ... 4.8 % of it), capped at ``--max-passes``
-(the mean bound falls like passes^(-1/3) with pppm, so each halving of the threshold costs 8x the
-passes: the smallest thresholds may hit the cap); reported: passes, time, the actual mean error when it stopped, and its ratio to
-the threshold. A calibrated 90 % bound is about 2x the mean absolute error (1.645 sigma against
-0.80 sigma for Gaussian noise), so actual / threshold near 0.5 means the stop rule is honest,
-near 1 or above that it stopped too early.
+Termination (this scene, seed 7): ppm-cl rendered with ``error=T`` and each ``target``
+(``mean-error``, the default: the upper confidence limit of the image's actual mean error;
+``bound``: the mean of the 90 % bounds) for relative thresholds T = 0.5, 0.25, 0.125, 0.0625 and
+absolute thresholds T x ``--abs-scale`` (default 0.2, i.e. 0.1 ... 0.0125 W/(m^2 sr): the image's
+mean luminance is 0.26, so they are 38 % ... 4.8 % of it), capped at ``--max-passes`` (each
+halving of the threshold costs 8x the passes: the smallest may hit the cap); reported: passes,
+time, the actual mean error when it stopped, and its ratio to the threshold (mean-error target:
+0.8-1.0 is what was asked; bound target: about 0.5, as a calibrated 90 % bound is about 2x the mean
+absolute error, 1.645 sigma against 0.80 sigma for Gaussian noise).
+
+``--termination`` runs the termination study instead: both targets on every scene with a
+reference (closed forms; the shipped Mitsuba references of cornell-diffuse and cornell-caustics),
+relative thresholds 0.5 ... 0.0625 and absolute ones the same fractions of each scene's mean
+luminance, over ``--seeds`` seeds (quick: 3, cap 512 passes; ~6-11 min on 2 shared cores). One
+render per (scene, seed) is replayed against every (threshold, target): the loop's stop rule is a
+function of the log records alone, and a real ``loop`` run is checked to stop at the replay's pass.
+It prints, per scene and threshold, the passes, seconds and actual error / threshold at the stop
+for both targets, the stop prediction's error after 10 % and 50 % of the passes
+(``StopPredictor`` fed the records so far), the time saved, the rates the issue asks for, and the
+estimator's own check at every pass; it writes ``OUT/termination.{json,md,png}`` (``--docs``:
+``docs/img/termination-quick.png``).
 """
 from __future__ import annotations
 
@@ -138,22 +151,24 @@ def run_mitsuba(scene_path, res, L, max_spp, mask=None):
 
 def run_termination(scene_path, res, L, photons, max_passes, abs_scale):
     out = []
-    for relative in (True, False):
-        for T in THRESHOLDS:
-            target = T if relative else T * abs_scale
-            r = Renderer(scene_path, passes=max_passes, photons_per_pass=photons, resolution=res, seed=7,
-                         error=target, relative=relative, **SLOTS)
-            reason = loop(r)
-            Y = r.progressive.radiance()[:, 3]
-            rmse, rel, mae = errors(Y, L, r.state.n_valid > 0)
-            actual = rel if relative else mae
-            est = r.estimate()
-            out.append({"relative": relative, "threshold": target, "stop": reason, "passes": r.state.passes,
-                        "time": r.elapsed, "estimated": r.current_error(est), "actual": actual,
-                        "actual_over_threshold": actual / target})
-            print(f"  stop at {'relative' if relative else 'absolute'} {target:.4g}: {reason} after "
-                  f"{r.state.passes} passes, {r.elapsed:.1f} s, actual mean error {actual:.4g} "
-                  f"({actual / target:.2f} x threshold)", flush=True)
+    for target_kind in ("mean-error", "bound"):
+        for relative in (True, False):
+            for T in THRESHOLDS:
+                target = T if relative else T * abs_scale
+                r = Renderer(scene_path, passes=max_passes, photons_per_pass=photons, resolution=res, seed=7,
+                             error=target, relative=relative, target=target_kind, **SLOTS)
+                reason = loop(r)
+                Y = r.progressive.radiance()[:, 3]
+                rmse, rel, mae = errors(Y, L, r.state.n_valid > 0)
+                actual = rel if relative else mae
+                rec = r.log[-1]
+                estimated = rec["mean_error"]["upper"] if target_kind == "mean-error" else rec["error"]["mean"]
+                out.append({"target": target_kind, "relative": relative, "threshold": target, "stop": reason,
+                            "passes": r.state.passes, "time": r.elapsed, "estimated": estimated, "actual": actual,
+                            "actual_over_threshold": actual / target})
+                print(f"  {target_kind} target, {'relative' if relative else 'absolute'} {target:.4g}: {reason} after "
+                      f"{r.state.passes} passes, {r.elapsed:.1f} s, actual mean error {actual:.4g} "
+                      f"({actual / target:.2f} x threshold)", flush=True)
     return out
 
 
@@ -189,17 +204,17 @@ def plot(data, path: Path, floor: float):
         a.set_xlabel("seconds")
     ax[0].legend(fontsize=7)
     term = data.get("termination") or []
-    for relative, mk, lab in ((True, "o", "relative"), (False, "s", "absolute")):
-        rs = [r for r in term if r["relative"] == relative]
-        if rs:
-            ax[2].loglog([r["threshold"] for r in rs], [r["actual"] for r in rs], mk, label=f"{lab}: actual at stop")
-            ax[2].loglog([r["threshold"] for r in rs], [r["estimated"] for r in rs], mk, mfc="none",
-                         label=f"{lab}: estimated at stop")
+    for tk, col in (("mean-error", "tab:green"), ("bound", "tab:purple")):
+        for relative, mk, lab in ((True, "o", "relative"), (False, "s", "absolute")):
+            rs = [r for r in term if r["relative"] == relative and r.get("target", "bound") == tk]
+            if rs:
+                ax[2].loglog([r["threshold"] for r in rs], [r["actual"] for r in rs], mk, color=col,
+                             label=f"{tk} target, {lab}: actual at stop")
     if term:
         x = np.array([min(r["threshold"] for r in term) / 1.5, max(r["threshold"] for r in term) * 1.5])
         ax[2].loglog(x, x, "k-", lw=0.8, label="= threshold")
         ax[2].loglog(x, 0.5 * x, "k:", lw=0.8, label="threshold / 2")
-        ax[2].set_xlabel("threshold (mean bound, 90 %)")
+        ax[2].set_xlabel("threshold")
         ax[2].set_title("termination: mean error when rendering stopped", fontsize=9)
         ax[2].legend(fontsize=7)
     fig.tight_layout()
@@ -450,29 +465,38 @@ def term_plot(out, path: Path):
     import matplotlib.pyplot as plt
 
     scenes = list(dict.fromkeys(r["scene"] for r in out))
-    fig, ax = plt.subplots(1, 3, figsize=(14, 4.4))
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4.6))
     cols = dict(zip(scenes, plt.rcParams["axes.prop_cycle"].by_key()["color"] * 2))
-    off = {s: 0.9 + 0.2 * k / max(len(scenes) - 1, 1) for k, s in enumerate(scenes)}
+    off = {s: 0.88 + 0.24 * k / max(len(scenes) - 1, 1) for k, s in enumerate(scenes)}
+    ticks = sorted(THRESHOLDS)
     for r in out:
-        x = r["fraction"] * off[r["scene"]] * (1.0 if r["kind"] == "relative" else 1.04)
-        mk = ("o" if r["kind"] == "relative" else "s")
-        if r["target"] == "mean-error":
-            ax[0].semilogx(x, r["actual_over_threshold"], mk, color=cols[r["scene"]], ms=4,
-                           mfc=cols[r["scene"]] if r["stop"] == "error" else "none")
+        x = r["fraction"] * off[r["scene"]] * (1.0 if r["kind"] == "relative" else 1.03)
+        y = min(r["actual_over_threshold"], 1.58)
+        c = cols[r["scene"]]
+        mk = "o" if r["kind"] == "relative" else "s"
+        if r["target"] == "bound":
+            ax[0].semilogx(x, y, mk, color="0.6", ms=2.5)
+        elif r["limited_by"] == "target":
+            ax[0].semilogx(x, y, mk, color=c, ms=4.5)
+        elif r["limited_by"] == "cap":
+            ax[0].semilogx(x, y, "x", color=c, ms=4)
         else:
-            ax[0].semilogx(x, r["actual_over_threshold"], mk, color=cols[r["scene"]], ms=3, alpha=0.35,
-                           mfc="none")
+            ax[0].semilogx(x, y, mk, color=c, ms=4, mfc="none")
     ax[0].axhspan(0.8, 1.0, color="tab:green", alpha=0.12)
     ax[0].axhline(1.0, color="k", lw=0.8)
     for s in scenes:
         ax[0].plot([], [], "o", color=cols[s], label=s)
-    ax[0].plot([], [], "ko", ms=4, label="mean-error target (filled; hollow: cap)")
-    ax[0].plot([], [], "ko", ms=3, mfc="none", alpha=0.35, label="bound target")
-    ax[0].set_xlabel("threshold (relative; absolute: x mean luminance)  o relative, s absolute")
+    ax[0].plot([], [], "ko", ms=4.5, label="mean-error target, stop held by the target")
+    ax[0].plot([], [], "ko", ms=4, mfc="none", label="... by min_passes or the flags")
+    ax[0].plot([], [], "kx", ms=4, label="... cap (flagged share > 5 %)")
+    ax[0].plot([], [], "o", color="0.6", ms=2.5, label="bound target")
+    ax[0].set_xticks(ticks, [f"{t:g}" for t in ticks])
+    ax[0].minorticks_off()
+    ax[0].set_xlabel("threshold (relative: o; absolute, x mean luminance: s)")
     ax[0].set_ylabel("actual mean error at the stop / threshold")
-    ax[0].set_title("actual error at the stop (band: 0.8-1.0)", fontsize=9)
+    ax[0].set_title("actual error at the stop (band 0.8-1.0; clipped at 1.6)", fontsize=9)
     ax[0].set_ylim(0, 1.6)
-    ax[0].legend(fontsize=6, loc="upper left")
+    ax[0].legend(fontsize=6, loc="upper left", ncol=2)
     for k, f in enumerate(PREDICT_AT):
         for r in out:
             if r["target"] != "mean-error" or r["stop"] != "error":
@@ -488,23 +512,27 @@ def term_plot(out, path: Path):
     ax[1].axhline(0, color="k", lw=0.8)
     ax[1].plot([], [], "ko", mfc="none", label="after 10 % of the passes")
     ax[1].plot([], [], "k^", label="after 50 %")
-    ax[1].plot([], [], "kx", label="no prediction (too few passes)")
+    ax[1].plot([], [], "kx", label="no prediction (< 4 records)")
     ax[1].set_ylim(-1.0, 2.05)
     ax[1].set_xlabel("actual stopping pass (mean-error target)")
-    ax[1].set_ylabel("predicted / actual stopping pass - 1")
-    ax[1].set_title("stop prediction (band: +-25 %)", fontsize=9)
+    ax[1].set_ylabel("predicted / actual stopping pass - 1 (clipped at 2)")
+    ax[1].set_title("stop prediction (band +-25 %)", fontsize=9)
     ax[1].legend(fontsize=7)
-    for k, s in enumerate(scenes):
+    for s in scenes:
         m = {(r["kind"], r["fraction"], r["seed"]): r for r in out if r["scene"] == s and r["target"] == "mean-error"}
         b = {(r["kind"], r["fraction"], r["seed"]): r for r in out if r["scene"] == s and r["target"] == "bound"}
+        if all(r["stop"] == "cap" for r in m.values()):
+            continue
         xs = sorted({key[1] for key in m})
         for kind, mk in (("relative", "o-"), ("absolute", "s--")):
             ys = [np.median([b[key]["time"] / max(m[key]["time"], 1e-9) for key in m if key[:2] == (kind, x)])
                   for x in xs]
             ax[2].loglog(xs, ys, mk, color=cols[s], ms=4, label=s if kind == "relative" else None)
-    ax[2].set_xlabel("threshold fraction")
+    ax[2].set_xticks(ticks, [f"{t:g}" for t in ticks])
+    ax[2].minorticks_off()
+    ax[2].set_xlabel("threshold (relative; absolute: x mean luminance)")
     ax[2].set_ylabel("time to the bound target's stop / mean-error target's")
-    ax[2].set_title("time saved by the mean-error target (o- relative, s-- absolute)", fontsize=9)
+    ax[2].set_title("time saved (o- relative, s-- absolute; bound capped at 512: a lower limit)", fontsize=8)
     ax[2].legend(fontsize=6)
     fig.tight_layout()
     save_png(fig, path)
@@ -609,10 +637,10 @@ def main(argv=None) -> int:
               f"{1000 * r['time'] / r['passes']:.0f} |")
     for r in data["mitsuba"][-3:]:
         print(f"| Mitsuba path | {r['spp']} spp | {r['time']:.1f} | {r['rmse']:.4f} | {r['relative']:.4f} | |")
-    print("\n| threshold | kind | stop | passes | seconds | estimated | actual | actual / threshold |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| target | threshold | kind | stop | passes | seconds | estimated | actual | actual / threshold |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in data["termination"]:
-        print(f"| {r['threshold']:.4g} | {'relative' if r['relative'] else 'absolute'} | {r['stop']} | {r['passes']} | "
+        print(f"| {r['target']} | {r['threshold']:.4g} | {'relative' if r['relative'] else 'absolute'} | {r['stop']} | {r['passes']} | "
               f"{r['time']:.1f} | {r['estimated']:.4g} | {r['actual']:.4g} | {r['actual_over_threshold']:.2f} |")
     if a.docs:
         img = ROOT / "docs" / "img"

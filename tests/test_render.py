@@ -91,7 +91,7 @@ def test_same_seed_same_image_and_different_seed_differs():
 
 def test_termination_at_target():
     r = Renderer(SCENE, passes=200, photons_per_pass=20_000, resolution=(32, 32), error=0.08,
-                 relative=True, seed=2)
+                 relative=True, seed=2, target="bound")      # the mean-error target: test_stop_rules.py
     reason = loop(r)
     assert reason == "error"
     assert r.log[-1]["error"]["mean"] <= 0.08
