@@ -59,6 +59,20 @@ in 96 / 92.5 / 92 % at 90 % (the normal plug-in: 59 % at i = 4; ``upper = value`
 Assumptions: Gaussian per-pass samples, independent pixels, the bias model (it fails on the
 ``flagged`` pixels, where the bound fails too), and radiance noise independent of the Laplacian's.
 
+4. Pixels no photon (and no emission) has reached (``blind=``): their estimate is exactly 0, so
+   their error is their radiance itself, whose unbiased estimate from a count of 0 is 0; they add
+   0 to ``value`` and ``se`` and their joint Poisson limit to ``upper`` (see
+   :func:`mean_error_estimate`). Without this, the Laplacian's bias estimate (from a 3x larger
+   disc reaching lit neighbours) and the Poisson *bound* in their noise made the relative mean
+   error of shadowed scenes 3-7x too large.
+
+Measured on renders against independent references (``scripts/speed_accuracy.py --termination``,
+docs/validation.md): actual / value 0.99-1.00 on point-plane and sphere-point at every pass,
+1.00 on the Cornell boxes up to 64 passes and 1.02-1.07 after (edge leaks the bias model does not
+see); the actual error is above ``upper`` at 0-25 % of the passes on the smooth scenes against a
+nominal 10 %, because neighbouring pixels share photons (z-scores' sd 1.1-1.4 over 8 seeds on
+point-plane: a footprint of 1.3-2; ``se`` is 1-2 % of the value there, so it moves a stop by < 1 %).
+
 Stop prediction (:class:`StopPredictor`)
 ----------------------------------------
 With the global schedule ``R_j^2 = R_1^2 f_j``, ``f_j = prod_{k<j} (k + alpha)/(k + 1)``
@@ -79,7 +93,12 @@ scales the level by ``exp(+-z rho)`` (``rho`` the weighted RMS log residual, at 
 the later half of the records (a heuristic: the residuals of running means are correlated). With
 alpha = 2/3 both parts fall as i^(-1/3) asymptotically, so the total alone cannot separate them;
 fitting them separately follows the small-i terms (t, c4, the discrete sums) that bend a log-log
-line. Measured on a 4000-pixel synthetic run (tests): after 10 % / 20 % of the passes to a crossing
+line. The noise also gets a pixel-sampling term ``D t c4 / sqrt(i)`` (``pixel_noise``): the jittered
+eye ray's own spread over an emitter's edge or a sub-pixel texture has a per-pass variance that
+does not grow as R_j shrinks; on the Cornell boxes and fail-stripes the logged noise falls as
+i^-0.42..-0.47 against sqrt(G_i)'s i^-0.34, and with the term (and the blind pixels above) the
+predictions after 50 % of the passes within +-25 % went from 27 / 54 to 36 / 45 runs (after 10 % the two shapes cannot be told
+apart yet). Measured on a 4000-pixel synthetic run (tests): after 10 % / 20 % of the passes to a crossing
 at pass 200 or 360, the mean bound is predicted to +0.5 / +0.5 %, the p95 bound to -4 / -5 %, the
 mean error's upper to -2.5 / -1.5 %; a log-log line through the later half of the same records is
 off by -20 / -9 % (mean bound). The per-pixel schedule (classic PPM) has the same exponents
