@@ -104,6 +104,7 @@ def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
     if est is None:
         return base
     summ = lambda w: est.summary(w, o.channel, o.relative)  # noqa: E731
+    flags = est.flagged()            # unfiltered, cheap: the share the stop rule reads
     err = summ("bound")
     err.update(target=o.error, metric=o.metric, relative=o.relative, channel=o.channel, target_kind=o.target)
     return {
@@ -112,8 +113,9 @@ def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
         "laplacian_radius": float(np.sqrt(rl2[valid]).mean()) if valid.any() else None,
         "stored_photons": r.group.stored,
         "error": err, "bias": summ("bias"), "noise": summ("noise"),
-        "mean_error": mean_error_estimate(est, o.channel, o.relative, o.confidence, blind=blind_pixels(r)).as_dict(),
-        "flagged": float(est.flagged()[valid].mean()) if valid.any() else 0.0,   # unfiltered, cheap
+        "mean_error": mean_error_estimate(est, o.channel, o.relative, o.confidence, blind=blind_pixels(r),
+                                          flagged=flags).as_dict(),
+        "flagged": float(flags[valid].mean()) if valid.any() else 0.0,
         "probes": probes(r),
     }
 

@@ -222,12 +222,15 @@ class MeanError:
     per_pixel: np.ndarray | None = field(default=None, repr=False)   # (P,) m_hat (relative if asked)
     blind: int = 0          # pixels in the mean that no photon (and no emission) has reached
     blind_upper: float = 0.0   # their share of ``upper``: the joint Poisson limit of their radiance
+    flagged: int = 0        # flagged pixels in the mean (the bias model is not trusted there)
+    flagged_upper: float = 0.0  # their share of ``upper``: their bound |B| + E in place of m_hat
 
     def as_dict(self) -> dict:
         """For the JSON-lines log: ``rec["mean_error"] = me.as_dict()``."""
         return {"value": self.value, "upper": self.upper, "se": self.se, "confidence": self.confidence,
                 "pixels": self.pixels, "relative": self.relative, "channel": self.channel,
-                "blind": self.blind, "blind_upper": self.blind_upper}
+                "blind": self.blind, "blind_upper": self.blind_upper, "flagged": self.flagged,
+                "flagged_upper": self.flagged_upper}
 
 
 def _as_estimate(x) -> ErrorEstimate:
@@ -257,7 +260,8 @@ def _as_estimate(x) -> ErrorEstimate:
 
 def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative: bool = False,
                         confidence: float | None = None, pixels=None, samples: str = "paired",
-                        footprint: float = 1.0, keep_per_pixel: bool = False, blind=None) -> MeanError:
+                        footprint: float = 1.0, keep_per_pixel: bool = False, blind=None,
+                        flagged=None) -> MeanError:
     """The image's actual mean absolute (``relative``: relative) error, estimated, with its
     one-sided upper confidence limit (module docstring: derivation and measured numbers).
 
@@ -282,7 +286,16 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
     Poisson bound, ``est.noise`` there); relative, each term is also at most 1 (``|0 - L| / max(L,
     floor)``). Measured (docs/validation.md): on ``fail-tiny-light`` (19 % of the pixels in true
     shadow) the relative ``value`` was 3.0x the actual mean error without this, 1.00x with it; on
-    ``fail-caustic`` (27 %) 6.6x. ``None``: no pixel is treated so (the former behaviour)."""
+    ``fail-caustic`` (27 %) 6.6x. ``None``: no pixel is treated so (the former behaviour).
+
+    ``flagged``: a (P,) mask of the pixels where the bias model is not trusted
+    (``ErrorEstimate.flagged()``: the curvature implies more than a 3 % change across the
+    Laplacian's disc, as at shadow edges and light leaks, where the true bias is first order in R
+    and the Laplacian at 3R underestimates it). ``value`` keeps its best estimate there, but
+    ``upper`` counts each at its bound ``|B| + E`` where that is larger (``flagged_upper``): on the
+    Cornell boxes, whose 2-5 % flagged pixels held 15-30 % of the actual mean error and were
+    underestimated by 14-50 % there, the actual relative error exceeded ``upper`` at 54-91 % of the
+    passes after 16; with it actual / upper is 0.93-0.97 (docs/validation.md)."""
     est = _as_estimate(estimate_or_arrays)
     conf = est.confidence if confidence is None else float(confidence)
     if not 0.0 < conf < 1.0:
@@ -316,6 +329,7 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
     var_e = np.maximum(b * b + s * s - k * tau * tau - mhat * mhat + var_m, 0.0)
     var = var_e + var_m
     bl = np.zeros_like(sel) if blind is None else (np.asarray(blind, bool).reshape(-1) & sel)
+    fl = np.zeros_like(sel) if flagged is None else (np.asarray(flagged, bool).reshape(-1) & sel & ~bl)
     if bl.any():
         mhat = mhat.copy()
         mhat[bl] = 0.0
@@ -344,9 +358,14 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
         if u.size:
             total = max(footprint, 1.0) * float(u.max())
             extra = (min(total, float(u.size)) if relative else total) / n
-    upper = value + float(stats.norm.ppf(conf)) * se + extra
+    flag_extra = 0.0
+    if fl.any():
+        bnd = est.per_pixel("bound", channel, relative)[fl]
+        gap = np.where(np.isfinite(bnd), bnd - v[fl], 0.0)
+        flag_extra = float(np.maximum(gap, 0.0).sum()) / n
+    upper = value + float(stats.norm.ppf(conf)) * se + extra + flag_extra
     return MeanError(value, upper, se, conf, est.passes, n, relative, channel, v if keep_per_pixel else None,
-                     int(bl.sum()), extra)
+                     int(bl.sum()), extra, int(fl.sum()), flag_extra)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -283,11 +283,12 @@ def term_render(name, res, extra, L, seed, photons, cap, thresholds):
             continue
         est = r.estimate(luminance_only=True)
         a_abs, a_rel = _actual(est.radiance[:, -1], L, est.covered)
+        flags = est.flagged()
         row = {"pass": j, "time": r.elapsed, "flagged": rec["flagged"], "actual": {"absolute": a_abs, "relative": a_rel}}
         for kind in KINDS:
             rel = kind == "relative"
             summ = lambda w: est.summary(w, "luminance", rel)  # noqa: E731
-            me = mean_error_estimate(est, "luminance", rel, o.confidence, blind=blind_pixels(r))
+            me = mean_error_estimate(est, "luminance", rel, o.confidence, blind=blind_pixels(r), flagged=flags)
             kr = {"pass": j, "photons": rec["photons"], "time": rec["time"], "error": summ("bound"),
                   "bias": summ("bias"), "noise": summ("noise"), "mean_error": me.as_dict(), "flagged": rec["flagged"]}
             recs[kind].append(kr)
@@ -318,7 +319,7 @@ def predict_stop(records, T, target, stop, frac, min_passes, confidence):
 
 def run_termination_study(a):
     scenes = a.scenes or list(TERM_SCENES)
-    seeds = range(1, (a.seeds or (3 if a.quick else 8)) + 1)
+    seeds = range(a.first_seed, a.first_seed + (a.seeds or (3 if a.quick else 8)))
     cap = a.max_passes or (512 if a.quick else 2048)
     out, diag = [], []
     t_start = time.perf_counter()
@@ -542,7 +543,11 @@ def term_plot(out, path: Path):
 def main_termination(a) -> int:
     a.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    if a.from_json:
+    if a.merge:
+        parts = [json.loads(p.read_text()) for p in a.merge]
+        data = {"quick": a.quick, "runs": [r for d in parts for r in d["runs"]],
+                "per_pass": [r for d in parts for r in d["per_pass"]]}
+    elif a.from_json:
         data = json.loads(a.from_json.read_text())
     else:
         reason, passes, replay = term_cross_check(a.photons)
@@ -587,6 +592,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", nargs="+", default=None, choices=sorted(TERM_SCENES),
                     help="--termination: these scenes (default all)")
     ap.add_argument("--seeds", type=int, default=None, help="--termination: seeds per scene (default 8; quick 3)")
+    ap.add_argument("--first-seed", type=int, default=1, help="--termination: seeds from this one (default 1)")
+    ap.add_argument("--merge", type=Path, nargs="+", default=None,
+                    help="--termination: only summarise these termination.json files together")
     ap.add_argument("--ref-dir", type=Path, default=None,
                     help="--termination: Mitsuba references NAME-WxH.exr from here (default: scenes/ref/)")
     a = ap.parse_args(argv)

@@ -369,6 +369,56 @@ def test_mean_error_blind_pixels():
     assert json.loads(json.dumps(me.as_dict()))["blind"] == nb
 
 
+def test_mean_error_flagged_pixels_count_at_their_bound():
+    """Flagged pixels (bias model not trusted) keep their estimate in ``value`` but count at their
+    bound |B| + E in ``upper`` (where larger): ``flagged_upper = sum (bound - m_hat)+ / n``, relative
+    alike; no flag, no change. Fails if the allowance is dropped or leaks into ``value``."""
+    rng = np.random.default_rng(7)
+    P = 2000
+    t = float(stats.t.ppf(0.95, 15))
+    arr = {"passes": 16, "bias": rng.normal(0, 0.02, P), "noise": rng.uniform(0.05, 0.1, P) * t, "t_quantile": t,
+           "radiance": rng.uniform(0.5, 1.5, P), "confidence": 0.9}
+    fl = np.zeros(P, bool)
+    fl[::20] = True
+    base = mean_error_estimate(arr, keep_per_pixel=True)
+    me = mean_error_estimate(arr, flagged=fl)
+    assert me.value == base.value and me.se == base.se and me.flagged == fl.sum()
+    bound = np.abs(arr["bias"]) + arr["noise"]
+    gap = np.maximum(bound[fl] - base.per_pixel[fl], 0).sum() / P
+    assert gap > 0 and me.flagged_upper == pytest.approx(gap, rel=1e-12)
+    assert me.upper == pytest.approx(base.upper + gap, rel=1e-12)
+    rel = mean_error_estimate(arr, relative=True, flagged=fl)
+    assert rel.upper > mean_error_estimate(arr, relative=True).upper
+    assert mean_error_estimate(arr, flagged=np.zeros(P, bool)).upper == base.upper
+
+
+def test_mean_error_flagged_on_the_cornell_box(device):
+    """cornell-diffuse at 64x48, 48 passes of 50k photons, seed 6, against the shipped Mitsuba
+    reference: its 4 % flagged pixels (edges, light leaks) carry an error the bias model misses, and
+    the actual mean relative error is above ``upper`` without the flagged allowance (measured
+    actual / upper 1.038) and below it with (0.971)."""
+    from ppm_cl.outputs import blind_pixels
+    from ppm_cl.render import Renderer
+    from ppm_cl.validation import references
+
+    res = (64, 48)
+    L, _, _ = references.load_reference(references.shipped_reference("cornell-diffuse", res),
+                                        "scenes/cornell-diffuse.toml", res)
+    r = Renderer("scenes/cornell-diffuse.toml", device=device, passes=48, photons_per_pass=50_000, resolution=res,
+                 seed=6, photon_slots=16)
+    for _ in range(48):
+        rec = r.step()
+    est = r.estimate(luminance_only=True)
+    cov = est.covered
+    d, Lc = np.abs(est.radiance[:, -1] - L)[cov], np.abs(L[cov])
+    actual = float((d / np.maximum(Lc, 1e-3 * Lc.mean())).mean())
+    without = mean_error_estimate(est, relative=True, blind=blind_pixels(r))
+    with_ = mean_error_estimate(est, relative=True, blind=blind_pixels(r), flagged=est.flagged())
+    assert actual > without.upper and actual < with_.upper, (actual, without.upper, with_.upper)
+    assert with_.upper < 1.15 * actual                        # conservative, not useless
+    assert rec["mean_error"]["flagged"] > 0                   # the log record uses them too
+
+
 def test_mean_error_blind_pixels_on_a_render(device):
     """fail-tiny-light, 64 passes of 50k photons at 64x48 (seed 1): 19 % of the covered pixels are in
     true shadow (no photon ever). The estimated mean relative error, with the blind pixels as such,
