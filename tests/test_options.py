@@ -109,3 +109,16 @@ def test_probe_outside_the_image_is_refused_before_the_first_pass(device):
         Renderer("scenes/point-plane.toml", device=device, resolution=(16, 16), photons_per_pass=1000, probes=[(99, 99)])
     with pytest.raises(OptionError, match="pixel coordinates are >= 0"):
         RenderOptions(probes=[(-1, -1)])
+
+
+def test_default_target_is_the_mean_error_and_quantile_metrics_need_the_bound():
+    """The default stop target is the image's mean error (docs/validation.md, "Termination"); a
+    quantile metric aggregates per-pixel bounds, so with an error target it needs target = bound,
+    and says so. Fails if the default changes back or the inconsistent pair is accepted silently."""
+    assert options.default("target") == "mean-error"
+    for metric in ("median", "p95", "max"):
+        with pytest.raises(OptionError, match="target = 'bound'"):
+            RenderOptions(error=0.1, metric=metric)
+        assert RenderOptions(error=0.1, metric=metric, target="bound").metric == metric
+        assert RenderOptions(metric=metric).metric == metric          # no target: nothing to compare
+    assert RenderOptions(error=0.1).target == "mean-error"
