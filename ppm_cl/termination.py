@@ -65,11 +65,16 @@ Assumptions: Gaussian per-pass samples, independent pixels, the bias model (it f
    :func:`mean_error_estimate`). Without this, the Laplacian's bias estimate (from a 3x larger
    disc reaching lit neighbours) and the Poisson *bound* in their noise made the relative mean
    error of shadowed scenes 3-7x too large.
+5. Flagged pixels (``flagged=``, ``ErrorEstimate.flagged()``: the bias model is not trusted there)
+   count at their bound ``|B| + E`` in ``upper`` (``value`` keeps m_hat): on the Cornell boxes their
+   error, 15-30 % of the image's, is underestimated by 14-50 %, and without this the actual error
+   was above ``upper`` at 54-91 % of the passes after 16.
 
 Measured on renders against independent references (``scripts/speed_accuracy.py --termination``,
 docs/validation.md): actual / value 0.99-1.00 on point-plane and sphere-point at every pass,
 1.00 on the Cornell boxes up to 64 passes and 1.02-1.07 after (edge leaks the bias model does not
-see); the actual error is above ``upper`` at 0-25 % of the passes on the smooth scenes against a
+see, which item 5 covers in ``upper``); the actual error is above ``upper`` at 0-21 % of the passes
+on the smooth scenes against a
 nominal 10 %, because neighbouring pixels share photons (z-scores' sd 1.1-1.4 over 8 seeds on
 point-plane: a footprint of 1.3-2; ``se`` is 1-2 % of the value there, so it moves a stop by < 1 %).
 
