@@ -59,6 +59,25 @@ in 96 / 92.5 / 92 % at 90 % (the normal plug-in: 59 % at i = 4; ``upper = value`
 Assumptions: Gaussian per-pass samples, independent pixels, the bias model (it fails on the
 ``flagged`` pixels, where the bound fails too), and radiance noise independent of the Laplacian's.
 
+4. Pixels no photon (and no emission) has reached (``blind=``): their estimate is exactly 0, so
+   their error is their radiance itself, whose unbiased estimate from a count of 0 is 0; they add
+   0 to ``value`` and ``se`` and their joint Poisson limit to ``upper`` (see
+   :func:`mean_error_estimate`). Without this, the Laplacian's bias estimate (from a 3x larger
+   disc reaching lit neighbours) and the Poisson *bound* in their noise made the relative mean
+   error of shadowed scenes 3-7x too large.
+5. Flagged pixels (``flagged=``, ``ErrorEstimate.flagged()``: the bias model is not trusted there)
+   count at their bound ``|B| + E`` in ``upper`` (``value`` keeps m_hat): on the Cornell boxes their
+   error, 15-30 % of the image's, is underestimated by 14-50 %, and without this the actual error
+   was above ``upper`` at 54-91 % of the passes after 16.
+
+Measured on renders against independent references (``scripts/speed_accuracy.py --termination``,
+docs/validation.md): actual / value 0.99-1.00 on point-plane and sphere-point at every pass,
+1.00 on the Cornell boxes up to 64 passes and 1.02-1.07 after (edge leaks the bias model does not
+see, which item 5 covers in ``upper``); the actual error is above ``upper`` at 0-21 % of the passes
+on the smooth scenes against a
+nominal 10 %, because neighbouring pixels share photons (z-scores' sd 1.1-1.4 over 8 seeds on
+point-plane: a footprint of 1.3-2; ``se`` is 1-2 % of the value there, so it moves a stop by < 1 %).
+
 Stop prediction (:class:`StopPredictor`)
 ----------------------------------------
 With the global schedule ``R_j^2 = R_1^2 f_j``, ``f_j = prod_{k<j} (k + alpha)/(k + 1)``
@@ -79,7 +98,12 @@ scales the level by ``exp(+-z rho)`` (``rho`` the weighted RMS log residual, at 
 the later half of the records (a heuristic: the residuals of running means are correlated). With
 alpha = 2/3 both parts fall as i^(-1/3) asymptotically, so the total alone cannot separate them;
 fitting them separately follows the small-i terms (t, c4, the discrete sums) that bend a log-log
-line. Measured on a 4000-pixel synthetic run (tests): after 10 % / 20 % of the passes to a crossing
+line. The noise also gets a pixel-sampling term ``D t c4 / sqrt(i)`` (``pixel_noise``): the jittered
+eye ray's own spread over an emitter's edge or a sub-pixel texture has a per-pass variance that
+does not grow as R_j shrinks; on the Cornell boxes and fail-stripes the logged noise falls as
+i^-0.42..-0.47 against sqrt(G_i)'s i^-0.34, and with the term (and the blind pixels above) the
+predictions after 50 % of the passes within +-25 % went from 27 / 54 to 36 / 45 runs (after 10 % the two shapes cannot be told
+apart yet). Measured on a 4000-pixel synthetic run (tests): after 10 % / 20 % of the passes to a crossing
 at pass 200 or 360, the mean bound is predicted to +0.5 / +0.5 %, the p95 bound to -4 / -5 %, the
 mean error's upper to -2.5 / -1.5 %; a log-log line through the later half of the same records is
 off by -20 / -9 % (mean bound). The per-pixel schedule (classic PPM) has the same exponents
@@ -201,11 +225,17 @@ class MeanError:
     relative: bool
     channel: str
     per_pixel: np.ndarray | None = field(default=None, repr=False)   # (P,) m_hat (relative if asked)
+    blind: int = 0          # pixels in the mean that no photon (and no emission) has reached
+    blind_upper: float = 0.0   # their share of ``upper``: the joint Poisson limit of their radiance
+    flagged: int = 0        # flagged pixels in the mean (the bias model is not trusted there)
+    flagged_upper: float = 0.0  # their share of ``upper``: their bound |B| + E in place of m_hat
 
     def as_dict(self) -> dict:
         """For the JSON-lines log: ``rec["mean_error"] = me.as_dict()``."""
         return {"value": self.value, "upper": self.upper, "se": self.se, "confidence": self.confidence,
-                "pixels": self.pixels, "relative": self.relative, "channel": self.channel}
+                "pixels": self.pixels, "relative": self.relative, "channel": self.channel,
+                "blind": self.blind, "blind_upper": self.blind_upper, "flagged": self.flagged,
+                "flagged_upper": self.flagged_upper}
 
 
 def _as_estimate(x) -> ErrorEstimate:
@@ -235,7 +265,8 @@ def _as_estimate(x) -> ErrorEstimate:
 
 def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative: bool = False,
                         confidence: float | None = None, pixels=None, samples: str = "paired",
-                        footprint: float = 1.0, keep_per_pixel: bool = False) -> MeanError:
+                        footprint: float = 1.0, keep_per_pixel: bool = False, blind=None,
+                        flagged=None) -> MeanError:
     """The image's actual mean absolute (``relative``: relative) error, estimated, with its
     one-sided upper confidence limit (module docstring: derivation and measured numbers).
 
@@ -246,7 +277,30 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
     largest expected error; relative: the same floor). ``confidence`` of ``upper`` (default the
     estimate's). ``pixels``: a (P,) mask or indices restricting the mean (a sensor). ``samples``:
     how the estimate's noise was formed (``paired``: s^2 carries the bias noise twice over).
-    ``footprint``: pixels per independent error (1: independent pixels)."""
+    ``footprint``: pixels per independent error (1: independent pixels).
+
+    ``blind``: a (P,) mask of the covered pixels that no photon and no emission has reached in any
+    pass (``Progressive.blind()``-style: ``s_count == 0`` and no direct term). Their estimate is
+    exactly 0 at every pass, so their actual error is their radiance L_p >= 0 itself, and the
+    count 0 is its unbiased estimate: they add 0 to ``value`` and to ``se`` (the Laplacian's bias
+    estimate, gathered over a 3x larger disc that reaches lit neighbours, and the Poisson *bound*
+    that ``estimate`` puts in their noise are no estimate of it). ``upper`` gets their joint
+    Poisson limit instead: no photon landed in the union of their discs, so with confidence
+    1 - beta the expected count there is below -ln(beta), and summed over pixels, each photon
+    counted in at most ``footprint`` discs, ``sum_p L_p <= footprint max_p U_p`` (U_p the per-pixel
+    Poisson bound, ``est.noise`` there); relative, each term is also at most 1 (``|0 - L| / max(L,
+    floor)``). Measured (docs/validation.md): on ``fail-tiny-light`` (19 % of the pixels in true
+    shadow) the relative ``value`` was 3.0x the actual mean error without this, 1.00x with it; on
+    ``fail-caustic`` (27 %) 6.6x. ``None``: no pixel is treated so (the former behaviour).
+
+    ``flagged``: a (P,) mask of the pixels where the bias model is not trusted
+    (``ErrorEstimate.flagged()``: the curvature implies more than a 3 % change across the
+    Laplacian's disc, as at shadow edges and light leaks, where the true bias is first order in R
+    and the Laplacian at 3R underestimates it). ``value`` keeps its best estimate there, but
+    ``upper`` counts each at its bound ``|B| + E`` where that is larger (``flagged_upper``): on the
+    Cornell boxes, whose 2-5 % flagged pixels held 15-30 % of the actual mean error and were
+    underestimated by 14-50 % there, the actual relative error exceeded ``upper`` at 54-91 % of the
+    passes after 16; with it actual / upper is 0.93-0.97 (docs/validation.md)."""
     est = _as_estimate(estimate_or_arrays)
     conf = est.confidence if confidence is None else float(confidence)
     if not 0.0 < conf < 1.0:
@@ -279,6 +333,12 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
     # E[B^2 + s^2 - k tau^2] = beta^2 + sigma_u^2 = E e^2, and E[m_hat^2] = m^2 + Var m_hat
     var_e = np.maximum(b * b + s * s - k * tau * tau - mhat * mhat + var_m, 0.0)
     var = var_e + var_m
+    bl = np.zeros_like(sel) if blind is None else (np.asarray(blind, bool).reshape(-1) & sel)
+    fl = np.zeros_like(sel) if flagged is None else (np.asarray(flagged, bool).reshape(-1) & sel & ~bl)
+    if bl.any():
+        mhat = mhat.copy()
+        mhat[bl] = 0.0
+        var[bl] = 0.0
     e2 = dataclasses.replace(est, bound=mhat)
     v = e2.per_pixel("bound", channel, relative)
     if channel == "rgb":
@@ -296,8 +356,21 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
         return nan
     value = float(vs.mean())
     se = float(math.sqrt(max(footprint, 1.0) * np.nansum(var_sel[sel])) / n)
-    upper = value + float(stats.norm.ppf(conf)) * se
-    return MeanError(value, upper, se, conf, est.passes, n, relative, channel, v if keep_per_pixel else None)
+    extra = 0.0
+    if bl.any():
+        u = est.per_pixel("noise", channel, relative)[bl]       # the Poisson bound (relative: / floor)
+        u = u[np.isfinite(u)]
+        if u.size:
+            total = max(footprint, 1.0) * float(u.max())
+            extra = (min(total, float(u.size)) if relative else total) / n
+    flag_extra = 0.0
+    if fl.any():
+        bnd = est.per_pixel("bound", channel, relative)[fl]
+        gap = np.where(np.isfinite(bnd), bnd - v[fl], 0.0)
+        flag_extra = float(np.maximum(gap, 0.0).sum()) / n
+    upper = value + float(stats.norm.ppf(conf)) * se + extra + flag_extra
+    return MeanError(value, upper, se, conf, est.passes, n, relative, channel, v if keep_per_pixel else None,
+                     int(bl.sum()), extra, int(fl.sum()), flag_extra)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -403,7 +476,7 @@ class StopPredictor:
     def __init__(self, threshold: float, target: str = "bound", metric: str = "mean", confidence: float = 0.9,
                  alpha: float = 2 / 3, min_records: int = 4, min_pass: int = 2, interval: float = 0.9,
                  max_passes: int = 10 ** 8, target_field: Sequence[str] | None = None,
-                 residual_floor: float = 0.01):
+                 residual_floor: float = 0.01, pixel_noise: bool = True):
         if target not in TARGETS:
             raise ValueError(f"target {target!r}: choose one of {TARGETS}")
         if not threshold > 0:
@@ -421,6 +494,7 @@ class StopPredictor:
         self.target_field = tuple(target_field) if target_field else (
             ("error", metric) if target == "bound" else ("mean_error", "upper"))
         self.residual_floor = float(residual_floor)
+        self.pixel_noise = bool(pixel_noise)
         self.records: list[dict] = []
 
     # model pieces ----------------------------------------------------------------------------
@@ -431,12 +505,13 @@ class StopPredictor:
         tq = stats.t.ppf(1.0 - (1.0 - self.confidence) / 2.0, i - 1.0)
         return F, np.sqrt(G), tq * c4(i - 1.0)
 
-    def _psi(self, i, A, C, C2=0.0, C3=0.0):
+    def _psi(self, i, A, C, C2=0.0, C3=0.0, D=0.0):
         F, g, tc = self.basis(i)
+        i = np.asarray(i, float)
         if self.target == "bound":
-            nu = np.asarray(i, float) - 1.0
-            return A * F + (C + C2 / np.sqrt(nu) + C3 / nu) * g * tc
-        return expected_abs_error(A * F, C * g)
+            nu = i - 1.0
+            return A * F + ((C + C2 / np.sqrt(nu) + C3 / nu) * g + D / np.sqrt(i)) * tc
+        return expected_abs_error(A * F, C * g + D / np.sqrt(i))
 
     # the fit -----------------------------------------------------------------------------------
     def _rows(self, records):
@@ -467,20 +542,24 @@ class StopPredictor:
         wb, wn = rel(b), rel(nz)
         n = len(i)
         quantile = self.metric != "mean"
-        M = np.zeros((2 * n, 4 if quantile else 2))
+        M = np.zeros((2 * n, 5))
         M[:n, 0], M[n:, 1] = F * wb, N * wn
         if quantile:
             # a quantile of t s_p over the pixels also carries the chi_nu spread of s (~ 1/sqrt(nu))
             M[n:, 2] = N * wn / np.sqrt(i - 1.0)
             M[n:, 3] = N * wn / (i - 1.0)
+        if self.pixel_noise:
+            # pixel sampling: the jittered eye ray's own spread (texture, edges, emitters seen) has a
+            # per-pass variance that does not grow as R_j shrinks, so its mean's sd falls as 1/sqrt(i)
+            M[n:, 4] = tc * wn / np.sqrt(i)
         rhs = np.concatenate([b * wb, nz * wn])
-        coef, _ = optimize.nnls(M, rhs)
-        A, C = float(coef[0]), float(coef[1])
-        C2 = float(coef[2]) if quantile else 0.0
-        C3 = float(coef[3]) if quantile else 0.0
-        if not (np.isfinite(A) and np.isfinite(C)) or (A <= 0 and C <= 0):
+        used = np.flatnonzero(M.any(axis=0))
+        coef = np.zeros(5)
+        coef[used], _ = optimize.nnls(M[:, used], rhs)
+        A, C, C2, C3, D = (float(x) for x in coef)
+        if not (np.isfinite(A) and np.isfinite(C) and np.isfinite(D)) or (A <= 0 and C <= 0 and D <= 0):
             return "degenerate fit: the bias and noise amplitudes are both 0"
-        psi = self._psi(i, A, C, C2, C3)
+        psi = self._psi(i, A, C, C2, C3, D)
         if not np.all(psi > 0):
             return "degenerate fit: the model is 0 at a logged pass"
         # kappa: the later passes weigh more (nu), as the aggregate's shape settles with the chi_nu spread
@@ -491,12 +570,12 @@ class StopPredictor:
         res = float(np.sqrt((w * (lr - lk) ** 2).sum()))
         if not (np.isfinite(kappa) and kappa > 0):
             return "degenerate fit: no scale fits the target"
-        return {"A": A, "C": C, "C2": C2, "C3": C3, "kappa": kappa, "residual": res}
+        return {"A": A, "C": C, "C2": C2, "C3": C3, "D": D, "kappa": kappa, "residual": res}
 
     def _cross(self, p: dict, scale: float, start: int) -> int | None:
         """The first pass >= start where kappa * scale * Psi <= threshold (Psi decreases in i)."""
         def f(j):
-            psi = float(self._psi(np.array([float(j)]), p["A"], p["C"], p["C2"], p["C3"])[0])
+            psi = float(self._psi(np.array([float(j)]), p["A"], p["C"], p["C2"], p["C3"], p.get("D", 0.0))[0])
             return p["kappa"] * scale * psi <= self.threshold
         if f(start):
             return start

@@ -5,11 +5,13 @@
     python scripts/calibrate.py                  # passes 4..1024, every combo (3 seeds: ~40 min)
     python scripts/calibrate.py --quick --docs   # also write docs/img/calibration-quick.png
     python scripts/calibrate.py --fail [--quick] [--docs]   # the failure cases (fail-*.toml), maps
+    python scripts/calibrate.py --framework-table  # docs/error-framework.md's point-plane table (~2 min)
 
 For each scene with a reference -- ``point-plane`` and ``sphere-point`` (closed forms,
 ``ppm_cl.validation.closed_form``; sphere-point rendered with photon_slots = 16 so the photon mapper computes the
 full bounce series) and ``cornell-diffuse`` (photon_slots = 16 too) against the Mitsuba EXR of ``scripts/reference.py``
-(``--cornell-ref``, default ``out/ref/cornell-diffuse.exr``; skipped with a message if absent) --
+(``--cornell-ref``, default the shipped ``scenes/ref/cornell-diffuse-64x48.exr``; skipped with a
+message if absent) --
 and for a one-at-a-time design around the default (radius schedule pppm/ppm, kernel
 biweight/triweight/smoothstep, Laplacian radius scale 1/2/3), several seeds, it renders in
 ``--mode sppm`` (the default; the references are pixel averages) and after passes 4, 8, ..., N
@@ -90,15 +92,15 @@ def plan(quick: bool, seeds: int | None):
 def reference(scene_name: str, res, cornell_ref: Path):
     """(L, se) luminance per pixel in the renderer's order; se = None for closed forms."""
     if scene_name == "cornell-diffuse":
-        from ppm_cl.film import read_exr
-        if not cornell_ref.is_file():
+        from ppm_cl.validation import references
+        path = cornell_ref or references.shipped_reference(scene_name, res)
+        try:
+            L, se, _ = references.load_reference(path, f"scenes/{scene_name}.toml", res)
+        except FileNotFoundError:
             return None
-        layers, meta = read_exr(cornell_ref, required=("rgb", "stderr_Y"))
-        if layers["rgb"].shape[:2] != (res[1], res[0]):
-            raise SystemExit(f"{cornell_ref}: {layers['rgb'].shape[1]}x{layers['rgb'].shape[0]}, "
-                             f"need {res[0]}x{res[1]}: rerun scripts/reference.py --resolution {res[0]}x{res[1]}")
-        L = analytic.luminance(layers["rgb"].astype(float)).ravel()
-        return L, layers["stderr_Y"].astype(float).ravel()
+        except ValueError as err:
+            raise SystemExit(str(err)) from None
+        return L, se
     scene = load_scene(ROOT / "scenes" / f"{scene_name}.toml", resolution=res)
     return analytic.reference_luminance(scene, res[0], res[1], "sppm"), None
 
@@ -136,8 +138,10 @@ def run(args) -> list[dict]:
         res, photons, extra = SCENES[scene_name]
         ref = reference(scene_name, res, args.cornell_ref)
         if ref is None:
-            print(f"{scene_name}: no reference at {args.cornell_ref}: skipped (make one with "
-                  f"python scripts/reference.py scenes/{scene_name}.toml -o {args.cornell_ref} --spp 16384 --seeds 16)")
+            from ppm_cl.validation import references
+            path = args.cornell_ref or references.shipped_reference(scene_name, res)
+            print(f"{scene_name}: no reference at {path}: skipped (make one with "
+                  f"{references.make_command(f'scenes/{scene_name}.toml', path, res)})")
             continue
         L, se = ref
         checkpoints = {2 ** k for k in range(2, 11) if 2 ** k <= max_passes}
@@ -398,18 +402,48 @@ def main_fail(a) -> int:
     return 0
 
 
+def main_framework_table(a) -> int:
+    """docs/error-framework.md's table: point-plane at 128 x 128, 100k photons a pass, seed 1, default
+    options, radius schedules global (pppm) and per-pixel (ppm); coverage of the bound and of the
+    centred interval at 50/90/95/99 % after 4, 16, 64, 256 passes (~1-2 min on 2 cores)."""
+    res, checks = (128, 128), (4, 16, 64, 256)
+    L, _ = reference("point-plane", res, None)
+    lines = ["| schedule | passes | 50 % | 90 % | 95 % | 99 % |", "|---|---|---|---|---|---|"]
+    t0 = time.perf_counter()
+    for sched in ("pppm", "ppm"):
+        r = Renderer(ROOT / "scenes" / "point-plane.toml", passes=max(checks), photons_per_pass=100_000,
+                     resolution=res, seed=1, radius_schedule=sched)
+        for j in range(1, max(checks) + 1):
+            r.step()
+            if j in checks:
+                rows = {row["confidence"]: row for row in evaluate(r, L, None, j) if row["samples"] == "paired"}
+                lines.append(f"| {sched} | {j} | " + " | ".join(
+                    f"{rows[c]['coverage']:.3f} ({rows[c]['centred']:.3f})" for c in CONFIDENCES) + " |")
+        print(f"{sched}: R_1 = {float(np.sqrt(r.state.r1_sq[0])):.4f}, {max(checks)} passes "
+              f"(total {time.perf_counter() - t0:.0f} s)", flush=True)
+    md = "\n".join(lines) + "\n"
+    print(md)
+    (a.out / "framework-table.md").write_text(md)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="coverage of the error bound against references")
     ap.add_argument("--quick", action="store_true", help="passes up to 64 and fewer combos (~2 min)")
     ap.add_argument("--seeds", type=int, default=None, help="seeds per combo (default 3; quick 3/2)")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "calibrate")
-    ap.add_argument("--cornell-ref", type=Path, default=ROOT / "out" / "ref" / "cornell-diffuse.exr")
+    ap.add_argument("--cornell-ref", type=Path, default=None,
+                    help="Mitsuba reference EXR (default: scenes/ref/cornell-diffuse-64x48.exr, shipped)")
     ap.add_argument("--docs", action="store_true", help="copy the chart to docs/img/calibration-{quick,full}.png")
     ap.add_argument("--from-json", type=Path, default=None, help="redo table and plot from a results.json")
     ap.add_argument("--fail", action="store_true", help="the failure scenes (fail-*.toml) and the flags instead")
     ap.add_argument("--resume", action="store_true", help="keep the combos already in OUT/results.json")
+    ap.add_argument("--framework-table", action="store_true",
+                    help="only docs/error-framework.md's point-plane table (128x128, 100k photons, seed 1)")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
+    if a.framework_table:
+        return main_framework_table(a)
     if a.fail:
         return main_fail(a)
     t0 = time.perf_counter()

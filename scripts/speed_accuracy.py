@@ -4,10 +4,13 @@
     python scripts/speed_accuracy.py --quick           # ~5 min on 2 cores
     python scripts/speed_accuracy.py                   # longer runs (~25 min)
     python scripts/speed_accuracy.py --quick --docs    # also docs/img/speed-accuracy*.png
+    python scripts/speed_accuracy.py --termination --quick [--docs]   # both targets, every scene
 
 Scene: ``cornell-diffuse`` (64 x 48) against the Mitsuba reference of ``scripts/reference.py``
-(``--ref``, default ``out/ref/cornell-diffuse.exr``), or ``--scene point-plane`` against its
-closed form. Every ppm-cl run is ``--mode sppm`` with 50k photons per pass and ``photon_slots =
+(``--ref``; default the one shipped in ``scenes/ref/cornell-diffuse-64x48.exr``, 16384 spp, so no
+run needs Mitsuba or waits for a reference; ``ppm_cl.validation.references``), or ``--scene
+point-plane`` against its closed form. The Mitsuba *timing* curve needs the ``reference`` extra
+and is left out, with a message, without it. Every ppm-cl run is ``--mode sppm`` with 50k photons per pass and ``photon_slots =
 16`` (``--photon-slots``, explicit; 6 drops the light of paths with more than 6 diffuse photon
 hits, 2 % of this scene's radiance, a bias no error estimate sees):
 
@@ -28,15 +31,27 @@ every ppm-cl variant (same eye rays). The termination runs use all covered pixel
 renderer's own stopping rule does. The reference's own noise
 puts a floor under the measured error of everything (its RMS standard error, drawn as a line).
 
-Termination: ppm-cl (default options) rendered with ``error=T`` for relative thresholds
-T = 0.5, 0.25, 0.125, 0.0625 (mean relative bound at 90 %; the seed's figure uses these numbers)
-and absolute thresholds T x ``--abs-scale`` (default 0.2, i.e. 0.1 ... 0.0125 W/(m^2 sr): the
-image's mean luminance is 0.26, so they are 38 % ... 4.8 % of it), capped at ``--max-passes``
-(the mean bound falls like passes^(-1/3) with pppm, so each halving of the threshold costs 8x the
-passes: the smallest thresholds may hit the cap); reported: passes, time, the actual mean error when it stopped, and its ratio to
-the threshold. A calibrated 90 % bound is about 2x the mean absolute error (1.645 sigma against
-0.80 sigma for Gaussian noise), so actual / threshold near 0.5 means the stop rule is honest,
-near 1 or above that it stopped too early.
+Termination (this scene, seed 7): ppm-cl rendered with ``error=T`` and each ``target``
+(``mean-error``, the default: the upper confidence limit of the image's actual mean error;
+``bound``: the mean of the 90 % bounds) for relative thresholds T = 0.5, 0.25, 0.125, 0.0625 and
+absolute thresholds T x ``--abs-scale`` (default 0.2, i.e. 0.1 ... 0.0125 W/(m^2 sr): the image's
+mean luminance is 0.26, so they are 38 % ... 4.8 % of it), capped at ``--max-passes`` (each
+halving of the threshold costs 8x the passes: the smallest may hit the cap); reported: passes,
+time, the actual mean error when it stopped, and its ratio to the threshold (mean-error target:
+0.8-1.0 is what was asked; bound target: about 0.5, as a calibrated 90 % bound is about 2x the mean
+absolute error, 1.645 sigma against 0.80 sigma for Gaussian noise).
+
+``--termination`` runs the termination study instead: both targets on every scene with a
+reference (closed forms; the shipped Mitsuba references of cornell-diffuse and cornell-caustics),
+relative thresholds 0.5 ... 0.0625 and absolute ones the same fractions of each scene's mean
+luminance, over ``--seeds`` seeds (quick: 3, cap 512 passes; ~6-11 min on 2 shared cores). One
+render per (scene, seed) is replayed against every (threshold, target): the loop's stop rule is a
+function of the log records alone, and a real ``loop`` run is checked to stop at the replay's pass.
+It prints, per scene and threshold, the passes, seconds and actual error / threshold at the stop
+for both targets, the stop prediction's error after 10 % and 50 % of the passes
+(``StopPredictor`` fed the records so far), the time saved, the rates the issue asks for, and the
+estimator's own check at every pass; it writes ``OUT/termination.{json,md,png}`` (``--docs``:
+``docs/img/termination-quick.png``).
 """
 from __future__ import annotations
 
@@ -79,13 +94,18 @@ def errors(Y, L, covered=None):
 
 
 def load_reference(scene_name, res, ref_path):
+    """(L, se) per pixel: the Mitsuba EXR (``--ref``, default the one shipped in scenes/ref/) or the
+    closed form (se 0)."""
     if scene_name == "cornell-diffuse":
-        from ppm_cl.film import read_exr
-        if not ref_path.is_file():
-            raise SystemExit(f"{ref_path} missing: python scripts/reference.py scenes/cornell-diffuse.toml "
-                             f"-o {ref_path} --spp 16384 --seeds 16 (or --scene point-plane)")
-        layers, meta = read_exr(ref_path, required=("rgb", "stderr_Y"))
-        return analytic.luminance(layers["rgb"].astype(float)).ravel(), layers["stderr_Y"].astype(float).ravel()
+        from ppm_cl.validation import references
+        path = ref_path or references.shipped_reference(scene_name, res)
+        try:
+            L, se, meta = references.load_reference(path, f"scenes/{scene_name}.toml", res)
+        except (FileNotFoundError, ValueError) as err:
+            raise SystemExit(f"{err} (or --scene point-plane)") from None
+        print(f"reference: {path} ({meta.get('spp')} spp, {meta.get('seeds')} seeds, Mitsuba "
+              f"{meta.get('mitsuba_version')})", flush=True)
+        return L, se
     scene = load_scene(ROOT / "scenes" / f"{scene_name}.toml", resolution=res)
     return analytic.reference_luminance(scene, res[0], res[1], "sppm"), np.zeros(res[0] * res[1])
 
@@ -131,22 +151,24 @@ def run_mitsuba(scene_path, res, L, max_spp, mask=None):
 
 def run_termination(scene_path, res, L, photons, max_passes, abs_scale):
     out = []
-    for relative in (True, False):
-        for T in THRESHOLDS:
-            target = T if relative else T * abs_scale
-            r = Renderer(scene_path, passes=max_passes, photons_per_pass=photons, resolution=res, seed=7,
-                         error=target, relative=relative, **SLOTS)
-            reason = loop(r)
-            Y = r.progressive.radiance()[:, 3]
-            rmse, rel, mae = errors(Y, L, r.state.n_valid > 0)
-            actual = rel if relative else mae
-            est = r.estimate()
-            out.append({"relative": relative, "threshold": target, "stop": reason, "passes": r.state.passes,
-                        "time": r.elapsed, "estimated": r.current_error(est), "actual": actual,
-                        "actual_over_threshold": actual / target})
-            print(f"  stop at {'relative' if relative else 'absolute'} {target:.4g}: {reason} after "
-                  f"{r.state.passes} passes, {r.elapsed:.1f} s, actual mean error {actual:.4g} "
-                  f"({actual / target:.2f} x threshold)", flush=True)
+    for target_kind in ("mean-error", "bound"):
+        for relative in (True, False):
+            for T in THRESHOLDS:
+                target = T if relative else T * abs_scale
+                r = Renderer(scene_path, passes=max_passes, photons_per_pass=photons, resolution=res, seed=7,
+                             error=target, relative=relative, target=target_kind, **SLOTS)
+                reason = loop(r)
+                Y = r.progressive.radiance()[:, 3]
+                rmse, rel, mae = errors(Y, L, r.state.n_valid > 0)
+                actual = rel if relative else mae
+                rec = r.log[-1]
+                estimated = rec["mean_error"]["upper"] if target_kind == "mean-error" else rec["error"]["mean"]
+                out.append({"target": target_kind, "relative": relative, "threshold": target, "stop": reason,
+                            "passes": r.state.passes, "time": r.elapsed, "estimated": estimated, "actual": actual,
+                            "actual_over_threshold": actual / target})
+                print(f"  {target_kind} target, {'relative' if relative else 'absolute'} {target:.4g}: {reason} after "
+                      f"{r.state.passes} passes, {r.elapsed:.1f} s, actual mean error {actual:.4g} "
+                      f"({actual / target:.2f} x threshold)", flush=True)
     return out
 
 
@@ -182,17 +204,17 @@ def plot(data, path: Path, floor: float):
         a.set_xlabel("seconds")
     ax[0].legend(fontsize=7)
     term = data.get("termination") or []
-    for relative, mk, lab in ((True, "o", "relative"), (False, "s", "absolute")):
-        rs = [r for r in term if r["relative"] == relative]
-        if rs:
-            ax[2].loglog([r["threshold"] for r in rs], [r["actual"] for r in rs], mk, label=f"{lab}: actual at stop")
-            ax[2].loglog([r["threshold"] for r in rs], [r["estimated"] for r in rs], mk, mfc="none",
-                         label=f"{lab}: estimated at stop")
+    for tk, col in (("mean-error", "tab:green"), ("bound", "tab:purple")):
+        for relative, mk, lab in ((True, "o", "relative"), (False, "s", "absolute")):
+            rs = [r for r in term if r["relative"] == relative and r.get("target", "bound") == tk]
+            if rs:
+                ax[2].loglog([r["threshold"] for r in rs], [r["actual"] for r in rs], mk, color=col,
+                             label=f"{tk} target, {lab}: actual at stop")
     if term:
         x = np.array([min(r["threshold"] for r in term) / 1.5, max(r["threshold"] for r in term) * 1.5])
         ax[2].loglog(x, x, "k-", lw=0.8, label="= threshold")
         ax[2].loglog(x, 0.5 * x, "k:", lw=0.8, label="threshold / 2")
-        ax[2].set_xlabel("threshold (mean bound, 90 %)")
+        ax[2].set_xlabel("threshold")
         ax[2].set_title("termination: mean error when rendering stopped", fontsize=9)
         ax[2].legend(fontsize=7)
     fig.tight_layout()
@@ -200,11 +222,361 @@ def plot(data, path: Path, floor: float):
     plt.close(fig)
 
 
+# --- the termination study (--termination) -------------------------------------------------------
+#: name: (resolution, render options besides the defaults); references: closed forms, or the
+#: Mitsuba EXRs shipped in scenes/ref/ (ppm_cl.validation.references)
+TERM_SCENES = {
+    "point-plane": ((64, 64), {}),
+    "sphere-point": ((48, 48), {"photon_slots": 16}),
+    "cornell-diffuse": ((64, 48), {"photon_slots": 16}),
+    "fail-caustic": ((64, 64), {}),
+    "cornell-caustics": ((64, 48), {"photon_slots": 16}),
+    "fail-shadow": ((64, 64), {}),
+    "fail-tiny-light": ((64, 48), {}),
+    "fail-stripes": ((64, 64), {}),
+}
+MITSUBA_SCENES = ("cornell-diffuse", "cornell-caustics")
+TARGET_KINDS = ("bound", "mean-error")
+KINDS = ("relative", "absolute")
+PREDICT_AT = (0.1, 0.5)
+
+
+def term_reference(name, res, ref_dir: Path | None):
+    """(L, se) per pixel: the closed form (se 0), or the shipped (or ``ref_dir``) Mitsuba EXR."""
+    from ppm_cl.validation import references
+    scene_path = ROOT / "scenes" / f"{name}.toml"
+    if name in MITSUBA_SCENES:
+        path = (ref_dir / f"{name}-{res[0]}x{res[1]}.exr") if ref_dir else references.shipped_reference(name, res)
+        L, se, _ = references.load_reference(path, scene_path.relative_to(ROOT), res)
+        return L, se
+    scene = load_scene(scene_path, resolution=res)
+    return analytic.reference_luminance(scene, res[0], res[1], "sppm"), np.zeros(res[0] * res[1])
+
+
+def _actual(Y, L, cov):
+    """The actual mean absolute and mean relative luminance error over the covered pixels (relative to
+    the reference, floored at 1e-3 of its mean as ErrorEstimate.per_pixel floors the estimate)."""
+    d = np.abs(Y - L)[cov]
+    Lc = np.abs(L[cov])
+    return float(d.mean()), float((d / np.maximum(Lc, 1e-3 * Lc.mean())).mean())
+
+
+def term_render(name, res, extra, L, seed, photons, cap, thresholds):
+    """One render per (scene, seed), replayed against every (kind, threshold, target): the loop's
+    stop rule (``ppm_cl.run.loop``: pass >= max(min_passes, 2), target value <= T and flagged share
+    <= max_flagged) is a function of the log records alone, so the first pass where it holds is
+    where a render with ``error=T`` would have stopped, at the time it would have taken (``elapsed``
+    counts only the renderer's own work). The render goes on until every combination has stopped or
+    the cap. Returns (per-pass rows, per-kind log records, {(kind, T, target): stop pass or None})."""
+    from ppm_cl.outputs import blind_pixels
+    from ppm_cl.termination import mean_error_estimate
+    r = Renderer(ROOT / "scenes" / f"{name}.toml", passes=cap, photons_per_pass=photons, resolution=res,
+                 seed=seed, **extra)
+    o = r.options
+    first = max(o.min_passes, 2)
+    recs = {k: [] for k in KINDS}
+    rows = []
+    stops = {(k, T, t): None for k in KINDS for T in thresholds[k] for t in TARGET_KINDS}
+    for j in range(1, cap + 1):
+        rec = r.step()
+        if "error" not in rec:
+            continue
+        est = r.estimate(luminance_only=True)
+        a_abs, a_rel = _actual(est.radiance[:, -1], L, est.covered)
+        flags = est.flagged()
+        row = {"pass": j, "time": r.elapsed, "flagged": rec["flagged"], "actual": {"absolute": a_abs, "relative": a_rel}}
+        for kind in KINDS:
+            rel = kind == "relative"
+            summ = lambda w: est.summary(w, "luminance", rel)  # noqa: E731
+            me = mean_error_estimate(est, "luminance", rel, o.confidence, blind=blind_pixels(r), flagged=flags)
+            kr = {"pass": j, "photons": rec["photons"], "time": rec["time"], "error": summ("bound"),
+                  "bias": summ("bias"), "noise": summ("noise"), "mean_error": me.as_dict(), "flagged": rec["flagged"]}
+            recs[kind].append(kr)
+            row[kind] = {"bound": kr["error"]["mean"], "value": me.value, "upper": me.upper, "se": me.se}
+        rows.append(row)
+        if j >= first and rec["flagged"] <= o.max_flagged:
+            for (kind, T, tgt), s in stops.items():
+                v = row[kind]["bound" if tgt == "bound" else "upper"]
+                if s is None and v <= T:
+                    stops[(kind, T, tgt)] = j
+        if all(s is not None for s in stops.values()):
+            break
+    return rows, recs, stops, o
+
+
+def predict_stop(records, T, target, stop, frac, min_passes, confidence):
+    """The StopPredictor's pass after ``frac`` of the passes to ``stop`` (None: no prediction)."""
+    from ppm_cl.termination import StopPredictor
+    k = max(1, int(round(frac * stop)))
+    pred = StopPredictor(T, target=target, metric="mean", confidence=confidence).predict(
+        [x for x in records if x["pass"] <= k])
+    if not pred.ok:
+        return {"at": k, "passes": None, "reason": pred.reason}
+    p = max(pred.passes, min_passes)
+    return {"at": k, "passes": p, "low": max(pred.passes_low, min_passes), "high": max(pred.passes_high, min_passes),
+            "error": p / stop - 1.0, "inside": bool(max(pred.passes_low, min_passes) <= stop <= pred.passes_high)}
+
+
+def run_termination_study(a):
+    scenes = a.scenes or list(TERM_SCENES)
+    seeds = range(a.first_seed, a.first_seed + (a.seeds or (3 if a.quick else 8)))
+    cap = a.max_passes or (512 if a.quick else 2048)
+    out, diag = [], []
+    t_start = time.perf_counter()
+    for name in scenes:
+        res, extra = TERM_SCENES[name]
+        try:
+            L, se = term_reference(name, res, a.ref_dir)
+        except (FileNotFoundError, ValueError) as err:
+            print(f"{name}: skipped: {err}", flush=True)
+            continue
+        covered_mean = float(np.abs(L[L > 0]).mean())
+        thresholds = {"relative": list(THRESHOLDS), "absolute": [t * covered_mean for t in THRESHOLDS]}
+        for seed in seeds:
+            t0 = time.perf_counter()
+            rows, recs, stops, o = term_render(name, res, {**extra}, L, seed, a.photons, cap, thresholds)
+            by_pass = {row["pass"]: row for row in rows}
+            for (kind, T, tgt), s in stops.items():
+                frac = THRESHOLDS[thresholds[kind].index(T)]
+                res_row = {"scene": name, "seed": seed, "kind": kind, "threshold": T, "fraction": frac, "target": tgt,
+                           "stop": "error" if s is not None else "cap", "passes": s or rows[-1]["pass"]}
+                at = by_pass[res_row["passes"]]
+                res_row.update(time=at["time"], actual=at["actual"][kind], flagged=at["flagged"],
+                               estimated=at[kind]["bound" if tgt == "bound" else "upper"],
+                               value=at[kind]["value"], se=at[kind]["se"])
+                res_row["actual_over_threshold"] = res_row["actual"] / T
+                # what held the stop: min_passes (the target was met at the first pass it could be),
+                # flags (the target was met a pass before, the flagged share held it), else the target
+                key = "bound" if tgt == "bound" else "upper"
+                prev = by_pass.get((s or 0) - 1)
+                res_row["limited_by"] = ("cap" if s is None else "min_passes" if s <= max(o.min_passes, 2)
+                                         else "flags" if prev is not None and prev[kind][key] <= T else "target")
+                res_row["min_passes_stop"] = res_row["limited_by"] == "min_passes"
+                res_row["predictions"] = {str(f): predict_stop(recs[kind], T, tgt, s, f, max(o.min_passes, 2),
+                                                               o.confidence) if s else None for f in PREDICT_AT}
+                out.append(res_row)
+            for row in rows:        # the estimator's own check, at every pass
+                for kind in KINDS:
+                    diag.append({"scene": name, "seed": seed, "pass": row["pass"], "kind": kind,
+                                 "actual": row["actual"][kind], **row[kind], "flagged": row["flagged"]})
+            print(f"{name:16s} seed {seed}: {rows[-1]['pass']} passes, {rows[-1]['time']:.1f} s rendering "
+                  f"({time.perf_counter() - t0:.0f} s with the bookkeeping; total {time.perf_counter() - t_start:.0f} s)",
+                  flush=True)
+    return out, diag
+
+
+def term_cross_check(photons):
+    """The replay's stop pass equals a real ``loop`` with ``error=T, target=mean-error`` (point-plane)."""
+    res, extra = TERM_SCENES["point-plane"]
+    L, _ = term_reference("point-plane", res, None)
+    T = 0.0625
+    r = Renderer(ROOT / "scenes" / "point-plane.toml", photons_per_pass=photons, resolution=res, seed=1,
+                 error=T, relative=True, target="mean-error", **extra)
+    reason = loop(r)
+    _, _, stops, _ = term_render("point-plane", res, extra, L, 1, photons, 512,
+                                 {"relative": [T], "absolute": [1e9]})
+    return reason, r.state.passes, stops[("relative", T, "mean-error")]
+
+
+def _fmt_pred(p):
+    if p is None:
+        return "cap"
+    if p["passes"] is None:
+        return "none"
+    return f"{100 * p['error']:+.0f} %"
+
+
+def term_summary(out, diag) -> str:
+    lines = []
+    me = [r for r in out if r["target"] == "mean-error"]
+    bd = [r for r in out if r["target"] == "bound"]
+    lines.append("| scene | kind | T | bound: passes | s | actual / T | mean-error: passes | s | actual / T "
+                 "| prediction @10 % | @50 % | time saved |")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    keys = []
+    for r in me:
+        k = (r["scene"], r["kind"], r["fraction"])
+        if k not in keys:
+            keys.append(k)
+
+    def med(v):
+        v = [x for x in v if x is not None]
+        return float(np.median(v)) if v else float("nan")
+
+    for k in keys:
+        m = [r for r in me if (r["scene"], r["kind"], r["fraction"]) == k]
+        b = [r for r in bd if (r["scene"], r["kind"], r["fraction"]) == k]
+        T = m[0]["threshold"]
+        cell = lambda rs: (f"{'>' if any(x['stop'] == 'cap' for x in rs) else ''}{med([x['passes'] for x in rs]):.0f}",  # noqa: E731
+                           f"{med([x['time'] for x in rs]):.1f}",
+                           " ".join(f"{x['actual_over_threshold']:.2f}" for x in rs))
+        preds = [" ".join(_fmt_pred(x["predictions"][str(f)]) for x in m) for f in PREDICT_AT]
+        saved = [1.0 - x["time"] / y["time"] for x, y in zip(m, b) if y["time"] > 0]
+        capped = any(y["stop"] == "cap" for y in b)
+        lines.append(f"| {k[0]} | {k[1][:3]} | {T:.3g} | " + " | ".join(cell(b)) + " | " + " | ".join(cell(m))
+                     + f" | {preds[0]} | {preds[1]} | {'>=' if capped else ''}{100 * med(saved):.0f} % |")
+    # the rates the issue asks for
+    def rate(rs, f):
+        return (sum(1 for r in rs if f(r)), len(rs))
+    ok = lambda r: r["stop"] == "error"  # noqa: E731
+    met = [r for r in me if ok(r)]
+    binding = [r for r in met if r["limited_by"] == "target"]
+    lines.append("")
+    for lab, rs in (("all mean-error runs", me), ("stopped by the target (not the cap)", met),
+                    ("... where the target held the stop (not min_passes, not the flags)", binding)):
+        n_in, n = rate(rs, lambda r: 0.8 <= r["actual_over_threshold"] <= 1.0)
+        n_hi, _ = rate(rs, lambda r: r["actual_over_threshold"] > 1.0)
+        lines.append(f"- {lab}: {n} runs; actual / T in [0.8, 1.0]: {n_in} ({100 * n_in / max(n, 1):.0f} %), "
+                     f"above 1: {n_hi} ({100 * n_hi / max(n, 1):.0f} %)")
+    lim = {}
+    for r in me:
+        lim[r["limited_by"]] = lim.get(r["limited_by"], 0) + 1
+    lines.append("- what held the mean-error runs' stop: " + ", ".join(f"{k} {v}" for k, v in sorted(lim.items())))
+    for tgt, rs in (("mean-error", met), ("bound", [r for r in bd if ok(r)])):
+        for f in PREDICT_AT:
+            ps = [r["predictions"][str(f)] for r in rs]
+            n_ok = sum(1 for p in ps if p and p["passes"] is not None and abs(p["error"]) <= 0.25)
+            n_pred = sum(1 for p in ps if p and p["passes"] is not None)
+            n_in = sum(1 for p in ps if p and p["passes"] is not None and p["inside"])
+            lines.append(f"- prediction ({tgt} target) after {int(100 * f)} % of the passes: within +-25 % in "
+                         f"{n_ok} of {len(ps)} runs ({100 * n_ok / max(len(ps), 1):.0f} %; {len(ps) - n_pred} without "
+                         f"a prediction); of those predicted, {n_ok} / {n_pred} within +-25 %, the interval holds the "
+                         f"stop in {n_in} / {n_pred}")
+    # the estimator at every pass: actual / value, and how often actual > upper
+    lines.append("\n| scene | kind | passes | actual / estimated value (median) | actual > upper | se / value |")
+    lines.append("|---|---|---|---|---|---|")
+    for sc in dict.fromkeys(d["scene"] for d in diag):
+        for kind in KINDS:
+            for lo, hi in ((4, 16), (17, 64), (65, 10 ** 9)):
+                ds = [d for d in diag if d["scene"] == sc and d["kind"] == kind and lo <= d["pass"] <= hi
+                      and d["value"] == d["value"]]
+                if not ds:
+                    continue
+                ratio = np.median([d["actual"] / d["value"] for d in ds])
+                over = np.mean([d["actual"] > d["upper"] for d in ds])
+                sev = np.median([d["se"] / d["value"] for d in ds])
+                lines.append(f"| {sc} | {kind[:3]} | {lo}-{hi if hi < 10 ** 9 else 'end'} | {ratio:.3f} | "
+                             f"{100 * over:.0f} % | {100 * sev:.1f} % |")
+    return "\n".join(lines) + "\n"
+
+
+def term_plot(out, path: Path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenes = list(dict.fromkeys(r["scene"] for r in out))
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4.6))
+    cols = dict(zip(scenes, plt.rcParams["axes.prop_cycle"].by_key()["color"] * 2))
+    off = {s: 0.88 + 0.24 * k / max(len(scenes) - 1, 1) for k, s in enumerate(scenes)}
+    ticks = sorted(THRESHOLDS)
+    for r in out:
+        x = r["fraction"] * off[r["scene"]] * (1.0 if r["kind"] == "relative" else 1.03)
+        y = min(r["actual_over_threshold"], 1.58)
+        c = cols[r["scene"]]
+        mk = "o" if r["kind"] == "relative" else "s"
+        if r["target"] == "bound":
+            ax[0].semilogx(x, y, mk, color="0.6", ms=2.5)
+        elif r["limited_by"] == "target":
+            ax[0].semilogx(x, y, mk, color=c, ms=4.5)
+        elif r["limited_by"] == "cap":
+            ax[0].semilogx(x, y, "x", color=c, ms=4)
+        else:
+            ax[0].semilogx(x, y, mk, color=c, ms=4, mfc="none")
+    ax[0].axhspan(0.8, 1.0, color="tab:green", alpha=0.12)
+    ax[0].axhline(1.0, color="k", lw=0.8)
+    for s in scenes:
+        ax[0].plot([], [], "o", color=cols[s], label=s)
+    ax[0].plot([], [], "ko", ms=4.5, label="mean-error target, stop held by the target")
+    ax[0].plot([], [], "ko", ms=4, mfc="none", label="... by min_passes or the flags")
+    ax[0].plot([], [], "kx", ms=4, label="... cap (flagged share > 5 %)")
+    ax[0].plot([], [], "o", color="0.6", ms=2.5, label="bound target")
+    ax[0].set_xticks(ticks, [f"{t:g}" for t in ticks])
+    ax[0].minorticks_off()
+    ax[0].set_xlabel("threshold (relative: o; absolute, x mean luminance: s)")
+    ax[0].set_ylabel("actual mean error at the stop / threshold")
+    ax[0].set_title("actual error at the stop (band 0.8-1.0; clipped at 1.6)", fontsize=9)
+    ax[0].set_ylim(0, 1.6)
+    ax[0].legend(fontsize=6, loc="upper left", ncol=2)
+    for k, f in enumerate(PREDICT_AT):
+        for r in out:
+            if r["target"] != "mean-error" or r["stop"] != "error":
+                continue
+            p = r["predictions"][str(f)]
+            y = p["error"] if p and p["passes"] is not None else None
+            if y is None:
+                ax[1].semilogx(r["passes"], -0.9, "x", color=cols[r["scene"]], ms=4)
+            else:
+                ax[1].semilogx(r["passes"], np.clip(y, -0.9, 2.0), "o" if k == 0 else "^", color=cols[r["scene"]],
+                               ms=4, mfc="none" if k == 0 else cols[r["scene"]])
+    ax[1].axhspan(-0.25, 0.25, color="tab:green", alpha=0.12)
+    ax[1].axhline(0, color="k", lw=0.8)
+    ax[1].plot([], [], "ko", mfc="none", label="after 10 % of the passes")
+    ax[1].plot([], [], "k^", label="after 50 %")
+    ax[1].plot([], [], "kx", label="no prediction (< 4 records)")
+    ax[1].set_ylim(-1.0, 2.05)
+    ax[1].set_xlabel("actual stopping pass (mean-error target)")
+    ax[1].set_ylabel("predicted / actual stopping pass - 1 (clipped at 2)")
+    ax[1].set_title("stop prediction (band +-25 %)", fontsize=9)
+    ax[1].legend(fontsize=7)
+    for s in scenes:
+        m = {(r["kind"], r["fraction"], r["seed"]): r for r in out if r["scene"] == s and r["target"] == "mean-error"}
+        b = {(r["kind"], r["fraction"], r["seed"]): r for r in out if r["scene"] == s and r["target"] == "bound"}
+        if all(r["stop"] == "cap" for r in m.values()):
+            continue
+        xs = sorted({key[1] for key in m})
+        for kind, mk in (("relative", "o-"), ("absolute", "s--")):
+            ys = [np.median([b[key]["time"] / max(m[key]["time"], 1e-9) for key in m if key[:2] == (kind, x)])
+                  for x in xs]
+            ax[2].loglog(xs, ys, mk, color=cols[s], ms=4, label=s if kind == "relative" else None)
+    ax[2].set_xticks(ticks, [f"{t:g}" for t in ticks])
+    ax[2].minorticks_off()
+    ax[2].set_xlabel("threshold (relative; absolute: x mean luminance)")
+    ax[2].set_ylabel("time to the bound target's stop / mean-error target's")
+    ax[2].set_title("time saved (o- relative, s-- absolute; bound capped at 512: a lower limit)", fontsize=8)
+    ax[2].legend(fontsize=6)
+    fig.tight_layout()
+    save_png(fig, path)
+    plt.close(fig)
+
+
+def main_termination(a) -> int:
+    a.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    if a.merge:
+        parts = [json.loads(p.read_text()) for p in a.merge]
+        data = {"quick": a.quick, "runs": [r for d in parts for r in d["runs"]],
+                "per_pass": [r for d in parts for r in d["per_pass"]]}
+    elif a.from_json:
+        data = json.loads(a.from_json.read_text())
+    else:
+        reason, passes, replay = term_cross_check(a.photons)
+        print(f"cross-check (point-plane, relative 0.0625, mean-error): loop stopped ({reason}) at pass {passes}, "
+              f"the replay at pass {replay}", flush=True)
+        if replay != passes:
+            raise SystemExit("the replay of the stop rule disagrees with ppm_cl.run.loop")
+        out, diag = run_termination_study(a)
+        data = {"quick": a.quick, "photons_per_pass": a.photons, "runs": out, "per_pass": diag}
+        (a.out / "termination.json").write_text(json.dumps(data))
+    md = term_summary(data["runs"], data["per_pass"])
+    print(md)
+    (a.out / "termination.md").write_text(md)
+    png = a.out / "termination.png"
+    term_plot(data["runs"], png)
+    if a.docs:
+        img = ROOT / "docs" / "img"
+        img.mkdir(parents=True, exist_ok=True)
+        shutil.copy(png, img / f"termination{'-quick' if a.quick else ''}.png")
+    print(f"wrote {a.out}/termination.json, .md, .png in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="actual error against time; termination at thresholds")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--scene", default="cornell-diffuse", choices=sorted(RES))
-    ap.add_argument("--ref", type=Path, default=ROOT / "out" / "ref" / "cornell-diffuse.exr")
+    ap.add_argument("--ref", type=Path, default=None,
+                    help="the Mitsuba reference EXR (default: scenes/ref/cornell-diffuse-64x48.exr, shipped)")
     ap.add_argument("--photons", type=int, default=50_000)
     ap.add_argument("--passes", type=int, default=None, help="passes per ppm-cl run (default 256; quick 64)")
     ap.add_argument("--max-spp", type=int, default=None, help="Mitsuba up to this spp (default 2048; quick 256)")
@@ -215,7 +587,19 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "speed_accuracy")
     ap.add_argument("--docs", action="store_true", help="copy the chart to docs/img/")
     ap.add_argument("--from-json", type=Path, default=None, help="only redraw the chart from a saved .json")
+    ap.add_argument("--termination", action="store_true",
+                    help="the termination study: both targets on every scene with a reference")
+    ap.add_argument("--scenes", nargs="+", default=None, choices=sorted(TERM_SCENES),
+                    help="--termination: these scenes (default all)")
+    ap.add_argument("--seeds", type=int, default=None, help="--termination: seeds per scene (default 8; quick 3)")
+    ap.add_argument("--first-seed", type=int, default=1, help="--termination: seeds from this one (default 1)")
+    ap.add_argument("--merge", type=Path, nargs="+", default=None,
+                    help="--termination: only summarise these termination.json files together")
+    ap.add_argument("--ref-dir", type=Path, default=None,
+                    help="--termination: Mitsuba references NAME-WxH.exr from here (default: scenes/ref/)")
     a = ap.parse_args(argv)
+    if a.termination:
+        return main_termination(a)
     if a.from_json:
         data = json.loads(a.from_json.read_text())
         png = a.from_json.with_suffix(".png")
@@ -261,10 +645,10 @@ def main(argv=None) -> int:
               f"{1000 * r['time'] / r['passes']:.0f} |")
     for r in data["mitsuba"][-3:]:
         print(f"| Mitsuba path | {r['spp']} spp | {r['time']:.1f} | {r['rmse']:.4f} | {r['relative']:.4f} | |")
-    print("\n| threshold | kind | stop | passes | seconds | estimated | actual | actual / threshold |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| target | threshold | kind | stop | passes | seconds | estimated | actual | actual / threshold |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in data["termination"]:
-        print(f"| {r['threshold']:.4g} | {'relative' if r['relative'] else 'absolute'} | {r['stop']} | {r['passes']} | "
+        print(f"| {r['target']} | {r['threshold']:.4g} | {'relative' if r['relative'] else 'absolute'} | {r['stop']} | {r['passes']} | "
               f"{r['time']:.1f} | {r['estimated']:.4g} | {r['actual']:.4g} | {r['actual_over_threshold']:.2f} |")
     if a.docs:
         img = ROOT / "docs" / "img"

@@ -123,3 +123,16 @@ def test_resume_refuses_a_changed_scene_file(tmp_path, device):
         checkpoint.load(ck, device=device)
     assert checkpoint.load(ck, device=device, allow_changed_scene=True).state.passes == 1
     assert main(["render", "--resume", str(ck), "-o", str(tmp_path / "o.exr"), "-q"]) == 2
+
+
+def test_default_target_is_the_mean_error_and_quantile_metrics_need_the_bound():
+    """The default stop target is the image's mean error (docs/validation.md, "Termination"); a
+    quantile metric aggregates per-pixel bounds, so with an error target it needs target = bound,
+    and says so. Fails if the default changes back or the inconsistent pair is accepted silently."""
+    assert options.default("target") == "mean-error"
+    for metric in ("median", "p95", "max"):
+        with pytest.raises(OptionError, match="target = 'bound'"):
+            RenderOptions(error=0.1, metric=metric)
+        assert RenderOptions(error=0.1, metric=metric, target="bound").metric == metric
+        assert RenderOptions(metric=metric).metric == metric          # no target: nothing to compare
+    assert RenderOptions(error=0.1).target == "mean-error"
