@@ -26,6 +26,9 @@
 #include "bsdf.h"
 #include "sampling.h"
 #include "grid.h"
+#ifdef PPM_SENSORS
+#include "sensors.h"
+#endif
 
 inline int pick_emitter(__global const float* cdf, int n_emitters, float u) {
     int lo = 0, hi = n_emitters - 1;
@@ -68,6 +71,9 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
                             const float4 grid, const float4 lgrid, const uint mask, const int lap_every,
                             __global float4* ph,
                             __global uint* ph_key, __global uint* ph_lkey, __global uint* ph_info
+#ifdef PPM_SENSORS
+                            , SENSOR_PARAMS                /* cl/sensors.h */
+#endif
 #ifdef PPM_DUMP_RAYS
                             , __global float4* ray_o, __global float4* ray_d   /* max_depth per photon */
 #endif
@@ -84,6 +90,9 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
     const uint g = index_offset + (uint)gid;
     const int in_lap = in_laplacian_subset(g, (uint)lap_every);
     const uint lap_c = laplacian_column(g, index_offset, (uint)lap_every);
+#ifdef PPM_SENSORS
+    int s_stored = 0, s_crossed = 0;
+#endif
     for (int depth = 0; depth < max_depth && stored < slots; ++depth) {
         Hit hit;
 #ifdef PPM_DUMP_RAYS
@@ -91,7 +100,16 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
         ray_d[gid * max_depth + depth] = (float4)(d, 1.0f);
 #endif
         ++segments;
-        if (!trace_closest(SCENE_ARGS, o, d, 0.0f, INFINITY, &hit)) break;
+        const int hit_any = trace_closest(SCENE_ARGS, o, d, 0.0f, INFINITY, &hit);
+#ifdef PPM_SENSORS
+        /* sensor planes (cl/sensors.h): record this segment's crossings, the path unchanged; the
+         * first segment only for lights whose direct part shadow rays compute (em_shadow) */
+        if (depth > 0 || !em_shadow[e])
+            sensor_crossings(sensors, n_sensors, o, d, hit_any ? hit.t : INFINITY, eps, flux, sensor_slots,
+                             slot_stride, (uint)gid, &s_stored, &s_crossed, sgrid, slgrid, smask,
+                             sph, sph_key, sph_lkey);
+#endif
+        if (!hit_any) break;
         const float3 p = o + hit.t * d;
         const float3 ng = prim_normal(SCENE_ARGS, hit.prim, p);
         const Material m = mats[prim_mat[hit.prim]];
@@ -117,4 +135,7 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
         if (max3(flux) <= 0.0f) break;
     }
     ph_info[gid] = ((uint)stored << PPM_COUNT_SHIFT) | (uint)segments;  /* slots past `stored` are neither written nor read */
+#ifdef PPM_SENSORS
+    sph_info[gid] = ((uint)s_stored << PPM_COUNT_SHIFT) | (uint)min(s_crossed, (1 << PPM_COUNT_SHIFT) - 1);
+#endif
 }

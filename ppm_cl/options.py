@@ -28,6 +28,12 @@ from .estimate import CHANNELS, METRICS, SAMPLES
 from .progressive import SCHEDULE_ALIASES, SCHEDULES
 from .termination import TARGETS
 
+#: --target sensors: the error target is the sensors' (ppm_cl/sensors.py); --metric simultaneous:
+#: the largest point bound at the level at which every sensor point holds together.
+SENSOR_TARGET, SIMULTANEOUS_METRIC = "sensors", "simultaneous"
+SIMULTANEOUS = ("sidak", "bonferroni")
+SENSOR_DIRECT = ("shadow-rays", "photons")
+
 MODES = ("sppm", "ppm")
 KERNELS = tuple(smoothing.KERNELS)
 MAX_SIDE = 16384
@@ -152,13 +158,16 @@ class RenderOptions:
                                  kind="float", unit="radiance (or relative with --relative)", resume=True,
                                  check=_positive, group="termination")
     target: str = option("bound", "what --error is compared with: bound (the metric of the per-pixel bounds: "
-                         "each pixel within its bound at the confidence; about twice the actual error) or "
-                         "mean-error (an upper confidence limit of the image's actual mean absolute error)",
-                         kind="str", choices=TARGETS, resume=True, group="termination")
+                         "each pixel within its bound at the confidence; about twice the actual error), "
+                         "mean-error (an upper confidence limit of the image's actual mean absolute error) or "
+                         "sensors (the metric of the sensor points' bounds; implied by --no-image)",
+                         kind="str", choices=TARGETS + (SENSOR_TARGET,), resume=True, group="termination")
     relative: bool = option(False, "error relative to each pixel's radiance (floored at 1e-3 of the image mean)",
                             kind="bool", resume=True, group="termination")
-    metric: str = option("mean", "image aggregate of the per-pixel bound that the target compares with",
-                         kind="str", choices=METRICS, resume=True, group="termination")
+    metric: str = option("mean", "aggregate of the per-pixel (per-point) bound that the target compares with; "
+                         "simultaneous (sensors only): the largest point bound at the Sidak/Bonferroni level at "
+                         "which every sensor point is within its bound together",
+                         kind="str", choices=METRICS + (SIMULTANEOUS_METRIC,), resume=True, group="termination")
     channel: str = option("luminance", "per-pixel error of the luminance or of the worst RGB channel",
                           kind="str", choices=CHANNELS, resume=True, group="termination")
     confidence: float = option(0.9, "confidence 1 - beta of the bound", kind="float", resume=True,
@@ -208,6 +217,24 @@ class RenderOptions:
     estimate_error: bool = option(True, "estimate the error (off: plain PPM, no Laplacian and no bound)", kind="bool")
     samples: str = option("paired", "bias-corrected samples of the variance: each pass with its own Laplacian "
                           "(paired) or the current one (pooled)", kind="str", choices=SAMPLES)
+    # --- sensors (ppm_cl/sensors.py) ------------------------------------------------------------
+    no_image: bool = option(False, "skip the eye pass entirely: sensors only (-o names the output stem: a CSV, JSON "
+                            "and PNG per sensor beside it, and the JSON, log and checkpoint; no EXR)", kind="bool",
+                            group="sensors")
+    sensor_direct: str = option("shadow-rays", "direct light at sensor points: shadow-rays (exact for point, spot "
+                                "and luminaire lights, sampled for area lights; photons carry only bounced light) "
+                                "or photons (everything from plane-crossing photons: the closed-form check)",
+                                kind="str", choices=SENSOR_DIRECT, group="sensors")
+    sensor_area_samples: int = option(16, "shadow rays per sensor point, area light and pass", kind="int",
+                                      unit="rays", check=_at_least(1), group="sensors")
+    sensor_slots: int = option(8, "sensor-plane crossings stored per photon path (the log's sensors.lost says how "
+                               "many did not fit)", kind="int", unit="crossings", check=_at_least(1), group="sensors")
+    sensor_radius: float | None = option(None, "initial radius at sensor points (default: from the sensor's photon "
+                                         "density and point spacing)", kind="float", unit="scene units",
+                                         check=_positive, group="sensors")
+    simultaneous: str = option("sidak", "how the simultaneous bound over sensor points is made: sidak "
+                               "((1 - beta)^(1/P) per point) or bonferroni (1 - beta/P)", kind="str",
+                               choices=SIMULTANEOUS, resume=True, group="sensors")
     # --- outputs -------------------------------------------------------------------------------
     probes: list | None = option(None, "pixels logged every pass", kind="probes", unit="X,Y", resume=True,
                                  flag="--probe", group="output")
@@ -233,6 +260,14 @@ class RenderOptions:
             v = getattr(self, f.name)
             if v is not None:
                 object.__setattr__(self, f.name, check_value(f.name, v, source))
+        if self.no_image and self.target == "bound":
+            object.__setattr__(self, "target", SENSOR_TARGET)        # no image: the target is the sensors'
+        if self.no_image and self.target == "mean-error":
+            raise OptionError(f"{source} target = 'mean-error': the image's mean error needs the image; with "
+                              f"no_image the target is the sensors' (target = sensors)")
+        if self.metric == SIMULTANEOUS_METRIC and self.target != SENSOR_TARGET:
+            raise OptionError(f"{source} metric = 'simultaneous': only for the sensors' target (target = sensors "
+                              f"or no_image)")
         if self.error is not None and not self.estimate_error:
             raise OptionError(f"{source} error = {self.error!r}: a target needs the error estimate "
                               f"(estimate_error = true)")

@@ -245,6 +245,9 @@ class PassKernels:
     times: StageTimes = field(default_factory=StageTimes)
     count_segments: bool = False       # read back the photon pass's per-photon segment counts
     sync_stages: bool = True           # wait for each stage so that StageTimes are per stage
+    sensor_set: object = None          # ppm_cl.sensors.SensorSet: also record sensor-plane crossings
+    sensor_slots: int = 8              # crossings stored per path (with sensor_set)
+    surface_grids: bool = True         # False (no image): the surface photons' grids are not built
 
     def __post_init__(self):
         dev = self.device
@@ -269,7 +272,12 @@ class PassKernels:
         self.out_flux, self.out_lap = dev.empty(P * F4), dev.empty(P * F4)
         sdef = smoothing.defines(self.radiance_kernel, self.laplacian_kernel)
         self.k_eye = dev.kernel("eye.cl", "eye_pass")
-        self.k_photons = dev.kernel("photons.cl", "trace_photons")
+        self.sensor_kernels = None
+        if self.sensor_set is not None:        # ppm_cl/sensors.py: the photon kernel records plane crossings
+            from .sensors import SensorKernels
+            self.sensor_kernels = SensorKernels(self, self.sensor_set, self.sensor_slots)
+        self.photon_defines = {"PPM_SENSORS": 1} if self.sensor_set is not None else None
+        self.k_photons = dev.kernel("photons.cl", "trace_photons", self.photon_defines)
         # the gather walks the image in 8 x 8 tiles (better cache reuse than rows; same sums)
         self.k_gather = dev.kernel("gather.cl", "gather", {**sdef, "GATHER_TILE_W": self.width,
                                                            "GATHER_TILE_H": self.height})
@@ -338,7 +346,8 @@ class PassKernels:
                 np.int32(self.photon_depth), np.int32(self.photon_slots), np.uint32(self.photons_per_pass),
                 np.uint32(self.lap_photons), self.eps,
                 self.grid.params, self.lgrid.params, self.mask, np.int32(self.laplacian_every),
-                self.ph, self.ph_key, self.ph_lkey, self.seg_count)
+                self.ph, self.ph_key, self.ph_lkey, self.seg_count,
+                *(self.sensor_kernels.photon_args() if self.sensor_kernels is not None else ()))
 
     def photons(self, seed: int, pass_index: int, n_photons: int | None = None, index_offset: int = 0,
                 n_total: int | None = None) -> int:
@@ -351,6 +360,11 @@ class PassKernels:
         self._sync()
         t1 = self.times.add("photons", t0)
         N, NL = self.photons_per_pass, self.lap_photons
+        if self.sensor_kernels is not None:
+            self.sensor_kernels.build(n)
+        if not self.surface_grids:
+            self.times.add("grid", t1)
+            return 0
         self.grid.build_device(self.ph_key, n, self.ph, counts=self.seg_count, key_stride=N, slot_stride=N)
         if self.laplacian:
             L = self.laplacian_every
@@ -371,7 +385,7 @@ class PassKernels:
         the same rays for another intersector). The grids and StageTimes are left alone."""
         n = int(min(n_photons, self.photons_per_pass))
         d = self.device
-        k = d.kernel("photons.cl", "trace_photons", {"PPM_DUMP_RAYS": 1})
+        k = d.kernel("photons.cl", "trace_photons", {"PPM_DUMP_RAYS": 1, **(self.photon_defines or {})})
         ro, rd = d.empty(n * self.photon_depth * F4), d.empty(n * self.photon_depth * F4)
         cl.enqueue_fill_buffer(d.queue, rd, np.float32(0), 0, n * self.photon_depth * F4)
         d.launch(k, n, *self._photon_args(seed, pass_index, 0, self.photons_per_pass), ro, rd)

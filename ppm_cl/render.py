@@ -58,7 +58,7 @@ class PassGroup:
     traces the same eye rays and gathers its own photons, and the host adds the sums."""
 
     def __init__(self, devices: list[Device], scene: Scene, width: int, height: int, o: RenderOptions,
-                 radiance_kernel: smoothing.Kernel, laplacian_kernel: smoothing.Kernel):
+                 radiance_kernel: smoothing.Kernel, laplacian_kernel: smoothing.Kernel, sensor_set=None):
         self.devices, self.options = devices, o
         self.shares = photon_shares(o.photons_per_pass, len(devices))
         for dev, share in zip(devices, self.shares):      # before any buffer is allocated
@@ -71,7 +71,8 @@ class PassGroup:
                 device=dev, scene=scene, width=width, height=height, photons_per_pass=share,
                 radiance_kernel=radiance_kernel, laplacian_kernel=laplacian_kernel, photon_slots=o.photon_slots,
                 eye_depth=o.eye_depth, photon_depth=o.photon_depth, laplacian_every=o.laplacian_every,
-                laplacian=o.estimate_error, dscene=DeviceScene(dev, scene, bvh=bvh)))
+                laplacian=o.estimate_error, dscene=DeviceScene(dev, scene, bvh=bvh),
+                sensor_set=sensor_set, sensor_slots=o.sensor_slots, surface_grids=not o.no_image))
         self._pool = ThreadPoolExecutor(len(self.kernels)) if len(self.kernels) > 1 else None
 
     def each(self, fn) -> list:
@@ -118,7 +119,8 @@ class Renderer:
     :class:`RenderOptions`) or keywords (unknown names are errors)."""
 
     def __init__(self, scene: Scene | str | os.PathLike, options: RenderOptions | None = None,
-                 device: Device | str | list | None = None, state: ProgressiveState | None = None, **kw):
+                 device: Device | str | list | None = None, state: ProgressiveState | None = None,
+                 sensor_state: dict | None = None, **kw):
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
         if options is None:
             o = from_sources(self.scene.render_settings, self.scene.path, **kw)
@@ -128,6 +130,9 @@ class Renderer:
         if o.resolution is not None:
             self.scene.camera.width, self.scene.camera.height = o.resolution
         self.width, self.height = self.scene.camera.width, self.scene.camera.height
+        self.sensor_set = self._sensor_set(o)
+        if o.no_image:              # no eye pass: a 1-pixel image that never has a hitpoint keeps the counters
+            self.width = self.height = 1
         outside = [pt for pt in (o.probes or ()) if not (pt[0] < self.width and pt[1] < self.height)]
         if outside:
             raise OptionError(f"render option probes = {outside}: outside the {self.width}x{self.height} image")
@@ -140,17 +145,36 @@ class Renderer:
         self.radiance_kernel = smoothing.get_kernel(o.radiance_kernel)
         self.laplacian_kernel = smoothing.get_kernel(o.laplacian_kernel, for_laplacian=True)
         self.group = PassGroup(self.devices, self.scene, self.width, self.height, o,
-                               self.radiance_kernel, self.laplacian_kernel)
+                               self.radiance_kernel, self.laplacian_kernel, sensor_set=self.sensor_set)
         if state is None:
             if o.radius is not None:
                 self.check_radius(o.radius)
-            r1 = o.radius if o.radius is not None else self.default_radius()
+            if o.no_image:
+                lo, hi = self.scene.bounds()
+                r1 = o.radius if o.radius is not None else 0.01 * float(np.linalg.norm(hi - lo)) or 1.0
+            else:
+                r1 = o.radius if o.radius is not None else self.default_radius()
             r1_sq = np.full(self.width * self.height, r1 * r1)
             state = ProgressiveState.new(r1_sq, r1_sq * o.laplacian_radius_scale ** 2)
         self.progressive = Progressive(state, o.radius_schedule, o.alpha, o.alpha_laplacian)
+        self.sensors = None
+        if self.sensor_set is not None:       # ppm_cl/sensors.py: points, direct light, radii, sums
+            from .sensors import SensorStats
+            self.sensors = SensorStats(self, sensor_state)
         self.elapsed = 0.0
         self._eye: EyeResult | None = None
         self.log: list[dict] = []
+
+    def _sensor_set(self, o: RenderOptions):
+        """The scene's sensors (None without), after checking the options that need them."""
+        from .options import SENSOR_TARGET
+        if not self.scene.sensors:
+            if o.no_image or o.target == SENSOR_TARGET:
+                why = "no_image = true" if o.no_image else f"target = {SENSOR_TARGET!r}"
+                raise OptionError(f"render option {why}: the scene {self.scene.path} has no [[sensors]]")
+            return None
+        from .sensors import SensorSet
+        return SensorSet(self.scene.sensors)
 
     @property
     def pass_kernels(self) -> PassKernels:
@@ -233,21 +257,41 @@ class Renderer:
         o, st = self.options, self.state
         t0 = time.perf_counter()
         j = st.passes + 1
-        if o.mode == "sppm" or self._eye is None:
+        if o.no_image:                          # sensors only: no eye pass, no image gather
+            P = self.width * self.height
+            self._eye = EyeResult(np.zeros((P, 3), np.float32), np.zeros(P, bool), np.zeros((P, 3), np.float32))
+        elif o.mode == "sppm" or self._eye is None:
             # ppm: the fixed hitpoints come from pass 0's random numbers, so a resume recomputes them
             self._eye = self.group.eye(o.seed, j if o.mode == "sppm" else 0, jitter=(o.mode == "sppm"))
         eye = self._eye
         r2, rl2 = self.progressive.radii()
-        self.group.place_grids(r2, rl2, eye.valid)
+        if not o.no_image:
+            self.group.place_grids(r2, rl2, eye.valid)
+        if self.sensors is not None:
+            self.sensors.place()
         self.group.photons(o.seed, j)
-        g = self.group.gather(r2, rl2)
+        if o.no_image:
+            z = np.zeros_like(eye.weight)
+            g = GatherResult(z, np.zeros(len(z), np.float32), z, np.zeros(len(z), np.float32))
+        else:
+            g = self.group.gather(r2, rl2)
         check_finite(j, eye.weight, eye.direct, g.flux, g.count, g.lap, width=self.width)
+        sg = None
+        if self.sensors is not None:
+            sg = self.sensors.gather()
+            check_finite(j, np.ones_like(sg.flux), np.zeros_like(sg.flux), sg.flux, sg.count, sg.lap,
+                         width=self.sensor_set.n_points)
         t1 = time.perf_counter()
         self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap, o.photons_per_pass)
-        est = self.estimate(luminance_only=(o.channel == "luminance")) if o.estimate_error else None
+        if sg is not None:
+            self.sensors.update(sg, j, o.photons_per_pass)
+        est = self.estimate(luminance_only=(o.channel == "luminance")) if o.estimate_error and not o.no_image else None
+        srec = self.sensors.record() if self.sensors is not None and o.estimate_error else None
         t2 = time.perf_counter()
         self.elapsed += t2 - t0
         rec = pass_record(self, est, r2, rl2, host=t2 - t1)
+        if srec is not None:
+            rec["sensors"] = srec
         self.log.append(rec)
         return rec
 

@@ -8,6 +8,7 @@ The format is documented in ``docs/scene-format.md``. In short::
     [materials.NAME]                   # type = "diffuse" | "mirror" | "glass"
     [[shapes]]                         # type = "quad" | "box" | "sphere" | "mesh", material = NAME
     [[lights]]                         # type = "point" | "spot" | "area"
+    [[sensors]]                        # virtual illuminance grids (ppm_cl/scene/sensors.py)
 
 Every problem raises :class:`SceneError` whose message names the file, the table, the field and
 the offending value, e.g.
@@ -36,11 +37,12 @@ from typing import Any, NoReturn
 import numpy as np
 
 from . import geometry
+from .sensors import parse_sensors
 from .types import AreaLight, Camera, Material, PointLight, Scene, SpotLight
 
 # --- the schema --------------------------------------------------------------------------------
 
-TOP_LEVEL = ("name", "camera", "materials", "shapes", "lights", "render")
+TOP_LEVEL = ("name", "camera", "materials", "shapes", "lights", "sensors", "render")
 CAMERA_FIELDS = ("position", "look_at", "up", "fov", "resolution")
 MATERIAL_FIELDS = {
     "diffuse": ("type", "albedo"),
@@ -726,10 +728,12 @@ def _load(path, file: str, resolution, progress) -> Scene:
         b.lights.append(b.light(t, i))
     if not b.lights:
         raise SceneError(file, "lights", None, None, "the scene has no light: add at least one [[lights]] table")
+    sensors = parse_sensors(top, b)              # [[sensors]]: their own parser (ppm_cl/scene/sensors.py)
     _check_extent(b, camera)
     for message in b.warnings:
         warnings.warn(message, SceneWarning, stacklevel=3)
     scene = b.scene(file, camera, name)
+    scene.sensors = sensors
     if top.has("render"):      # render settings: checked by name and type in ppm_cl.options
         scene.render_settings = dict(top.sub_table("render", "render").data)
     report(progress, f"loaded scene {file}: {_count(scene.n_tris, 'triangle')}, {_count(len(scene.spheres), 'sphere')}, "

@@ -112,6 +112,7 @@ class Scene:
     name: str = ""
     render_settings: dict = field(default_factory=dict)   # the scene file's [render] table, unchecked
     files: list = field(default_factory=list)   # every file the scene was read from: the scene, its meshes
+    sensors: list = field(default_factory=list)  # ppm_cl.scene.sensors.Sensor: virtual illuminance grids
 
     # --- flat arrays for the device -------------------------------------------------
     @property
