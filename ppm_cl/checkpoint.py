@@ -30,6 +30,10 @@ from .options import canonical_names, check_value, resume_conflicts
 from .progressive import ProgressiveState
 
 
+#: Checkpoint arrays of the sensors' state (``SensorStats.arrays``) carry this prefix.
+SENSOR_PREFIX = "sensor__"
+
+
 class CheckpointError(PpmClError, ValueError):
     """A checkpoint that cannot be read, or a resume that would change what shaped the estimate."""
 
@@ -46,8 +50,10 @@ def save(r, path: str | os.PathLike, compress: bool = True) -> Path:
             "files": file_hashes(r.scene.files)}
     try:
         with open(tmp, "wb") as f:
+            sensors = getattr(r, "sensors", None)       # the sensors' own state, prefixed (ppm_cl/sensors.py)
+            extra = {f"{SENSOR_PREFIX}{k}": v for k, v in sensors.arrays().items()} if sensors is not None else {}
             (np.savez_compressed if compress else np.savez)(f, __meta__=np.array(json.dumps(meta, default=list)),
-                                                            **r.state.arrays())
+                                                            **r.state.arrays(), **extra)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -93,6 +99,7 @@ def read(path: str | os.PathLike) -> tuple[dict, ProgressiveState]:
             meta = json.loads(str(z["__meta__"]))
             arrays = {k: z[k] for k in z.files if k != "__meta__"}
         state = ProgressiveState.from_arrays(arrays)
+        meta["sensor_state"] = {k[len(SENSOR_PREFIX):]: v for k, v in arrays.items() if k.startswith(SENSOR_PREFIX)}
         meta["options"], meta["elapsed"], meta["scene"] = dict(meta["options"]), float(meta["elapsed"]), meta["scene"]
     except KeyError as err:
         what = str(err.args[0]).split(" is not a file in the archive")[0]
@@ -126,7 +133,8 @@ def load(path: str | os.PathLike, device=None, allow_changed_scene: bool = False
         device = ",".join(meta["devices"])      # the same device set: bit-identical continuation
     from .options import RenderOptions
     try:
-        r = Renderer(meta["scene"], RenderOptions(**values), device, state=state)
+        r = Renderer(meta["scene"], RenderOptions(**values), device, state=state,
+                     sensor_state=meta.get("sensor_state") or None)
     except (SceneError, ResourceError):
         raise                                           # they name the scene file / the numbers
     except ValueError as err:

@@ -218,9 +218,9 @@ class RenderOptions:
     samples: str = option("paired", "bias-corrected samples of the variance: each pass with its own Laplacian "
                           "(paired) or the current one (pooled)", kind="str", choices=SAMPLES)
     # --- sensors (ppm_cl/sensors.py) ------------------------------------------------------------
-    no_image: bool = option(False, "skip the eye pass entirely: sensors only (-o names the output stem: a CSV, JSON "
-                            "and PNG per sensor beside it, and the JSON, log and checkpoint; no EXR)", kind="bool",
-                            group="sensors")
+    image: bool = option(True, "render the image; --no-image skips the eye pass entirely: sensors only (-o names "
+                         "the output stem: a CSV, JSON and PNG per sensor beside it, and the JSON, log and "
+                         "checkpoint; no EXR)", kind="bool", group="sensors")
     sensor_direct: str = option("shadow-rays", "direct light at sensor points: shadow-rays (exact for point, spot "
                                 "and luminaire lights, sampled for area lights; photons carry only bounced light) "
                                 "or photons (everything from plane-crossing photons: the closed-form check)",
@@ -244,6 +244,11 @@ class RenderOptions:
                              check=lambda v: None if abs(v) <= 64 else "must be within +-64 stops", group="output")
 
     @property
+    def no_image(self) -> bool:
+        """Sensors only: no eye pass, no image (``image = false``, ``--no-image``)."""
+        return not self.image
+
+    @property
     def pass_cap(self) -> float:
         """``passes``, or 64 without an error target; with a target only ``max_time`` or an
         explicit ``passes`` caps the render."""
@@ -264,10 +269,10 @@ class RenderOptions:
             object.__setattr__(self, "target", SENSOR_TARGET)        # no image: the target is the sensors'
         if self.no_image and self.target == "mean-error":
             raise OptionError(f"{source} target = 'mean-error': the image's mean error needs the image; with "
-                              f"no_image the target is the sensors' (target = sensors)")
+                              f"image = false the target is the sensors' (target = sensors)")
         if self.metric == SIMULTANEOUS_METRIC and self.target != SENSOR_TARGET:
             raise OptionError(f"{source} metric = 'simultaneous': only for the sensors' target (target = sensors "
-                              f"or no_image)")
+                              f"or image = false)")
         if self.error is not None and not self.estimate_error:
             raise OptionError(f"{source} error = {self.error!r}: a target needs the error estimate "
                               f"(estimate_error = true)")

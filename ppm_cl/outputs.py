@@ -140,16 +140,49 @@ def actual_error(est: ErrorEstimate, reference: np.ndarray) -> dict:
 
 def target_value(rec: dict, o) -> float:
     """The number the error target compares with: the bound's ``metric`` aggregate, or the upper
-    confidence limit of the image's actual mean error (``target = mean-error``)."""
+    confidence limit of the image's actual mean error (``target = mean-error``), or the sensor
+    points' ``metric`` aggregate (``target = sensors``)."""
+    if o.target == "sensors":
+        v = rec.get("sensors", {}).get("error", {}).get(o.metric)
+        return float("nan") if v is None else float(v)
     if "error" not in rec:
         return float("nan")
     v = rec["mean_error"]["upper"] if o.target == "mean-error" else rec["error"][o.metric]
     return float("nan") if v is None else float(v)
 
 
-def stop_predictor(o) -> StopPredictor:
-    """The predictor of the pass and time at which ``o``'s target will be met."""
+def target_flagged(rec: dict, o) -> float:
+    """The flagged share that must stay below ``max_flagged``: the pixels', or the sensor points'."""
+    if o.target == "sensors":
+        return float(rec.get("sensors", {}).get("flagged", 0.0))
+    return float(rec.get("flagged", 0.0))
+
+
+def stop_predictor(o, sensor_level: float | None = None) -> StopPredictor:
+    """The predictor of the pass and time at which ``o``'s target will be met. For the sensors'
+    target it reads :func:`predictor_records` (the simultaneous metric as the max of the points'
+    bounds at ``sensor_level``, the per-point confidence of the simultaneous bound)."""
+    if o.target == "sensors":
+        sim = o.metric == "simultaneous"
+        return StopPredictor(o.error, target="bound", metric="max" if sim else o.metric,
+                             confidence=sensor_level if sim and sensor_level else o.confidence, alpha=o.alpha)
     return StopPredictor(o.error, target=o.target, metric=o.metric, confidence=o.confidence, alpha=o.alpha)
+
+
+def predictor_records(log: list, o) -> list:
+    """The log as the predictor reads it: for the sensors' target, each record's sensor
+    aggregates in the places of the image's (the simultaneous metric under "max")."""
+    if o.target != "sensors":
+        return log
+    out = []
+    for rec in log:
+        s = rec.get("sensors")
+        if not s or "error" not in s:
+            continue
+        pick = (lambda d: {"max": d.get("simultaneous")}) if o.metric == "simultaneous" else (lambda d: d)
+        out.append({"pass": rec["pass"], "photons": rec["photons"], "time": rec["time"],
+                    "error": pick(s["error"]), "bias": pick(s["bias"]), "noise": pick(s["noise"])})
+    return out
 
 
 # --- at the end -------------------------------------------------------------------------------
@@ -183,4 +216,5 @@ def metadata(r) -> dict:
             "devices": [d.info for d in r.devices], "photon_shares": list(r.group.shares),
             "options": json.loads(json.dumps(asdict(o), default=list)),
             "passes": r.state.passes, "photons": r.state.emitted, "seconds": r.elapsed,
-            "k2": r.radiance_kernel.k2, "nu": "passes - 1"}
+            "k2": r.radiance_kernel.k2, "nu": "passes - 1",
+            **({"sensors": r.sensor_set.names()} if getattr(r, "sensor_set", None) is not None else {})}

@@ -170,7 +170,7 @@ class Renderer:
         from .options import SENSOR_TARGET
         if not self.scene.sensors:
             if o.no_image or o.target == SENSOR_TARGET:
-                why = "no_image = true" if o.no_image else f"target = {SENSOR_TARGET!r}"
+                why = "image = false (--no-image)" if o.no_image else f"target = {SENSOR_TARGET!r}"
                 raise OptionError(f"render option {why}: the scene {self.scene.path} has no [[sensors]]")
             return None
         from .sensors import SensorSet

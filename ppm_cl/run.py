@@ -28,7 +28,7 @@ import numpy as np
 from . import checkpoint as ckpt
 from . import outputs
 from .errors import PpmClError
-from .estimate import ErrorEstimate
+from .estimate import METRICS, ErrorEstimate
 from .film import FilmError, JsonlLog, read_exr, read_jsonl, write_exr, write_png
 from .outputs import OutputError, OutputSet
 from .render import NonFiniteError, Renderer
@@ -47,6 +47,7 @@ class RenderResult:
     verdict: str = ""                             # what the stop means (run.verdict)
     files: dict = field(default_factory=dict)     # what was written: name -> path
     failed: dict = field(default_factory=dict)    # what could not be written: name -> message
+    sensors: object = None                        # ppm_cl.sensors.SensorStats (scenes with [[sensors]])
 
 
 def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
@@ -87,7 +88,7 @@ def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
                 continue
             if no_light(r):
                 return "no_light"
-            if outputs.target_value(rec, o) <= o.error and rec["flagged"] <= o.max_flagged:
+            if outputs.target_value(rec, o) <= o.error and outputs.target_flagged(rec, o) <= o.max_flagged:
                 return "error"
     finally:
         for s, h in old.items():
@@ -101,6 +102,8 @@ def no_light(r: Renderer) -> bool:
     mistaken for darkness). At confidence 1 - beta each disc's expected photon count per pass is
     then below -ln(beta) / passes (Poisson), and the image is black to that confidence. An error
     target would never be met, so the loop stops with ``no_light`` instead of running forever."""
+    if r.options.no_image:                     # sensors only: no light reaches any sensor point
+        return r.sensors.dark
     st = r.state
     return not st.s_count.any() and not st.direct_sum.any() and r.pilot_dark
 
@@ -109,20 +112,31 @@ def verdict(r: Renderer, reason: str) -> str:
     """One line on what the stop means: the error reached, not converged (and why), or no light."""
     o = r.options
     if reason == "no_light":
+        if o.no_image:
+            return (f"no light reaches the sensors: {r.state.passes} passes of {o.photons_per_pass} photons put no "
+                    f"photon near any sensor point and no light is seen from one")
         return (f"no light reaches what the camera sees: {r.state.passes} passes of {o.photons_per_pass} photons "
                 f"put no photon at any hitpoint and no emitter is in view")
     if reason == "non_finite":
         return (f"stopped: {r.log[-1]['non_finite']}; that pass was dropped and the outputs hold the "
                 f"{r.state.passes} passes before it")
-    if not r.log or "error" not in r.log[-1]:
+    sensors = o.target == "sensors"
+    if not r.log or ("error" not in r.log[-1] and not sensors) or (sensors and "error" not in r.log[-1].get("sensors", {})):
         return "no error estimate"
     rec = r.log[-1]
-    kind = "upper limit of the mean actual" if o.target == "mean-error" else f"{o.metric} bound on the"
+    if sensors:
+        n = rec["sensors"]["points"]
+        kind = (f"simultaneous ({o.simultaneous}) bound over all {n} sensor points on the" if o.metric == "simultaneous"
+                else f"{o.metric} over {n} sensor points of the per-point bound on the")
+    else:
+        kind = "upper limit of the mean actual" if o.target == "mean-error" else f"{o.metric} bound on the"
     what = f"{kind} {'relative ' if o.relative else ''}error {outputs.target_value(rec, o):.4g} " \
            f"at {o.confidence:.0%} confidence"
-    if rec["flagged"] > o.max_flagged:
-        return (f"not converged: {rec['flagged']:.0%} of the pixels are flagged (the bound's assumptions fail "
-                f"there; more than max_flagged = {o.max_flagged:.0%}), {what} not to be trusted")
+    flagged = outputs.target_flagged(rec, o)
+    if flagged > o.max_flagged:
+        return (f"not converged: {flagged:.0%} of the {'sensor points' if sensors else 'pixels'} are flagged (the "
+                f"bound's assumptions fail there; more than max_flagged = {o.max_flagged:.0%}), {what} not to be "
+                f"trusted")
     if o.error is not None and reason != "error":
         return f"not converged: {what} above the target {o.error:.4g}"
     return what
@@ -191,17 +205,22 @@ def _progress_bar(r: Renderer, enabled: bool):
     o = r.options
     bar = tqdm(total=o.pass_cap if math.isfinite(o.pass_cap) else None, initial=r.state.passes, unit="pass",
                disable=not enabled, dynamic_ncols=True)
-    predictor = outputs.stop_predictor(o) if o.error is not None else None
+    level = r.sensors.record_level if getattr(r, "sensors", None) is not None else None
+    predictor = outputs.stop_predictor(o, level) if o.error is not None else None
 
     def update(rend, rec):
         bar.update(1)
         err = outputs.target_value(rec, o)
         post = {"err": f"{err:.3g}" if err == err else "-"}
-        if rec.get("flagged", 0) > o.max_flagged:
-            post["flagged"] = f"{rec['flagged']:.0%}>{o.max_flagged:.0%}"   # the target cannot count as met
+        if "sensors" in rec and o.target != "sensors":         # the sensors' error beside the image's
+            v = rec["sensors"].get("error", {}).get(o.metric if o.metric in METRICS else "mean")
+            post["sensors"] = f"{v:.3g}" if v is not None and v == v else "-"
+        flagged = outputs.target_flagged(rec, o)
+        if flagged > o.max_flagged:
+            post["flagged"] = f"{flagged:.0%}>{o.max_flagged:.0%}"   # the target cannot count as met
         if predictor is not None:
             post["target"] = f"{o.error:.3g}"
-            pred = predictor.predict(rend.log)
+            pred = predictor.predict(outputs.predictor_records(rend.log, o))
             rec["prediction"] = pred.as_dict()
             if pred.ok:
                 post["stop"] = pred.describe().removeprefix("stop ~ ")
@@ -210,12 +229,21 @@ def _progress_bar(r: Renderer, enabled: bool):
 
 
 def write_outputs(r: Renderer, files: OutputSet, reason: str) -> tuple[dict, dict]:
-    """EXR (+ JSON sidecar), PNG and checkpoint, each on its own; (written, failed)."""
-    est = r.estimate()
+    """EXR (+ JSON sidecar), PNG and checkpoint, each on its own, and every sensor's CSV, JSON and
+    PNG (:mod:`.sensor_report`); without the image (``no_image``) the JSON holds the metadata and
+    the sensors' summaries, and there is no EXR or image PNG. Returns (written, failed)."""
     meta = {**outputs.metadata(r), "stop_reason": reason}
-    jobs = {"exr": lambda: write_exr(files.exr, outputs.layers(r, est), meta),
-            "png": lambda: write_png(files.png, r.image(est), exposure=r.options.exposure),
-            "checkpoint": lambda: ckpt.save(r, files.checkpoint)}
+    if r.sensors is not None:
+        meta["sensor_summaries"] = {s.name: r.sensors.summary(k) for k, s in enumerate(r.sensor_set.sensors)}
+    if r.options.no_image:
+        from .film import _write_text_atomic, _dumps
+        jobs = {"json": lambda: _write_text_atomic(files.json, _dumps(meta, indent=2) + "\n"),
+                "checkpoint": lambda: ckpt.save(r, files.checkpoint)}
+    else:
+        est = r.estimate()
+        jobs = {"exr": lambda: write_exr(files.exr, outputs.layers(r, est), meta),
+                "png": lambda: write_png(files.png, r.image(est), exposure=r.options.exposure),
+                "checkpoint": lambda: ckpt.save(r, files.checkpoint)}
     written, failed = {}, {}
     for name, job in jobs.items():
         try:
@@ -225,6 +253,12 @@ def write_outputs(r: Renderer, files: OutputSet, reason: str) -> tuple[dict, dic
             failed[name] = f"{getattr(files, name)}: {getattr(err, 'strerror', None) or err}"
     if "exr" in written:
         written["json"] = files.json
+    if r.sensors is not None:
+        from . import sensor_report
+        w2, f2 = sensor_report.write(r.sensors, sensor_report.sensor_paths(sensor_report.stem_of(files),
+                                                                          r.sensor_set.names()))
+        written.update(w2)
+        failed.update(f2)
     return written, failed
 
 
@@ -240,6 +274,9 @@ def run(r: Renderer, output: str | os.PathLike | OutputSet | None = None, *, che
         reason = loop(r, handle_signals=handle_signals, on_pass=_with_reference(None, reference))
     else:
         files.check()
+        if r.sensors is not None:
+            from . import sensor_report
+            sensor_report.check_paths(sensor_report.sensor_paths(sensor_report.stem_of(files), r.sensor_set.names()))
         with OutputLock(files.lock):
             log = _open_log(r, files.jsonl, append=resumed)
             bar, show = _progress_bar(r, progress)
@@ -257,7 +294,7 @@ def run(r: Renderer, output: str | os.PathLike | OutputSet | None = None, *, che
             written["jsonl"] = files.jsonl
     est = r.estimate()
     return RenderResult(r.image(est), est, r.log, reason, r.state.passes, r.state.emitted, r.elapsed,
-                        outputs.metadata(r), verdict(r, reason), written, failed)
+                        outputs.metadata(r), verdict(r, reason), written, failed, r.sensors)
 
 
 def _with_reference(on_pass, reference):

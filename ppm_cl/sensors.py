@@ -44,7 +44,8 @@ Where the bias model fails (``flag`` per point):
   shrinks below the distance. (The remedy is the standard's own: leave a border zone.)
 * shadow and caustic edges in the photon part (``curvature``): the image's curvature test
   (:meth:`ErrorEstimate.flagged`: the change the measured Laplacian implies across its disc above
-  3 %, neighbour filter and dilation on the sensor's grid). Hard shadows of point and spot lights
+  3 %), with its neighbour filter and a dilation of the Laplacian radius in point spacings on the
+  sensor's grid (neither on a grid coarser than the Laplacian's disc). Hard shadows of point and spot lights
   never trip it with shadow rays: the direct part is exact and has no kernel.
 
 The target counts as met only while at most ``max_flagged`` of the points are flagged, as for
@@ -458,8 +459,13 @@ class SensorStats:
             m = np.abs(arrays["E"][sl][: s.n_grid]).mean() if s.n_grid else 1.0
             arrays["floor"][sl] = max(1e-3 * m, 1e-300)
             f = est.flagged()                              # test points: the raw curvature test
-            if s.n_grid and est.curvature is not None:     # the grid: neighbour filter and dilation on it
-                f[: s.n_grid] = _head(est, s.n_grid).flagged((s.ny, s.nx), dilate=1)
+            if s.n_grid and est.curvature is not None:
+                # on the grid, the image's neighbour filter and dilation, scaled to the Laplacian's
+                # disc in point spacings: none on a grid coarser than the disc (an edge may then
+                # touch one point only, and a neighbour one spacing away is outside the disc)
+                k = float(rl[sl].mean()) / min(s.spacing)
+                f[: s.n_grid] = _head(est, s.n_grid).flagged((s.ny, s.nx), min_neighbours=int(k >= 1),
+                                                             dilate=int(round(k)) if k >= 1 else 0)
             curv[sl] = f
             cut[sl] = self.cut_distance[sl] < rl[sl]
         return PointTable(arrays["E"], arrays["bias"], arrays["noise"], arrays["bound"], arrays["direct"],
@@ -493,6 +499,12 @@ class SensorStats:
         o = self.r.options
         c = simultaneous_level(o.confidence, self.sset.n_points, o.simultaneous)
         return self.points(confidence=c)
+
+    @property
+    def record_level(self) -> float:
+        """The per-point confidence of the simultaneous bound over every sensor point."""
+        o = self.r.options
+        return simultaneous_level(o.confidence, self.sset.n_points, o.simultaneous)
 
     def record(self) -> dict:
         """This pass's log entry (``rec["sensors"]``)."""
@@ -550,14 +562,14 @@ class SensorStats:
             return bias, half
         e_avg = float(E.mean())
         b_avg, h_avg = avg_interval(conf)
-        out["E_avg"] = {"value": e_avg, "low": e_avg - h_avg, "high": e_avg + h_avg, "bias": b_avg,
+        out["E_avg"] = {"value": e_avg, "low": max(e_avg - h_avg, 0.0), "high": e_avg + h_avg, "bias": b_avg,
                         "bound": h_avg}
 
         def extreme_interval(level, fn):
             sim = self.points(confidence=simultaneous_level(level, ng, o.simultaneous))
             lo = fn(sim.E[sl][:ng] - sim.bound[sl][:ng])
             hi = fn(sim.E[sl][:ng] + sim.bound[sl][:ng])
-            return float(lo), float(hi)
+            return max(float(lo), 0.0), float(hi)          # E >= 0: the true value is never below 0
         lo, hi = extreme_interval(conf, np.min)
         out["E_min"] = {"value": float(E.min()), "low": lo, "high": hi, "at": int(np.argmin(E))}
         lo, hi = extreme_interval(conf, np.max)
@@ -565,9 +577,9 @@ class SensorStats:
         half = 1.0 - beta / 2.0
         mlo, mhi = extreme_interval(half, np.min)
         _, h2 = avg_interval(half)
-        alo, ahi = e_avg - h2, e_avg + h2
+        alo, ahi = max(e_avg - h2, 0.0), e_avg + h2
         u0 = float(E.min() / e_avg) if e_avg > 0 else float("nan")
-        out["U0"] = {"value": u0, "low": float(max(mlo, 0.0) / ahi) if ahi > 0 else float("nan"),
+        out["U0"] = {"value": u0, "low": float(mlo / ahi) if ahi > 0 else float("nan"),
                      "high": float(mhi / alo) if alo > 0 else float("inf")}
         out["flagged"] = int(pt.flagged[sl][:ng].sum())
         out["cut"] = int(pt.cut[sl][:ng].sum())

@@ -158,7 +158,7 @@ def parse_sensors(top, builder) -> list[Sensor]:
         if np.linalg.norm(np.cross(nrm, w)) > ORTHO_TOL:
             t.fail("normal", f"must be perpendicular to the sensor's plane: +-(u x v) = +-{[float(x) for x in w]} "
                              "(it says which side faces the light)", t.data["normal"])
-        nrm = w if nrm @ w > 0 else -w
+        nrm = (w if nrm @ w > 0 else -w) + 0.0         # (+ 0.0: no negative zeros)
         rule = "points"
         if t.has("points"):
             pts = t.raw("points")
