@@ -146,7 +146,10 @@ def heat_map(stats, k: int, path: Path) -> Path:
         fig.suptitle(f"E_avg {a['value']:.4g} [{a['low']:.4g}, {a['high']:.4g}]   E_min {m['value']:.4g} "
                      f"[{m['low']:.4g}, {m['high']:.4g}]   U0 {u0['value']:.3f} [{u0['low']:.3f}, {u0['high']:.3f}]  "
                      f"{unit}, {summ['confidence']:.0%} intervals; {s.nx}x{s.ny} points, {summ['passes']} passes, "
-                     f"{summ['photons']:.3g} photons", fontsize=9)
+                     f"{summ['photons']:.3g} photons"
+                     + ("" if summ.get("intervals_trusted", True) else
+                        f"\n{summ['flagged']} points flagged: the intervals assume the bias model holds everywhere"),
+                     fontsize=9)
     with atomic_target(path) as tmp:
         fig.savefig(tmp, format="png")
     return Path(path)

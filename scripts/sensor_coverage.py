@@ -7,7 +7,8 @@ Neighbouring points share photons (their discs overlap while the radius exceeds 
 spacing), so the points of one render are not independent: the standard error of the coverage is
 taken from the spread of the per-seed coverages (seeds are independent), not from the binomial
 formula over all points. Prints a table (case, seeds x points, coverage at each level with its
-standard error, flagged share) and with ``--json`` writes it.
+standard error, flagged share, and the share of seeds whose E_avg, E_min, E_max and U0 intervals
+hold the true value at 90 / 95 %) and with ``--json`` writes it.
 
     python scripts/sensor_coverage.py --quick          # 12 seeds per case, ~1 min on 2 cores
     python scripts/sensor_coverage.py --seeds 60       # the numbers in docs/sensors.md
@@ -62,11 +63,20 @@ def run_case(case: str, seeds: int, passes: int) -> dict:
     hits = {c: [] for c in LEVELS}
     hits_all = {c: [] for c in LEVELS}
     flagged, npts = [], 0
+    summ = {k: {c: [] for c in LEVELS} for k in ("E_avg", "E_min", "E_max", "U0")}
     for seed in range(1, seeds + 1):
         r = Renderer(scene, image=False, seed=seed, passes=passes, **kw)
         for _ in range(passes):
             r.step()
         E = truth(case, r)
+        ng = r.sensor_set.sensors[0].n_grid
+        true = {"E_avg": E[:ng].mean(), "E_min": E[:ng].min(), "E_max": E[:ng].max()}
+        true["U0"] = true["E_min"] / true["E_avg"]
+        for c in LEVELS:
+            object.__setattr__(r.options, "confidence", c)
+            sm = r.sensors.summary(0)
+            for k in summ:
+                summ[k][c].append(sm[k]["low"] <= true[k] <= sm[k]["high"])
         for c in LEVELS:
             pt = r.sensors.points(confidence=c)
             ok = np.abs(pt.E - E) <= pt.bound
@@ -81,6 +91,8 @@ def run_case(case: str, seeds: int, passes: int) -> dict:
         out[f"coverage_{c:g}"] = float(np.nanmean(h))
         out[f"se_{c:g}"] = float(np.nanstd(h, ddof=1) / np.sqrt(np.sum(np.isfinite(h))))
         out[f"coverage_all_{c:g}"] = float(np.mean(hits_all[c]))
+        for k in summ:
+            out[f"{k}_{c:g}"] = float(np.mean(summ[k][c]))
     return out
 
 
@@ -102,7 +114,9 @@ def main(argv=None):
         rows.append(row)
         cov = " ".join(f"{100 * row[f'coverage_{c:g}']:6.1f} +- {100 * row[f'se_{c:g}']:4.1f}" for c in LEVELS)
         print(f"{case:20s} {row['seeds']:>5d} x {row['points']:<4d} {cov} {100 * row['flagged']:7.1f}% "
-              f"{100 * row['coverage_all_0.9']:10.1f}% {time.perf_counter() - t0:6.0f}", flush=True)
+              f"{100 * row['coverage_all_0.9']:10.1f}% {time.perf_counter() - t0:6.0f}   intervals (per seed) "
+              + " ".join(f"{k} {100 * row[f'{k}_0.9']:.0f}/{100 * row[f'{k}_0.95']:.0f}%"
+                         for k in ("E_avg", "E_min", "E_max", "U0")), flush=True)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=2)

@@ -128,9 +128,28 @@ def test_point_light_photons_only_within_bound(level):
     """The kernel estimate of the photons crossing the plane (no shadow rays) against I h / d^3:
     coverage of the per-point bound within 6 points of nominal over 4 seeds x 64 points (the
     script's 60 seeds resolve +-3 points). Seen failing: with the photons' flux halved in
-    cl/sensors.h coverage is 0 %; with the bias term left out of the bound (k2 = 0) 81 % at 90 %."""
+    cl/sensors.h (and the other mutations listed in docs/sensors.md)."""
     cov, se = coverage(POINT, range(1, 5), 12, level, sensor_direct="photons")
     assert abs(cov - level) <= 0.06, (cov, se)
+
+
+def test_bias_estimate_matches_the_actual_error():
+    """With photons only at a large fixed radius (0.3 m under a light 1 m up) the kernel estimate is
+    biased low where E peaks: over 4 seeds the mean actual error of the 12 central points
+    (-0.117 +- 0.019 W/m^2, measured) equals the mean estimated bias 1/2 k2 R^2 Delta E (-0.116)
+    within 3 standard errors, and is itself non-zero. Seen failing: with k2 = 0 (no bias) the
+    estimate is 0 and the test fails by 5.4 standard errors."""
+    errs, bias = [], []
+    for seed in (1, 2, 3, 4):
+        r = run(POINT, 8, seed=seed, sensor_direct="photons", sensor_radius=0.3, photons_per_pass=200000,
+                laplacian_radius_scale=2.0)
+        pt = r.sensors.points()
+        x = r.sensor_set.world
+        sel = np.hypot(x[:, 0], x[:, 2]) < 0.45
+        errs.append(np.mean((pt.E - truth(r))[sel]))
+        bias.append(np.mean(pt.bias[sel]))
+    se = np.std(errs, ddof=1) / 2
+    assert abs(np.mean(errs) - np.mean(bias)) <= 3 * se and abs(np.mean(errs)) > 3 * se, (errs, bias, se)
 
 
 def test_sphere_indirect_light_within_bound():
@@ -219,6 +238,21 @@ def test_closed_box_of_sensors_receives_the_flux(tmp_path, direct):
 
 
 # --- set-up, flags, outputs -----------------------------------------------------------------------
+def test_plane_edges_do_not_cut_the_disc(tmp_path):
+    """Crossings are recorded over the rectangle grown by a guard band (the largest radius), so a
+    point on the sensor's edge or corner is estimated like any other: within its 99 % bound, not
+    at half or a quarter of the value. Seen failing: with no guard band the corner reads ~1/4."""
+    body = (ROOT / POINT).read_text().replace(
+        'quantity = "irradiance"', 'quantity = "irradiance"\ndistance = 1.0\n'
+                                   'test_points = { corner = [0.0, 0.0], edge = [1.0, 0.0], side = [2.0, 0.7] }')
+    scene = write_scene(tmp_path, "edges", body)
+    for seed in (1, 2):
+        r = run(scene, 8, seed=seed, sensor_direct="photons", sensor_radius=0.15)
+        pt = r.sensors.points(confidence=0.99)
+        tp = slice(64, 67)
+        assert np.all(np.abs(pt.E[tp] - truth(r)[tp]) <= pt.bound[tp]), (pt.E[tp], truth(r)[tp], pt.bound[tp])
+
+
 def test_cut_disc_is_flagged(tmp_path):
     """A wall through the sensor plane: the points whose Laplacian disc it cuts are flagged 'cut',
     the others are not, and the flag follows the shrinking radius."""
