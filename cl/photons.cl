@@ -18,7 +18,8 @@
  * The low PPM_COUNT_SHIFT bits of ph_info[i]: the ray segments (closest-hit queries) photon i
  * traced, for throughput figures (one uint per photon with the stored count, no atomics). Built
  * with PPM_DUMP_RAYS, the kernel also writes every segment's origin and direction (benchmarks: the
- * same rays for another intersector).
+ * same rays for another intersector). Built with PPM_SENSORS, every segment's crossings of the
+ * sensor planes are recorded as well, the path unchanged (cl/sensors.h, ppm_cl/sensors.py).
  */
 #include "types.h"
 #include "rng.h"

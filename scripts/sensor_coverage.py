@@ -103,7 +103,18 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="12 seeds")
     ap.add_argument("--case", action="append", choices=sorted(CASES))
     ap.add_argument("--json")
+    ap.add_argument("--reference", metavar="STEM", help="instead: coverage of --scene against the CSVs STEM.NAME.csv "
+                    "of a long render (e.g. ppm-cl render scenes/office.toml -o out/office-ref --no-image --passes 1000 "
+                    "--seed 1000)")
+    ap.add_argument("--scene", default="scenes/office.toml")
     a = ap.parse_args(argv)
+    if a.reference:
+        row = reference_coverage(a.scene, a.reference, 12 if a.quick else a.seeds, a.passes)
+        print(json.dumps(row, indent=2))
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump(row, f, indent=2)
+        return
     seeds = 12 if a.quick else a.seeds
     rows = []
     print(f"{'case':20s} {'seeds x pts':>12s} " + " ".join(f"{'cov ' + format(c, '.0%'):>14s}" for c in LEVELS)
@@ -120,6 +131,46 @@ def main(argv=None):
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=2)
+
+
+
+def reference_coverage(scene: str, stem: str, seeds: int, passes: int, **kw) -> dict:
+    """Coverage against a long render's CSVs (``STEM.NAME.csv``, e.g. 1000 passes of another seed):
+    per point at 90 / 95 %, and the share of seeds in which *every* point is within its
+    simultaneous (Sidak, all points of all sensors) bound at 90 / 95 %. The reference's own error
+    is reported beside (its largest per-point 95 % bound relative to the tested ones)."""
+    import csv
+    r0 = Renderer(scene, image=False, passes=1, **kw)
+    ref, ref_bound = [], []
+    for s in r0.sensor_set.sensors:
+        with open(f"{stem}.{s.name}.csv") as f:
+            rows = list(csv.reader(f))[1:]
+        ref += [float(row[8]) for row in rows]
+        ref_bound += [float(row[11]) for row in rows]
+    ref, ref_bound = np.array(ref), np.array(ref_bound)
+    per = {c: [] for c in LEVELS}
+    every = {c: [] for c in LEVELS}
+    ratio = []
+    for seed in range(1, seeds + 1):
+        r = Renderer(scene, image=False, seed=seed, passes=passes, **kw)
+        for _ in range(passes):
+            r.step()
+        for c in LEVELS:
+            pt = r.sensors.points(confidence=c)
+            per[c].append(np.mean(np.abs(pt.E - ref) <= pt.bound))
+            object.__setattr__(r.options, "confidence", c)
+            sim = r.sensors.simultaneous_points()
+            every[c].append(bool(np.all(np.abs(sim.E - ref) <= sim.bound)))
+            if c == 0.95:
+                ratio.append(float(np.median(ref_bound / pt.bound)))
+    out = {"scene": scene, "seeds": seeds, "points": len(ref), "passes": passes,
+           "reference_bound_over_bound": float(np.mean(ratio))}
+    for c in LEVELS:
+        h = np.array(per[c])
+        out[f"coverage_{c:g}"] = float(h.mean())
+        out[f"se_{c:g}"] = float(h.std(ddof=1) / np.sqrt(len(h)))
+        out[f"every_point_{c:g}"] = float(np.mean(every[c]))
+    return out
 
 
 if __name__ == "__main__":
