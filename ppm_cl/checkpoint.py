@@ -47,7 +47,7 @@ def save(r, path: str | os.PathLike, compress: bool = True) -> Path:
     tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
     meta = {"scene": str(Path(r.scene.path).resolve()), "options": asdict(r.options), "elapsed": r.elapsed,
             "version": __version__, "devices": [d.device.name.strip() for d in r.devices],
-            "files": file_hashes(r.scene.files)}
+            "files": file_hashes([Path(r.scene.path).resolve(), *r.scene.files])}
     try:
         with open(tmp, "wb") as f:
             sensors = getattr(r, "sensors", None)       # the sensors' own state, prefixed (ppm_cl/sensors.py)

@@ -130,12 +130,17 @@ def _scene_buffers(r: Resources, scene) -> None:
     r.add("scene BVH primitive ids (int)", prims, 4)
     r.add("scene triangles (3 float4)", T, 3 * F4)
     r.add("scene spheres (float4)", Sp, F4)
+    r.add("scene shading normals (3 float4)", int(getattr(scene, "n_smooth", 0)), 3 * F4)   # smooth triangles only
     r.add("scene materials (2 float4)", len(scene.materials), MATERIAL.itemsize)   # layouts.MATERIAL
     r.add("scene primitive materials (int)", prims, 4)
     E = sum(len(np.asarray(getattr(light, "triangles", np.zeros((1, 3, 3)))).reshape(-1, 9))
             for light in scene.lights)                                  # area lights: one row per triangle
     r.add("scene emitters (4 float4)", E, 4 * F4)
     r.add("scene emitter cdf (float)", E, 4)
+    from .scene.types import LuminaireLight, luminaire_table_size
+    L = sum(luminaire_table_size(x.photometry.c_angles.size, x.photometry.gamma_angles.size)
+            for x in scene.lights if isinstance(x, LuminaireLight))
+    r.add("scene luminaire tables (float)", max(L, 1), 4)            # Scene.luminaire_table
 
 
 def device_limits(device: Any) -> tuple[str, int, int]:

@@ -134,9 +134,11 @@ def verdict(r: Renderer, reason: str) -> str:
            f"at {o.confidence:.0%} confidence"
     flagged = outputs.target_flagged(rec, o)
     if flagged > o.max_flagged:
-        return (f"not converged: {flagged:.0%} of the {'sensor points' if sensors else 'pixels'} are flagged (the "
-                f"bound's assumptions fail there; more than max_flagged = {o.max_flagged:.0%}), {what} not to be "
-                f"trusted")
+        flags = (f"{flagged:.0%} of the {'sensor points' if sensors else 'pixels'} are flagged (the bound's "
+                 f"assumptions fail there; more than max_flagged = {o.max_flagged:.0%})")
+        if o.error is None:
+            return f"{what}; {flags}: not to be trusted there"
+        return f"not converged: {flags}, {what} not to be trusted"
     if o.error is not None and reason != "error":
         return f"not converged: {what} above the target {o.error:.4g}"
     return what

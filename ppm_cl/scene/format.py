@@ -37,8 +37,9 @@ from typing import Any, NoReturn
 import numpy as np
 
 from . import geometry
+from .. import photometry
+from .types import AreaLight, Camera, LuminaireLight, Material, PointLight, Scene, SpotLight
 from .sensors import parse_sensors
-from .types import AreaLight, Camera, Material, PointLight, Scene, SpotLight
 
 # --- the schema --------------------------------------------------------------------------------
 
@@ -52,17 +53,38 @@ MATERIAL_FIELDS = {
 TRANSFORM_FIELDS = ("translate", "scale", "rotate", "matrix")
 QUAD_FIELDS = ("corner", "u", "v")
 MESH_FIELDS = ("file", *TRANSFORM_FIELDS)
+#: Shading normals of a mesh shape (not of an area light's mesh): "flat" (the geometric normal of
+#: each triangle), "file" (the file's vertex normals) or "smooth" (computed, with a crease angle).
+NORMALS = ("flat", "file", "smooth")
+MESH_SHADING_FIELDS = ("normals", "crease_angle")
+#: Default crease angle (degrees) of normals = "smooth": edges where the triangles' normals differ
+#: by less are smoothed over. 60 keeps a cube's edges (90) and a coarse cylinder's (360/n for n >= 7
+#: segments smooth) apart; the common default of modelling tools (Blender's auto smooth: 30 to 60).
+DEFAULT_CREASE_ANGLE = 60.0
 SHAPE_FIELDS = {
     "quad": ("type", "material", *QUAD_FIELDS),
     "box": ("type", "material", "min", "max"),
     "sphere": ("type", "material", "center", "radius"),
-    "mesh": ("type", "material", *MESH_FIELDS),
+    "mesh": ("type", "material", *MESH_FIELDS, *MESH_SHADING_FIELDS),
 }
+#: A light's emission: exactly one of its radiometric field (RGB), its photometric field (one
+#: number) or ``flux`` (lm, one number: the light's total luminous flux); ``colour`` (linear RGB,
+#: normalised to luminance 1) goes with the photometric ones only.
+PHOTOMETRIC_FIELDS = ("flux", "colour")
+LUMINAIRE_FIELDS = ("type", "file", "position", "aim", "look_at", "roll", "multiplier", "maintenance_factor",
+                    "flux", "colour")
 LIGHT_FIELDS = {
-    "point": ("type", "position", "intensity"),
-    "spot": ("type", "position", "direction", "look_at", "intensity", "cone_angle", "falloff"),
-    "area": ("type", "radiance", "shape", "material"),          # + the fields of its shape
+    "point": ("type", "position", "intensity", "candela", *PHOTOMETRIC_FIELDS),
+    "spot": ("type", "position", "direction", "look_at", "intensity", "candela", *PHOTOMETRIC_FIELDS,
+             "cone_angle", "falloff"),
+    "area": ("type", "radiance", "luminance", *PHOTOMETRIC_FIELDS, "shape", "material"),   # + its shape's
+    "luminaire": LUMINAIRE_FIELDS,
+    "ies": LUMINAIRE_FIELDS,                                     # an alias of "luminaire"
 }
+#: (radiometric field, its unit; photometric field, its unit) of each light type with both.
+EMISSION_FIELDS = {"point": ("intensity", "W/sr", "candela", "cd"), "spot": ("intensity", "W/sr", "candela", "cd"),
+                   "area": ("radiance", "W/(m^2 sr)", "luminance", "cd/m^2")}
+LUMINAIRE_EXTENSIONS = (".ies", ".ldt")
 AREA_SHAPE_FIELDS = {"quad": QUAD_FIELDS, "mesh": MESH_FIELDS}
 
 DEFAULT_RESOLUTION = (512, 384)
@@ -375,11 +397,13 @@ class _Builder:
         self.index: dict[str, int] = {}
         self.tris: list[np.ndarray] = []
         self.tri_mat: list[np.ndarray] = []
+        self.tri_nrm: list[np.ndarray | None] = []     # per entry of tris: corner normals, or None (flat)
         self.spheres: list[list[float]] = []
         self.sphere_mat: list[int] = []
         self.lights: list = []
         self.warnings: list[str] = []             # issued by load_scene, once the scene is valid
-        self._meshes: dict[Path, tuple[np.ndarray, np.ndarray]] = {}
+        self._meshes: dict[Path, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
+        self.files: list[Path] = []               # every file loaded, once each (Scene.files)
         #: (table, field, size, what) of every shape, checked against the scene's extent at the end
         self.sizes: list[tuple[_Table, str, float, str]] = []
 
@@ -402,9 +426,10 @@ class _Builder:
                                                  else "the scene defines no [materials.NAME] table"), name)
         return self.index[name]
 
-    def add_triangles(self, tris: np.ndarray, material: int) -> None:
+    def add_triangles(self, tris: np.ndarray, material: int, normals: np.ndarray | None = None) -> None:
         self.tris.append(tris)
         self.tri_mat.append(np.full(len(tris), material, np.int32))
+        self.tri_nrm.append(normals)
 
     # -- geometry with validation --------------------------------------------------------------
 
@@ -474,6 +499,12 @@ class _Builder:
         return m
 
     def mesh(self, t: _Table) -> np.ndarray:
+        """The mesh's cleaned float32 triangles (K, 3, 3)."""
+        return self._mesh(t)[0]
+
+    def _mesh(self, t: _Table):
+        """(kept float32 triangles, (T,) bool mask of the file's triangles kept, the file's vertex
+        normals moved by the transform in the kept triangles' corner order, or None)."""
         name = t.string("file")
         path = (self.base / name).resolve()
         if not path.is_file():
@@ -481,15 +512,17 @@ class _Builder:
         if path not in self._meshes:
             self.report(f"loading mesh {name}")
             t0 = time.perf_counter()
+            if path not in self.files:
+                self.files.append(path)
             try:
-                self._meshes[path] = geometry.read_mesh(path)
+                self._meshes[path] = geometry.read_mesh(path, normals=True)
             except (KeyboardInterrupt, SystemExit):
                 raise
             except BaseException as e:   # trimesh raises anything from a broken file
                 t.fail("file", f"could not load the mesh {path}: {_mesh_problem(e, path)}", name)
             n = len(self._meshes[path][1])
             self.report(f"loaded mesh {name}: {_count(n, 'triangle')} in {time.perf_counter() - t0:.2f} s")
-        vertices, faces = self._meshes[path]
+        vertices, faces, vnormals = self._meshes[path]
         matrix = self.transform(t)
         with np.errstate(over="ignore", invalid="ignore"):
             moved = geometry.transform_points(vertices, matrix)
@@ -508,9 +541,12 @@ class _Builder:
         first_bad = (f"; first non-finite vertex: {int(nonfinite[0])} (0-based) = "
                      f"{format_value([float(x) for x in vertices[nonfinite[0]]])}" if len(nonfinite) else "")
         tris = moved[faces]
+        corners = None if vnormals is None else geometry.transform_normals(vnormals, matrix)[faces]
         if np.linalg.det(matrix[:3, :3]) < 0:              # mirrored: keep the outside outside
             tris = tris[:, [0, 2, 1]]
+            corners = None if corners is None else corners[:, [0, 2, 1]]
         kept, dropped = geometry.clean_triangles(tris)
+        keep = geometry.keep_mask(tris)
         if not len(kept):
             t.fail("file", f"no usable triangle: all {dropped} are degenerate, zero-area or not finite"
                            + first_bad, name)
@@ -521,7 +557,40 @@ class _Builder:
         flat = kept.reshape(-1, 3).astype(float)
         self.sizes.append((t, "file", float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0))),
                            "mesh's bounding-box diagonal"))
-        return kept
+        return kept, keep, None if corners is None else corners[keep]
+
+    def mesh_shape(self, t: _Table, material: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """A mesh shape's triangles and corner normals ((K, 3, 3) float32, or None for flat)."""
+        mode = t.choice("normals", NORMALS, "normals mode", default="flat")
+        if t.has("crease_angle") and mode != "smooth":
+            t.fail("crease_angle", f'is used only with normals = "smooth" (normals = "{mode}" here)',
+                   t.data["crease_angle"])
+        crease = t.number("crease_angle", DEFAULT_CREASE_ANGLE, ge=0, le=180)
+        kind = self.materials[material].kind
+        if mode != "flat" and kind not in ("mirror", "glass"):
+            t.fail("normals", f"shading normals are used by mirror and glass materials only; this mesh's "
+                              f"material {self.materials[material].name!r} is {kind}, which keeps the geometric "
+                              'normal (leave normals out or set it to "flat")', mode)
+        kept, keep, corners = self._mesh(t)
+        name = t.data["file"]
+        if mode == "flat":
+            return kept, None
+        if mode == "smooth":
+            return kept, geometry.smooth_normals(kept, crease).astype(np.float32)
+        if corners is None:
+            t.fail("normals", f'the mesh file {name!r} has no vertex normals (OBJ "vn" lines, PLY nx ny nz, glTF '
+                              'NORMAL; for a file of several objects: not every object has them); use '
+                              'normals = "smooth" to compute them', mode)
+        unit, bad = geometry.orient_corner_normals(kept, corners)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            shown = format_value([[float(f"{x:.6g}") for x in c] for c in corners[i]])
+            self.warnings.append(
+                f"{self.file}: [{t.name}] mesh {name!r}: {int(bad.sum())} of {len(kept)} triangles have a vertex "
+                f"normal in the file that is not finite, zero or in the triangle's plane; they are shaded flat "
+                f"(first: kept triangle {i} (0-based), corner normals after the transform {shown})")
+        unit[bad] = 0.0
+        return kept, unit.astype(np.float32)
 
     # -- tables --------------------------------------------------------------------------------
 
@@ -536,34 +605,165 @@ class _Builder:
             self.spheres.append([*center, radius])
             self.sphere_mat.append(material)
             return
-        tris = {"quad": lambda: self.quad(t, "the quad"), "box": lambda: self.box(t),
-                "mesh": lambda: self.mesh(t)}[kind]()
+        if kind == "mesh":
+            tris, normals = self.mesh_shape(t, material)
+            self.add_triangles(tris, material, normals)
+            return
+        tris = {"quad": lambda: self.quad(t, "the quad"), "box": lambda: self.box(t)}[kind]()
         self.add_triangles(tris, material)
+
+    def scene(self, path: str, camera: Camera, name: str) -> Scene:
+        tris = np.concatenate(self.tris).astype(np.float32) if self.tris else np.zeros((0, 3, 3), np.float32)
+        tri_mat = np.concatenate(self.tri_mat).astype(np.int32) if self.tri_mat else np.zeros(0, np.int32)
+        spheres = np.array(self.spheres, np.float32).reshape(-1, 4)
+        normals = None
+        if any(n is not None for n in self.tri_nrm):     # zero rows: flat triangles
+            normals = np.concatenate([np.zeros((len(tr), 3, 3), np.float32) if n is None else n
+                                      for tr, n in zip(self.tris, self.tri_nrm)]).astype(np.float32)
+        return Scene(path=path, camera=camera, materials=self.materials, tri_verts=tris, tri_mat=tri_mat,
+                     spheres=spheres, sphere_mat=np.array(self.sphere_mat, np.int32), lights=self.lights,
+                     name=name, files=list(self.files), tri_normals=normals)
+
+
+class _Lights:
+    """Reads ``[[lights]]`` tables into light objects (radiometric or photometric emission, measured
+    luminaires), adding area lights' triangles and materials to the builder ``b``."""
+
+    def __init__(self, b: _Builder):
+        self.b = b
+        self.cache: dict[Path, photometry.Photometry] = {}     # luminaire files, read once each
 
     def light(self, t: _Table, i: int):
         kind = t.choice("type", LIGHT_FIELDS, "light type")
         family = {"point lights": LIGHT_FIELDS["point"], "spot lights": LIGHT_FIELDS["spot"],
-                  **{f"{s} area lights": LIGHT_FIELDS["area"] + f for s, f in AREA_SHAPE_FIELDS.items()}}
+                  **{f"{s} area lights": LIGHT_FIELDS["area"] + f for s, f in AREA_SHAPE_FIELDS.items()},
+                  "luminaire lights": LUMINAIRE_FIELDS}
         if kind == "point":
             t.allow(LIGHT_FIELDS[kind], "a point light", family)
-            return self.powered(t, "intensity", PointLight(position=t.vec3("position"),
-                                                           intensity=t.emission("intensity")))
+            position = t.vec3("position")
+            rgb, key = self.emission(t, kind, lambda: 4.0 * math.pi)
+            return self.powered(t, key, PointLight(position=position, intensity=rgb))
         if kind == "spot":
             t.allow(LIGHT_FIELDS[kind], "a spot light", family)
-            return self.powered(t, "intensity", self.spot(t))
+            return self.spot(t)
+        if kind in ("luminaire", "ies"):
+            t.allow(LIGHT_FIELDS[kind], "a luminaire light", family)
+            return self.luminaire(t)
         shape = t.choice("shape", AREA_SHAPE_FIELDS, "area light shape", default="quad")
         t.allow(LIGHT_FIELDS["area"] + AREA_SHAPE_FIELDS[shape], f"a {shape} area light", family)
-        radiance = t.emission("radiance")
-        ref = self.material_ref(t, default=None)
-        surface = None if ref is None else self.materials[ref]
+        self.emission_key(t, kind)                      # exactly one emission field, before the shape
+        ref = self.b.material_ref(t, default=None)
+        surface = None if ref is None else self.b.materials[ref]
         if surface is not None and surface.kind != "diffuse":
             t.fail("material", f"must name a diffuse material (an emitter's surface is diffuse); "
                                f"this one is {surface.kind}", t.data["material"])
-        tris = self.quad(t, "the light") if shape == "quad" else self.mesh(t)
+        tris = self.b.quad(t, "the light") if shape == "quad" else self.b.mesh(t)
+        area = AreaLight(triangles=tris.copy(), radiance=np.ones(3))
+        radiance, key = self.emission(t, kind, lambda: float(np.pi * area.areas().sum()))
+        area.radiance = radiance
         color = surface.color.copy() if surface is not None else np.zeros(3)
-        index = self.add_material(Material(f"{LIGHT_MATERIAL_PREFIX}{i}", "diffuse", color, emission=radiance))
-        self.add_triangles(tris, index)
-        return self.powered(t, "radiance", AreaLight(triangles=tris.copy(), radiance=radiance))
+        index = self.b.add_material(Material(f"{LIGHT_MATERIAL_PREFIX}{i}", "diffuse", color, emission=radiance))
+        self.b.add_triangles(tris, index)
+        return self.powered(t, key, area)
+
+    # -- emission: radiometric or photometric ------------------------------------------------
+
+    def emission_key(self, t: _Table, kind: str) -> str:
+        """The one emission field of a point, spot or area light (its radiometric field, its
+        photometric field or ``flux``); refuses none, two, and ``colour`` beside a radiometric one."""
+        radio, runit, photo, punit = EMISSION_FIELDS[kind]
+        given = [k for k in (radio, photo, "flux") if t.has(k)]
+        if len(given) != 1:
+            what = (f"give exactly one of '{radio}' ({runit}, RGB), '{photo}' ({punit}) and 'flux' (lm, the "
+                    f"light's total luminous flux)")
+            if not given:
+                t.fail(radio, what + ": the light has no emission")
+            t.fail(given[1], what + f": both '{given[0]}' and '{given[1]}' are given", t.data[given[1]])
+        if given[0] == radio and t.has("colour"):
+            t.fail("colour", f"goes only with a photometric emission ('{photo}' or 'flux'): '{radio}' is "
+                             f"already a radiometric RGB with its own colour", t.data["colour"])
+        return given[0]
+
+    def colour(self, t: _Table) -> np.ndarray:
+        """The ``colour`` field (default white) normalised to luminance 1 (ppm_cl.photometry)."""
+        c = t.rgb("colour", 1.0)
+        try:
+            return photometry.normalise_colour(c)
+        except photometry.PhotometryError as e:
+            t.fail("colour", e.reason, t.data.get("colour"))
+
+    def photometric_number(self, t: _Table, key: str, unit: str) -> float:
+        v = t.raw(key)
+        if isinstance(v, list):
+            t.fail(key, f"must be one number ({unit}): a photometric value has no channels; give its colour "
+                        "in 'colour' (linear RGB, normalised to luminance 1)", v)
+        return t.number(key, gt=0)
+
+    def emission(self, t: _Table, kind: str, unit_power) -> tuple[np.ndarray, str]:
+        """(radiometric RGB, the field it came from) of a point, spot or area light.
+
+        ``unit_power()`` is the light's power (W) per unit of its radiometric field (4 pi sr for a
+        point light, the spot's cone integral, pi x area for an area light): ``flux`` (lm) becomes
+        ``lumens_to_watts(flux, colour) / unit_power()``. The one conversion is
+        :func:`ppm_cl.photometry.photometric_to_radiometric` (K = LUMINOUS_EFFICACY, read now)."""
+        radio, _, photo, punit = EMISSION_FIELDS[kind]
+        key = self.emission_key(t, kind)
+        if key == radio:
+            return t.emission(radio), key
+        colour = self.colour(t)
+        if key == photo:
+            return photometry.photometric_to_radiometric(self.photometric_number(t, photo, punit), colour), key
+        lm = self.photometric_number(t, "flux", "lm")
+        g = float(unit_power())
+        if not g > 0:
+            t.fail("flux", "cannot be met: the light's shape emits nothing per unit intensity", t.data["flux"])
+        return photometry.photometric_to_radiometric(lm, colour) / g, key
+
+    # -- measured luminaires ------------------------------------------------------------------
+
+    def luminaire(self, t: _Table) -> LuminaireLight:
+        name = t.string("file")
+        path = (self.b.base / name).resolve()
+        if path.suffix.lower() not in LUMINAIRE_EXTENSIONS:
+            t.fail("file", f"must be an IES LM-63 ('.ies') or EULUMDAT ('.ldt') file; this one has extension "
+                           f"{path.suffix or '(none)'!r}", name)
+        if not path.is_file():
+            t.fail("file", f"luminaire file not found: {path} (paths are relative to the scene file)", name)
+        position = t.vec3("position")
+        if t.has("aim") and t.has("look_at"):
+            t.fail("aim", "give at most one of 'aim' (a direction) and 'look_at' (a point); without either "
+                          "the luminaire hangs straight down (aim [0, -1, 0])", t.data["aim"])
+        if t.has("look_at"):
+            aim = t.vec3("look_at") - position
+            if not np.linalg.norm(aim) > 1e-6 * max(1.0, np.linalg.norm(position)):
+                t.fail("look_at", "equals the luminaire's position: no aim direction", t.data["look_at"])
+        else:
+            aim = t.vec3("aim", [0.0, -1.0, 0.0], nonzero=True)
+        roll = t.number("roll", 0.0)
+        multiplier = t.number("multiplier", 1.0, gt=0)
+        maintenance = t.number("maintenance_factor", 1.0, gt=0, le=1, why={"le": (
+            "a maintenance (light loss) factor models depreciation and dirt: it only lowers the output")})
+        target = t.number("flux", gt=0) if t.has("flux") else None
+        colour = self.colour(t)
+        if path not in self.cache:
+            if path not in self.b.files:
+                self.b.files.append(path)
+            self.b.report(f"loading luminaire {name}")
+            try:
+                self.cache[path] = photometry.read_photometry(path)
+            except photometry.PhotometryError as e:
+                t.fail("file", f"cannot read the luminaire file: {e}", name)
+        table = self.cache[path]
+        if not table.flux() > 0:
+            t.fail("file", f"the luminaire emits nothing: every candela value in {path} is 0", name)
+        try:
+            table = table.scaled(multiplier, maintenance_factor=maintenance, target_flux=target)
+        except photometry.PhotometryError as e:         # not expected after the checks above
+            t.fail(e.field, e.reason, e.value)
+        frame = photometry.luminaire_frame(aim, roll)
+        light = LuminaireLight(position=position, frame=frame, photometry=table, colour=colour, file=str(path))
+        key = "flux" if t.has("flux") else "multiplier" if t.has("multiplier") else "file"
+        return self.powered(t, key, light)
 
     def powered(self, t: _Table, key: str, light):
         """``light``, unless its power leaves what float32 photon fluxes can carry."""
@@ -594,16 +794,10 @@ class _Builder:
         falloff = t.number("falloff", 0.0, ge=0, le=MAX_FALLOFF, why={"le": (
             f"cos^n confines the beam to about sqrt(2 / n) radians, below {math.degrees(math.sqrt(2 / MAX_FALLOFF)):.2g} "
             f"degrees for n > {MAX_FALLOFF:g}, narrower than float32 directions resolve")})
-        return SpotLight(position=position, direction=direction / np.linalg.norm(direction),
-                         intensity=t.emission("intensity"), cone_angle=cone, falloff=falloff)
-
-    def scene(self, path: str, camera: Camera, name: str) -> Scene:
-        tris = np.concatenate(self.tris).astype(np.float32) if self.tris else np.zeros((0, 3, 3), np.float32)
-        tri_mat = np.concatenate(self.tri_mat).astype(np.int32) if self.tri_mat else np.zeros(0, np.int32)
-        spheres = np.array(self.spheres, np.float32).reshape(-1, 4)
-        return Scene(path=path, camera=camera, materials=self.materials, tri_verts=tris, tri_mat=tri_mat,
-                     spheres=spheres, sphere_mat=np.array(self.sphere_mat, np.int32), lights=self.lights,
-                     name=name, files=[Path(path).resolve(), *self._meshes])
+        light = SpotLight(position=position, direction=direction / np.linalg.norm(direction),
+                          intensity=np.ones(3), cone_angle=cone, falloff=falloff)
+        light.intensity, key = self.emission(t, "spot", lambda: float(np.mean(light.power())))
+        return self.powered(t, key, light)
 
 
 def _array_of_tables(top: _Table, key: str) -> list[_Table]:
@@ -724,8 +918,9 @@ def _load(path, file: str, resolution, progress) -> Scene:
             b.add_material(_material(materials.sub_table(mname, f"materials.{mname}"), mname))
     for t in _array_of_tables(top, "shapes"):
         b.shape(t)
+    lights = _Lights(b)
     for i, t in enumerate(_array_of_tables(top, "lights")):
-        b.lights.append(b.light(t, i))
+        b.lights.append(lights.light(t, i))
     if not b.lights:
         raise SceneError(file, "lights", None, None, "the scene has no light: add at least one [[lights]] table")
     sensors = parse_sensors(top, b)              # [[sensors]]: their own parser (ppm_cl/scene/sensors.py)
