@@ -41,6 +41,8 @@ def truth(case: str, r) -> np.ndarray:
         c0 = t[0][0]                                  # a quad light: triangles (v0, v1, v2), (v0, v2, v3)
         u, v = t[0][1] - t[0][0], t[1][2] - t[1][0]
         return C.parallel_rectangle_irradiance(x, c0, u, v, light.radiance[0])
+    if case.startswith("luminaire"):
+        return C.luminaire_irradiance(x, n, light)
     if case.startswith("sphere"):
         e = C.point_irradiance(x, n, light.position, light.intensity[0])
         ind = C.sphere_indirect_irradiance(light.intensity[0], 1.0, 0.5, bounces=r.options.photon_slots - 1)
@@ -54,6 +56,7 @@ CASES = {
     "spot/photons": ("scenes/sensor-spot.toml", dict(sensor_direct="photons", photons_per_pass=20000)),
     "area/shadow-rays": ("scenes/sensor-area.toml", dict(photons_per_pass=2000, sensor_area_samples=4)),
     "area/photons": ("scenes/sensor-area.toml", dict(sensor_direct="photons", photons_per_pass=20000)),
+    "luminaire/photons": ("scenes/sensor-luminaire.toml", dict(sensor_direct="photons", photons_per_pass=20000)),
     "sphere/shadow-rays": ("scenes/sensor-sphere.toml", dict(photons_per_pass=20000)),
 }
 

@@ -28,6 +28,7 @@ from ppm_cl.validation.closed_form import _lambert_polygon
 ROOT = Path(__file__).resolve().parents[1]
 POINT, SPOT, AREA = "scenes/sensor-point.toml", "scenes/sensor-spot.toml", "scenes/sensor-area.toml"
 SPHERE, BOX = "scenes/sensor-sphere.toml", "scenes/sensor-box.toml"
+LUMINAIRE = "scenes/sensor-luminaire.toml"
 
 
 def run(scene, passes, **kw):
@@ -50,6 +51,8 @@ def truth(r) -> np.ndarray:
     if name == "sensor-area":
         t = light.triangles
         return C.parallel_rectangle_irradiance(x, t[0][0], t[0][1] - t[0][0], t[1][2] - t[1][0], light.radiance[0])
+    if name == "sensor-luminaire":            # the file's candela towards each point (bilinear), x W/lm
+        return C.luminaire_irradiance(x, n, light)
     if name == "sensor-sphere":
         return (C.point_irradiance(x, n, light.position, light.intensity[0])
                 + C.sphere_indirect_irradiance(light.intensity[0], 1.0, 0.5, bounces=r.options.photon_slots - 1))
@@ -98,10 +101,10 @@ def test_simultaneous_levels():
 
 
 # --- direct light by shadow rays: exact -----------------------------------------------------------
-@pytest.mark.parametrize("scene", [POINT, SPOT])
+@pytest.mark.parametrize("scene", [POINT, SPOT, LUMINAIRE])
 def test_direct_light_by_shadow_rays_is_exact(scene):
-    """Point and spot light on a virtual plane: E = I(theta) cos(eps) / d^2 to float64 precision,
-    with no bias (the photons carry no direct light, and there is nothing to bounce off)."""
+    """Point, spot and luminaire light on a virtual plane: E = I(w) cos(eps) / d^2 to float64
+    precision, with no bias (the photons carry no direct light, and there is nothing to bounce off)."""
     r = run(scene, 2, photons_per_pass=2000)
     pt = r.sensors.points()
     E = truth(r)
@@ -123,6 +126,26 @@ def test_intensity_at_test_points(tmp_path):
 
 
 # --- with photons only, within the bound -----------------------------------------------------------
+def test_luminaire_nadir_from_the_file(tmp_path):
+    """Independently of the interpolation: straight below the luminaire (gamma = 0, where every C
+    plane has the same value) E = I_nadir / h^2 lux, I_nadir the table's nadir candela."""
+    ies = (ROOT / "scenes/luminaires/downlight-oval.ies").resolve()
+    body = (ROOT / LUMINAIRE).read_text().replace("points = [10, 10]", "points = [1, 1]").replace(
+        "corner = [-1.5, 0.0, -1.5]", "corner = [-0.5, 0.0, -0.5]").replace("u = [3.0, 0.0, 0.0]", "u = [1.0, 0.0, 0.0]") \
+        .replace("v = [0.0, 0.0, 3.0]", "v = [0.0, 0.0, 1.0]").replace('"luminaires/downlight-oval.ies"', f'"{ies}"')
+    r = run(write_scene(tmp_path, "nadir", body), 2, photons_per_pass=2000)
+    cd = np.asarray(r.scene.lights[0].photometry.candela)
+    assert np.allclose(cd[:, 0], cd[0, 0])                         # gamma = 0 is one direction
+    assert r.sensors.points().E[0] == pytest.approx(cd[0, 0] / 2.0 ** 2, rel=1e-12)
+
+
+@pytest.mark.parametrize("scene", [LUMINAIRE])
+def test_luminaire_photons_only_within_bound(scene):
+    """The luminaire's photons (its sampling table) crossing the plane against its candela table."""
+    cov, se = coverage(scene, range(1, 4), 12, 0.9, sensor_direct="photons")
+    assert abs(cov - 0.9) <= 0.07, (cov, se)
+
+
 @pytest.mark.parametrize("level", [0.9, 0.95])
 def test_point_light_photons_only_within_bound(level):
     """The kernel estimate of the photons crossing the plane (no shadow rays) against I h / d^3:

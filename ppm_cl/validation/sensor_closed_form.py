@@ -2,6 +2,7 @@
 
 * a point light of intensity I at p: ``E = I cos(eps) / d^2`` (:func:`point_irradiance`);
 * a spot light: ``I(theta) = I0 cos^n(theta)`` inside its cone, 0 outside (:func:`spot_irradiance`);
+* a measured luminaire: the same with the file's candela I(w) (:func:`luminaire_irradiance`, lux);
 * a uniform Lambertian rectangle of radiance L over a parallel plane: ``E = pi L F``, with F the
   configuration factor from a differential element to the rectangle, assembled from the textbook
   corner case (element under one corner of an a x b rectangle at distance c, X = a/c, Y = b/c)::
@@ -40,6 +41,19 @@ def spot_irradiance(x, n, position, axis, intensity, cos_cone: float, falloff: f
     return f * point_irradiance(x, n, position, intensity)
 
 
+def luminaire_irradiance(x, n, light) -> np.ndarray:
+    """(P,) lux at points x (P, 3) with unit normals n from a measured luminaire (LuminaireLight):
+    ``179 lm/W x (w . I(w) x W/lm) cos(eps) / d^2`` with I the file's candela towards each point,
+    i.e. plainly ``I_cd(w) cos(eps) / d^2`` for a white luminaire, unoccluded."""
+    x = np.atleast_2d(np.asarray(x, float))
+    d = x - np.asarray(light.position, float)[None, :]
+    r = np.linalg.norm(d, axis=1)
+    w = d / r[:, None]
+    cos = -np.einsum("ij,ij->i", w, np.atleast_2d(np.asarray(n, float)))
+    cd = np.asarray(light.intensity(w), float).reshape(-1)
+    return np.where(cos > 0, cd * cos / r ** 2, 0.0)
+
+
 def corner_factor(a, b, c) -> np.ndarray:
     """Configuration factor from a differential element to a parallel a x b rectangle at distance
     c, the element facing it and under one of its corners (signed: negative a or b give the
@@ -76,5 +90,5 @@ def sphere_indirect_irradiance(intensity: float, radius: float, albedo: float, b
     return e_d * rho * (1.0 - rho ** int(bounces)) / (1.0 - rho)
 
 
-__all__ = ["point_irradiance", "spot_irradiance", "corner_factor", "parallel_rectangle_irradiance",
+__all__ = ["point_irradiance", "spot_irradiance", "luminaire_irradiance", "corner_factor", "parallel_rectangle_irradiance",
            "sphere_indirect_irradiance"]
