@@ -186,6 +186,7 @@ class Scene:
     #: all-zero row marks a flat triangle. Only mirror and glass triangles have them (the loader
     #: refuses them on diffuse meshes); the device interpolates them with the hit's barycentrics.
     tri_normals: np.ndarray | None = None
+    sensors: list = field(default_factory=list)  # ppm_cl.scene.sensors.Sensor: virtual illuminance grids
 
     # --- flat arrays for the device -------------------------------------------------
     @property
