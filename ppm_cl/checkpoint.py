@@ -44,6 +44,8 @@ def save(r, path: str | os.PathLike, compress: bool = True) -> Path:
     meta = {"scene": str(Path(r.scene.path).resolve()), "options": asdict(r.options), "elapsed": r.elapsed,
             "version": __version__, "devices": [d.device.name.strip() for d in r.devices],
             "files": file_hashes(r.scene.files)}
+    if hasattr(r, "cluster_info"):           # the blocks merged into these sums (ppm_cl.cluster)
+        meta["cluster"] = r.cluster_info()
     try:
         with open(tmp, "wb") as f:
             (np.savez_compressed if compress else np.savez)(f, __meta__=np.array(json.dumps(meta, default=list)),

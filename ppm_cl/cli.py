@@ -32,7 +32,7 @@ def cmd_devices(args) -> int:
 
 
 RUN_ARGS = ("output", "scene", "resume", "device", "checkpoint", "reference", "quiet", "allow_changed_scene", "func",
-            "command")
+            "command", "cluster")
 
 
 def _show_loading() -> None:
@@ -52,7 +52,7 @@ def cmd_render(args) -> int:
         _show_loading()
     options = {k: v for k, v in vars(args).items() if k not in RUN_ARGS}
     common = dict(device=args.device, checkpoint=args.checkpoint, reference=args.reference,
-                  progress=not args.quiet, handle_signals=True)
+                  progress=not args.quiet, handle_signals=True, cluster=args.cluster)
     if args.resume:
         if args.scene is not None:
             raise OptionError(f"--resume {args.resume} continues the checkpoint's own scene; "
@@ -100,6 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", required=True,
                    help="NAME or NAME.exr: writes NAME.exr, NAME.json, NAME.png, NAME.jsonl and NAME.ckpt.npz")
     r.add_argument("--device", help="pocl, P:D, all, a name substring (default: $PPM_CL_DEVICE or PoCL CPU)")
+    r.add_argument("--cluster", metavar="local:N|tcp://HOST:PORT",
+                   help="run the passes in blocks on a Dask cluster: N worker processes on this machine, or an "
+                        "existing scheduler (--device is then the host's device, for the pilot pass; docs/distributed.md)")
     r.add_argument("--resume", metavar="CHECKPOINT", help="continue from a checkpoint")
     r.add_argument("--allow-changed-scene", action="store_true",
                    help="with --resume: continue although the scene file or a file it loads changed")

@@ -215,6 +215,11 @@ class RenderOptions:
                                    resume=True, check=_at_least(0), group="output")
     exposure: float = option(0.0, "exposure of the PNG preview", kind="float", unit="stops", resume=True,
                              check=lambda v: None if abs(v) <= 64 else "must be within +-64 stops", group="output")
+    # --- a cluster render (--cluster, a run argument like --device: where it runs, not what) ------
+    block_passes: int = option(8, "passes per block with --cluster: a task runs one block, the host merges blocks in "
+                               "pass order, logs one line and applies the stop rules per block (the result is "
+                               "bit-identical for a given block size; another size changes only the rounding)",
+                               kind="int", unit="passes", resume=True, check=_at_least(1), group="cluster")
 
     @property
     def pass_cap(self) -> float:

@@ -179,8 +179,11 @@ def layers(r, est: ErrorEstimate | None = None) -> dict:
 def metadata(r) -> dict:
     """What the EXR header, the JSON sidecar and the log's header line record."""
     o = r.options
-    return {"ppm_cl_version": __version__, "scene": str(r.scene.path), "device": r.device.info,
+    meta = {"ppm_cl_version": __version__, "scene": str(r.scene.path), "device": r.device.info,
             "devices": [d.info for d in r.devices], "photon_shares": list(r.group.shares),
             "options": json.loads(json.dumps(asdict(o), default=list)),
             "passes": r.state.passes, "photons": r.state.emitted, "seconds": r.elapsed,
             "k2": r.radiance_kernel.k2, "nu": "passes - 1"}
+    if hasattr(r, "cluster_info"):           # a cluster render: its workers, blocks merged, failures
+        meta["cluster"] = r.cluster_info()
+    return meta

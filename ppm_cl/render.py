@@ -227,11 +227,11 @@ class Renderer:
         return r2 is None or self.pilot_count(r2) == 0
 
     # one pass ---------------------------------------------------------------------------
-    def step(self) -> dict:
-        """Run one pass (eye, photons, grid, gather, statistics) and return its log record."""
-        from .outputs import pass_record
+    def run_pass(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """Pass ``passes + 1`` (eye, photons, grid, gather) folded into the progressive sums, with
+        no estimate and no record (a cluster worker runs blocks of these: :mod:`.cluster`).
+        Returns the pass's radii and the host seconds of the update."""
         o, st = self.options, self.state
-        t0 = time.perf_counter()
         j = st.passes + 1
         if o.mode == "sppm" or self._eye is None:
             # ppm: the fixed hitpoints come from pass 0's random numbers, so a resume recomputes them
@@ -244,12 +244,25 @@ class Renderer:
         check_finite(j, eye.weight, eye.direct, g.flux, g.count, g.lap, width=self.width)
         t1 = time.perf_counter()
         self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap, o.photons_per_pass)
+        return r2, rl2, time.perf_counter() - t1
+
+    def step(self) -> dict:
+        """Run one pass (:meth:`run_pass`), estimate, and return the pass's log record."""
+        from .outputs import pass_record
+        o = self.options
+        t0 = time.perf_counter()
+        r2, rl2, t_update = self.run_pass()
+        t1 = time.perf_counter()
         est = self.estimate(luminance_only=(o.channel == "luminance")) if o.estimate_error else None
         t2 = time.perf_counter()
         self.elapsed += t2 - t0
-        rec = pass_record(self, est, r2, rl2, host=t2 - t1)
+        rec = pass_record(self, est, r2, rl2, host=t_update + t2 - t1)
         self.log.append(rec)
         return rec
+
+    def end(self) -> None:
+        """The run loop is over (called by :func:`ppm_cl.run.loop`): nothing to release for one
+        process; a cluster render cancels its blocks in flight (:mod:`.cluster`)."""
 
     # the statistics ----------------------------------------------------------------------
     def estimate(self, pixels=None, luminance_only: bool = False) -> ErrorEstimate:

@@ -54,7 +54,9 @@ def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
     """Passes until a cap or the target; returns the stop reason (``passes``, ``max_time``,
     ``error``, ``interrupted:SIGINT``). ``on_pass(renderer, record)`` runs after every pass; the
     checkpoint is saved every ``options.checkpoint_every`` passes. With ``handle_signals``
-    SIGINT/SIGTERM end the loop after the pass in flight."""
+    SIGINT/SIGTERM end the loop after the pass in flight. A step may merge several passes (a
+    cluster render's block, :mod:`.cluster`): the rules are then applied after each block, and the
+    checkpoint is saved whenever a block crosses a multiple of ``checkpoint_every``."""
     o = r.options
     stop = {"signal": None}
     old = {}
@@ -69,6 +71,7 @@ def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
                 return "passes"
             if o.max_time is not None and r.elapsed >= o.max_time:
                 return "max_time"
+            before = r.state.passes
             try:
                 rec = r.step()
             except NonFiniteError as err:           # that pass is dropped; what came before stays
@@ -79,7 +82,7 @@ def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
                 return "non_finite"
             if on_pass:
                 on_pass(r, rec)
-            if checkpoint and o.checkpoint_every and r.state.passes % o.checkpoint_every == 0:
+            if checkpoint and o.checkpoint_every and r.state.passes // o.checkpoint_every > before // o.checkpoint_every:
                 ckpt.save(r, checkpoint, compress=False)      # fast; the final one is compressed
             if stop["signal"]:
                 return f"interrupted:{stop['signal']}"
@@ -90,6 +93,7 @@ def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
             if outputs.target_value(rec, o) <= o.error and rec["flagged"] <= o.max_flagged:
                 return "error"
     finally:
+        r.end()                                      # a cluster cancels the blocks past the stop
         for s, h in old.items():
             signal.signal(s, h)
 
@@ -194,7 +198,7 @@ def _progress_bar(r: Renderer, enabled: bool):
     predictor = outputs.stop_predictor(o) if o.error is not None else None
 
     def update(rend, rec):
-        bar.update(1)
+        bar.update(rec.get("pass", bar.n + 1) - bar.n)        # a cluster's record is a block
         err = outputs.target_value(rec, o)
         post = {"err": f"{err:.3g}" if err == err else "-"}
         if rec.get("flagged", 0) > o.max_flagged:
@@ -273,9 +277,15 @@ def _with_reference(on_pass, reference):
 
 
 def render(scene, output: str | os.PathLike | None = None, device=None, *, checkpoint=None, reference=None,
-           progress: bool = False, handle_signals: bool = False, **options) -> RenderResult:
+           progress: bool = False, handle_signals: bool = False, cluster=None, **options) -> RenderResult:
     """Render ``scene`` (a path or a :class:`~ppm_cl.scene.types.Scene`) and return the image and
-    its error estimate; with ``output`` (``NAME`` or ``NAME.exr``) write what the CLI writes."""
+    its error estimate; with ``output`` (``NAME`` or ``NAME.exr``) write what the CLI writes.
+    ``cluster`` (``"local:N"``, ``"tcp://HOST:PORT"`` or a ``distributed.Client``): run the passes
+    in blocks on a Dask cluster (:mod:`.cluster`)."""
+    if cluster is not None:
+        from . import cluster as dist
+        return dist.render(scene, output, device, cluster=cluster, checkpoint=checkpoint, reference=reference,
+                           progress=progress, handle_signals=handle_signals, **options)
     files = OutputSet.for_output(output, checkpoint) if output is not None else None
     if files is not None:
         files.check()                                  # before the scene's BVH and the pilot pass
@@ -285,8 +295,14 @@ def render(scene, output: str | os.PathLike | None = None, device=None, *, check
 
 def resume(path: str | os.PathLike, output: str | os.PathLike | None = None, device=None, *, checkpoint=None,
            reference=None, progress: bool = False, handle_signals: bool = False, allow_changed_scene: bool = False,
-           **options) -> RenderResult:
-    """Continue the checkpoint at ``path`` (``options``: only those that may change on resume)."""
+           cluster=None, **options) -> RenderResult:
+    """Continue the checkpoint at ``path`` (``options``: only those that may change on resume);
+    ``cluster`` as in :func:`render` (any cluster: the checkpoint does not record one)."""
+    if cluster is not None:
+        from . import cluster as dist
+        return dist.resume(path, output, device, cluster=cluster, checkpoint=checkpoint, reference=reference,
+                           progress=progress, handle_signals=handle_signals,
+                           allow_changed_scene=allow_changed_scene, **options)
     files = OutputSet.for_output(output, checkpoint) if output is not None else None
     if files is not None:
         files.check()

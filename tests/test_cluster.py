@@ -1,0 +1,245 @@
+"""Passes on a Dask cluster (ppm_cl.cluster), on a LocalCluster of 2 worker processes: the result
+is bit-identical to the same blocks run one after another here, whatever the order the blocks
+finish in; a worker killed mid-block changes nothing; a worker that cannot open its device is named
+and the render goes on; Ctrl-C on the host and a resume on another cluster continue exactly;
+the per-pixel schedule is refused."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("distributed")
+
+from ppm_cl import cluster, run  # noqa: E402
+from ppm_cl.film import read_jsonl  # noqa: E402
+from ppm_cl.options import OptionError  # noqa: E402
+from ppm_cl.progressive import ProgressiveState  # noqa: E402
+from ppm_cl.render import Renderer  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENE = "scenes/smallppm.toml"
+SMALL = dict(resolution=(48, 36), photons_per_pass=4000, seed=5)
+CLI_SMALL = ["--resolution", "48x36", "--photons-per-pass", "4000", "--seed", "5"]
+
+
+@pytest.fixture(scope="module")
+def conn():
+    c = cluster.Connection("local:2")
+    yield c
+    c.close()
+
+
+@pytest.fixture(scope="module")
+def base():
+    """The host renderer (scene parsed, pilot pass run) every test starts its renders from."""
+    return Renderer(SCENE, **SMALL)
+
+
+def fresh(base) -> ProgressiveState:
+    return ProgressiveState.new(base.state.r1_sq, base.state.rl1_sq)
+
+
+def serial(base, passes: int, block: int) -> ProgressiveState:
+    """The same blocks run one after another in this process, merged in order."""
+    keep, base.progressive.state = base.progressive.state, fresh(base)
+    try:
+        return cluster.serial_blocks(base, passes, block)
+    finally:
+        base.progressive.state = keep
+
+
+def on_cluster(base, conn, passes: int, block: int, cls=cluster.ClusterRenderer, **kw):
+    r = cls.attach(base, conn.client, state=fresh(base), passes=passes, block_passes=block, **kw)
+    res = run.run(r)
+    return r, res
+
+
+def assert_same(a: ProgressiveState, b: ProgressiveState):
+    for name, x in a.arrays().items():
+        assert np.array_equal(x, b.arrays()[name]), name
+
+
+def blocks_of(log):
+    return [(rec["block"]["first"], rec["block"]["last"]) for rec in log]
+
+
+class LastFirst(cluster.ClusterRenderer):
+    """Submits the window's blocks last first, at the lowest priority first: they finish out of pass order."""
+    window = 4
+
+    def priority(self, j0):
+        return j0
+
+    def submit_order(self, ranges):
+        return ranges[::-1]
+
+
+def test_bit_identical_to_the_same_blocks_run_serially_in_any_finishing_order(base, conn):
+    ref = serial(base, 12, 3)
+    r, res = on_cluster(base, conn, 12, 3)
+    assert res.stop_reason == "passes" and blocks_of(res.log) == [(1, 3), (4, 6), (7, 9), (10, 12)]
+    assert_same(r.state, ref)
+    rev, res = on_cluster(base, conn, 12, 3, cls=LastFirst)
+    finished = [rec["block"]["finished"] for rec in res.log]
+    assert finished != sorted(finished), "the blocks finished in pass order: the test did not test the order"
+    assert_same(rev.state, ref)
+    one = cluster.ClusterRenderer.attach(base, conn.client, state=fresh(base), passes=12, block_passes=3)
+    one.window = 1                                            # one block at a time: one worker at a time
+    run.run(one)
+    assert_same(one.state, ref)
+    assert len(res.log) == 4 and res.passes == 12 and r.state.emitted == 12 * SMALL["photons_per_pass"]
+
+    # the check can fail: merging in another order (finishing order, say) changes the bits
+    keep, base.progressive.state = base.progressive.state, fresh(base)
+    try:
+        b = [cluster.block_sums(base, base.state.r1_sq, base.state.rl1_sq, j, j + 2) for j in (1, 4, 7)]
+    finally:
+        base.progressive.state = keep
+    in_order = (b[0]["sums"]["s_l"] + b[1]["sums"]["s_l"]) + b[2]["sums"]["s_l"]
+    other = (b[0]["sums"]["s_l"] + b[2]["sums"]["s_l"]) + b[1]["sums"]["s_l"]
+    assert not np.array_equal(in_order, other)
+    partial = serial(base, 9, 3)
+    assert np.array_equal(partial.s_l, in_order)
+
+
+def test_equal_to_a_single_process_render_up_to_rounding(base, conn):
+    """Each pass is the same on a worker (1 PoCL thread) as here; only the sums' grouping differs."""
+    r, res = on_cluster(base, conn, 12, 4)
+    keep, base.progressive.state = base.progressive.state, fresh(base)
+    try:
+        for _ in range(12):
+            base.run_pass()
+        single = base.state
+        est_single = base.estimate()
+    finally:
+        base.progressive.state = keep
+    for name, x in r.state.arrays().items():
+        y = single.arrays()[name]
+        scale = np.max(np.abs(y)) if np.ndim(y) else abs(y)
+        assert np.allclose(x, y, rtol=1e-12, atol=1e-12 * scale), name
+    assert not all(np.array_equal(x, single.arrays()[n]) for n, x in r.state.arrays().items())   # grouped sums
+    est = res.estimate
+    assert np.allclose(est.radiance, est_single.radiance, rtol=1e-10, atol=1e-12)
+    assert np.allclose(est.bound, est_single.bound, rtol=1e-8, atol=1e-10)
+
+
+def test_a_worker_killed_mid_block_changes_nothing(base, conn):
+    ref = serial(base, 60, 20)
+    pids = conn.client.run(os.getpid)
+    killed = {}
+
+    def killer():          # SIGKILL the worker running block 21-40 or 41-60 a moment after it starts
+        deadline = time.time() + 60
+        while time.time() < deadline and not killed:
+            for addr, keys in conn.client.processing().items():
+                late = [k for k in keys if "-21-40-" in k or "-41-60-" in k]
+                if late and addr in pids:
+                    time.sleep(0.1)
+                    os.kill(pids[addr], signal.SIGKILL)
+                    killed.update(addr=addr, pid=pids[addr], key=late[0])
+                    return
+            time.sleep(0.01)
+    t = threading.Thread(target=killer)
+    t.start()
+    r, res = on_cluster(base, conn, 60, 20)
+    t.join()
+    assert killed, "no worker was killed: the test did not test a fault"
+    first = int(killed["key"].split("-")[-3])
+    rec = next(x for x in res.log if x["block"]["first"] == first)
+    assert rec["block"]["pid"] != killed["pid"]                # that block ran again, elsewhere
+    assert blocks_of(res.log) == [(1, 20), (21, 40), (41, 60)]  # each block merged once
+    assert r.state.passes == 60 and r.state.emitted == 60 * SMALL["photons_per_pass"]
+    assert_same(r.state, ref)
+    conn.client.wait_for_workers(2, timeout=60)                 # the nanny restarted it
+
+
+def test_a_worker_without_a_device_is_named_and_the_render_goes_on(base, conn):
+    addr = conn.client.scheduler.address
+    env = {**os.environ, "PPM_CL_DEVICE": "no-such-device", "PYTHONPATH": str(ROOT)}
+    p = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", addr, "--nthreads", "1", "--no-nanny",
+                          "--name", "broken"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        conn.client.wait_for_workers(3, timeout=60)
+        r, res = on_cluster(base, conn, 12, 2)
+        bad = [w for w in r.failed_workers]
+        assert len(bad) == 1 and "no-such-device" in r.failed_workers[bad[0]], r.failed_workers
+        assert all(rec["block"]["worker"] != bad[0] for rec in res.log)
+        assert res.info["cluster"]["failed_workers"] == r.failed_workers
+        assert_same(r.state, serial(base, 12, 2))
+    finally:
+        p.kill()
+        p.wait()
+
+
+def test_workers_with_other_sources_are_refused_by_name(base, conn, monkeypatch):
+    monkeypatch.setattr(cluster, "source_digest", lambda: "0123456789abcdef")     # the host's, now other
+    with pytest.raises(cluster.ClusterError, match="no worker can run the blocks") as err:
+        on_cluster(base, conn, 4, 2)
+    msg = str(err.value)
+    assert msg.count("but the host 0.1.0 (sources 0123456789abcdef)") == len(conn.client.scheduler_info()["workers"])
+
+
+def test_the_per_pixel_schedule_and_bad_specs_are_refused_before_any_work():
+    with pytest.raises(OptionError, match="pass j needs pass j - 1"):
+        run.render(SCENE, cluster="local:2", radius_schedule="per-pixel", **SMALL)
+    for bad in ("local:0", "local", "8786", "host:8786"):
+        with pytest.raises(OptionError, match="expected local:N"):
+            run.render(SCENE, cluster=bad, **SMALL)
+
+
+def test_resume_on_another_cluster_continues_bit_identically(base, conn, tmp_path):
+    r, res = on_cluster(base, conn, 6, 3)
+    run.write_outputs(r, run.OutputSet.for_output(tmp_path / "a.exr"), res.stop_reason)
+    meta = json.loads(str(np.load(tmp_path / "a.ckpt.npz")["__meta__"]))
+    assert meta["cluster"]["blocks"] == [[1, 3, res.log[0]["block"]["worker"]], [4, 6, res.log[1]["block"]["worker"]]]
+    out = cluster.resume(tmp_path / "a.ckpt.npz", tmp_path / "b.exr", cluster=conn.client, passes=12)
+    assert out.passes == 12 and [(x["block"]["first"], x["block"]["last"]) for x in out.log] == [(7, 9), (10, 12)]
+    got = ProgressiveState.from_arrays(np.load(tmp_path / "b.ckpt.npz"))
+    assert_same(got, serial(base, 12, 3))
+
+
+def test_cli_ctrl_c_then_resume_stops_by_itself_with_every_file(tmp_path, base):
+    """The issue's command at a small size: interrupted by Ctrl-C (SIGINT to the whole process
+    group, as a terminal sends it), resumed on a new local:2 cluster, it stops at the error target
+    and writes the set a single-process render writes, its log one line per block."""
+    exr = tmp_path / "s.exr"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    common = ["--cluster", "local:2", "--relative", "--max-flagged", "0.2", "-q"]
+    p = subprocess.Popen([sys.executable, "-m", "ppm_cl.cli", "render", SCENE, "-o", str(exr), *CLI_SMALL,
+                          "--block-passes", "4", "--error", "0.01", *common], cwd=ROOT, env=env,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+    jsonl = tmp_path / "s.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and p.poll() is None:
+        if jsonl.is_file() and len(jsonl.read_text().splitlines()) >= 3:
+            break
+        time.sleep(0.02)
+    os.killpg(p.pid, signal.SIGINT)
+    err = p.communicate(timeout=120)[1]
+    assert p.returncode == 130, err
+    assert "Traceback" not in err, err                       # the workers ignore the terminal's Ctrl-C
+    stopped = len(read_jsonl(jsonl)) - 1
+    q = subprocess.run([sys.executable, "-m", "ppm_cl.cli", "render", "--resume", str(tmp_path / "s.ckpt.npz"),
+                        "-o", str(exr), "--error", "0.2", *common], cwd=ROOT, env=env, capture_output=True,
+                       text=True, timeout=300)
+    assert q.returncode == 0 and any(line.startswith("error: ") for line in q.stderr.splitlines()), q.stderr
+    assert "Port 8787" not in q.stderr and "Traceback" not in q.stderr, q.stderr
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["s.ckpt.npz", "s.exr", "s.json", "s.jsonl", "s.png"]
+    recs = read_jsonl(jsonl)
+    assert "header" in recs[0] and len(recs) - 1 > stopped
+    assert [(x["block"]["first"], x["block"]["last"]) for x in recs[1:]] == \
+        [(j, j + 3) for j in range(1, recs[-1]["pass"], 4)]
+    assert recs[-1]["error"]["mean"] <= 0.2 and all(x["error"]["mean"] > 0.2 for x in recs[stopped + 1:-1])
+    got = ProgressiveState.from_arrays(np.load(tmp_path / "s.ckpt.npz"))
+    assert_same(got, serial(base, recs[-1]["pass"], 4))
+    meta = json.loads((tmp_path / "s.json").read_text())
+    assert meta["cluster"]["block_passes"] == 4 and meta["passes"] == recs[-1]["pass"]
