@@ -89,7 +89,7 @@ def test_bit_identical_to_the_same_blocks_run_serially_in_any_finishing_order(ba
     assert res.stop_reason == "passes" and blocks_of(res.log) == [(1, 3), (4, 6), (7, 9), (10, 12)]
     assert_same(r.state, ref)
     rev, res = on_cluster(base, conn, 12, 3, cls=LastFirst)
-    finished = [rec["block"]["finished"] for rec in res.log]
+    finished = [rec["block"]["finished"] for rec in sorted(res.log, key=lambda x: x["block"]["first"])]
     assert finished != sorted(finished), "the blocks finished in pass order: the test did not test the order"
     assert_same(rev.state, ref)
     one = cluster.ClusterRenderer.attach(base, conn.client, state=fresh(base), passes=12, block_passes=3)
@@ -132,8 +132,17 @@ def test_equal_to_a_single_process_render_up_to_rounding(base, conn):
     assert np.allclose(est.bound, est_single.bound, rtol=1e-8, atol=1e-10)
 
 
-def test_a_worker_killed_mid_block_changes_nothing(base, conn):
+def _allowed_failures(n, dask_scheduler=None):
+    old, dask_scheduler.allowed_failures = dask_scheduler.allowed_failures, n
+    return old
+
+
+@pytest.mark.parametrize("rerun", ["scheduler", "host"])
+def test_a_worker_killed_mid_block_changes_nothing(base, conn, rerun):
+    """``scheduler``: Dask runs the dead worker's block again by itself; ``host``: the scheduler
+    gives up on a task at its first worker death (KilledWorker) and the host resubmits the block."""
     ref = serial(base, 60, 20)
+    old = conn.client.run_on_scheduler(_allowed_failures, 0) if rerun == "host" else None
     pids = conn.client.run(os.getpid)
     killed = {}
 
@@ -150,14 +159,19 @@ def test_a_worker_killed_mid_block_changes_nothing(base, conn):
             time.sleep(0.01)
     t = threading.Thread(target=killer)
     t.start()
-    r, res = on_cluster(base, conn, 60, 20)
-    t.join()
+    try:
+        r, res = on_cluster(base, conn, 60, 20)
+    finally:
+        t.join()
+        if old is not None:
+            conn.client.run_on_scheduler(_allowed_failures, old)
     assert killed, "no worker was killed: the test did not test a fault"
     first = int(killed["key"].split("-")[-3])
     rec = next(x for x in res.log if x["block"]["first"] == first)
     assert rec["block"]["pid"] != killed["pid"]                # that block ran again, elsewhere
     assert blocks_of(res.log) == [(1, 20), (21, 40), (41, 60)]  # each block merged once
     assert r.state.passes == 60 and r.state.emitted == 60 * SMALL["photons_per_pass"]
+    assert (r.resubmitted > 0) == (rerun == "host")
     assert_same(r.state, ref)
     conn.client.wait_for_workers(2, timeout=60)                 # the nanny restarted it
 
