@@ -371,7 +371,7 @@ class ClusterRenderer(Renderer):
         self._token = secrets.token_hex(4)
         self._payload = make_payload(self, _worker_threads(client))
         self._payload_future = None
-        self._inflight: OrderedDict = OrderedDict()      # j0 -> [j1, future, attempt]
+        self._inflight: OrderedDict = OrderedDict()      # j0 -> [j1, future, attempt, submitted at]
         self._next = self.state.passes + 1
         self.failed_workers: dict[str, str] = {}
         self.blocks: list = list(blocks_done or [])        # merged: [j0, j1, worker]
@@ -407,7 +407,7 @@ class ClusterRenderer(Renderer):
                                  key=f"ppm-block-{self._token}-{j0}-{j1}-s{self._submissions}",
                                  priority=self.priority(j0), workers=self._good_workers(), allow_other_workers=False,
                                  retries=0)
-        self._inflight[j0] = [j1, fut, attempt]
+        self._inflight[j0] = [j1, fut, attempt, time.perf_counter()]
 
     def priority(self, j0: int) -> int:
         """Dask priority of block ``j0`` (higher first): the earliest block first, the one merged next."""
@@ -431,7 +431,7 @@ class ClusterRenderer(Renderer):
     def _failed(self, j0: int):
         """Block ``j0``'s task failed: a non-finite pass ends the render; a worker that cannot run
         blocks is named and dropped; anything else is tried again, up to MAX_ATTEMPTS."""
-        j1, fut, attempt = self._inflight[j0]
+        j1, fut, attempt, _ = self._inflight[j0]
         try:
             err = fut.exception(timeout=10) if fut.status == "error" else None
         except Exception as e:  # noqa: BLE001
@@ -463,14 +463,14 @@ class ClusterRenderer(Renderer):
                     self._failed(k)
                 elif f.status != "finished":
                     pending.append(self._inflight[k][1])
-            fut = self._inflight[j0][1]
+            fut, submitted = self._inflight[j0][1], self._inflight[j0][3]
             if fut.status == "finished":
                 t = time.perf_counter()
                 res = fut.result()
                 fetch = time.perf_counter() - t
                 del self._inflight[j0]
                 fut.release()
-                return res, fetch
+                return res, fetch, submitted
             if pending:
                 try:
                     wait(pending, return_when="FIRST_COMPLETED", timeout=5)
@@ -490,7 +490,7 @@ class ClusterRenderer(Renderer):
         self._fill()
         j0 = st.passes + 1
         t0 = time.perf_counter()
-        b, fetch = self._await(j0)
+        b, fetch, submitted = self._await(j0)
         t1 = time.perf_counter()
         merge(st, b)
         t2 = time.perf_counter()
@@ -509,7 +509,8 @@ class ClusterRenderer(Renderer):
             rec["stored_photons"] = self._stored
         rec["block"] = {"first": j0, "last": j1, "worker": b["worker"], "pid": b["pid"], "device": b["device"],
                         "finished": b["finished"],
-                        "seconds": b["seconds"], "wait": t1 - t0, "fetch": fetch, "merge": t2 - t1,
+                        "seconds": b["seconds"], "wait": t1 - t0, "latency": t1 - submitted, "fetch": fetch,
+                        "merge": t2 - t1,
                         "estimate": t3 - t2, "bytes": block_bytes(b), "in_flight": len(self._inflight)}
         self.blocks.append([j0, j1, b["worker"]])
         self.log.append(rec)
