@@ -70,7 +70,8 @@ def cmd_render(args) -> int:
     if res.stop_reason.startswith("interrupted"):
         ck = res.files.get("checkpoint")
         print(f"interrupted by {res.stop_reason.split(':')[1]}: resume with "
-              f"`ppm-cl render --resume {ck} -o {res.files.get('exr')}`", file=sys.stderr)
+              f"`ppm-cl render --resume {ck} -o {res.files.get('exr')}"
+              f"{' --cluster ' + str(args.cluster) if args.cluster else ''}`", file=sys.stderr)
         return 130 if res.stop_reason.endswith("SIGINT") else 143
     return 1 if res.failed else 0
 
