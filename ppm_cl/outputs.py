@@ -221,7 +221,7 @@ def layers(r, est: ErrorEstimate | None = None) -> dict:
 def metadata(r) -> dict:
     """What the EXR header, the JSON sidecar and the log's header line record."""
     o = r.options
-    return {"ppm_cl_version": __version__, "scene": str(r.scene.path), "device": r.device.info,
+    meta = {"ppm_cl_version": __version__, "scene": str(r.scene.path), "device": r.device.info,
             "devices": [d.info for d in r.devices], "photon_shares": list(r.group.shares),
             "options": json.loads(json.dumps(asdict(o), default=list)),
             "passes": r.state.passes, "photons": r.state.emitted, "seconds": r.elapsed,
@@ -229,5 +229,8 @@ def metadata(r) -> dict:
             # R, G, B are W/(m^2 sr); luminance in cd/m^2 = K (w . RGB) (docs/scene-format.md)
             "luminous_efficacy_lm_per_W": photometry.LUMINOUS_EFFICACY,
             "luminance_weights": list(photometry.LUMINANCE_WEIGHTS),
-            "scene_files": [str(f) for f in getattr(r.scene, "files", [])],
+            "scene_files": [str(f) for f in r.scene.files],
             **({"sensors": r.sensor_set.names()} if getattr(r, "sensor_set", None) is not None else {})}
+    if hasattr(r, "cluster_info"):           # a cluster render: its workers, blocks merged, failures
+        meta["cluster"] = r.cluster_info()
+    return meta
