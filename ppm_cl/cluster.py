@@ -104,9 +104,13 @@ def parse_cluster(spec) -> tuple[str, object]:
                       f"tcp://HOST:PORT (the address of a running Dask scheduler)")
 
 
-def refuse_unsplittable(o: RenderOptions) -> None:
+def refuse_unsplittable(o: RenderOptions, scene=None) -> None:
     """The per-pixel radius schedule cannot be split into blocks: its radii at pass j depend on the
-    photon counts of every pass before j, so pass j cannot start before pass j - 1 is merged."""
+    photon counts of every pass before j, so pass j cannot start before pass j - 1 is merged.
+    Sensor statistics are not merged across blocks yet, so a scene with sensors is refused too."""
+    if scene is not None and scene.sensors:
+        raise OptionError("--cluster with [[sensors]]: the sensors' sums are not merged across blocks yet (only the "
+                          "image's are); render a scene with sensors without --cluster")
     if SCHEDULE_ALIASES.get(o.radius_schedule, o.radius_schedule) == "per-pixel":
         raise OptionError("--cluster with radius_schedule = per-pixel: that schedule shrinks each pixel's radius "
                           "by the photons it gathered in every earlier pass, so pass j needs pass j - 1's result "
@@ -564,7 +568,7 @@ def render(scene, output=None, device=None, *, cluster, checkpoint=None, referen
     parse_cluster(cluster)
     sc = scene if isinstance(scene, Scene) else load_scene(scene)
     o = from_sources(sc.render_settings, sc.path, **options)
-    refuse_unsplittable(o)
+    refuse_unsplittable(o, sc)
     files = OutputSet.for_output(output, checkpoint) if output is not None else None
     if files is not None:
         files.check()
@@ -586,7 +590,7 @@ def resume(path, output=None, device=None, *, cluster, checkpoint=None, referenc
         files.check()
     meta, _ = ckpt.read(path)
     r = ckpt.load(path, device=device, allow_changed_scene=allow_changed_scene, **options)
-    refuse_unsplittable(r.options)
+    refuse_unsplittable(r.options, r.scene)
     with Connection(cluster) as conn:
         r = ClusterRenderer.attach(r, conn.client, blocks_done=meta.get("cluster", {}).get("blocks"))
         return run.run(r, files, reference=reference, progress=progress, handle_signals=handle_signals, resumed=True)

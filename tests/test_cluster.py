@@ -227,7 +227,7 @@ def test_cli_ctrl_c_then_resume_stops_by_itself_with_every_file(tmp_path, base):
     and writes the set a single-process render writes, its log one line per block."""
     exr = tmp_path / "s.exr"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    common = ["--cluster", "local:2", "--relative", "--max-flagged", "0.2", "-q"]
+    common = ["--cluster", "local:2", "--relative", "--target", "bound", "--max-flagged", "0.2", "-q"]
     p = subprocess.Popen([sys.executable, "-m", "ppm_cl.cli", "render", SCENE, "-o", str(exr), *CLI_SMALL,
                           "--block-passes", "4", "--error", "0.01", *common], cwd=ROOT, env=env,
                          stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -257,3 +257,10 @@ def test_cli_ctrl_c_then_resume_stops_by_itself_with_every_file(tmp_path, base):
     assert_same(got, serial(base, recs[-1]["pass"], 4))
     meta = json.loads((tmp_path / "s.json").read_text())
     assert meta["cluster"]["block_passes"] == 4 and meta["passes"] == recs[-1]["pass"]
+
+
+def test_scene_with_sensors_is_refused_before_any_worker_starts(tmp_path):
+    from ppm_cl import cluster
+    from ppm_cl.options import OptionError
+    with pytest.raises(OptionError, match=r"--cluster with \[\[sensors\]\]"):
+        cluster.render("scenes/office.toml", tmp_path / "o", cluster="local:1", passes=2)
