@@ -93,9 +93,9 @@ def reference(scene_name: str, res, cornell_ref: Path):
     """(L, se) luminance per pixel in the renderer's order; se = None for closed forms."""
     if scene_name == "cornell-diffuse":
         from ppm_cl.validation import references
-        path = cornell_ref or references.shipped_reference(scene_name, res)
+        path = cornell_ref or references.shipped_reference(ROOT / "scenes" / f"{scene_name}.toml", res)
         try:
-            L, se, _ = references.load_reference(path, f"scenes/{scene_name}.toml", res)
+            L, se, _ = references.load_reference(path, ROOT / "scenes" / f"{scene_name}.toml", res)
         except FileNotFoundError:
             return None
         except ValueError as err:
@@ -139,7 +139,7 @@ def run(args) -> list[dict]:
         ref = reference(scene_name, res, args.cornell_ref)
         if ref is None:
             from ppm_cl.validation import references
-            path = args.cornell_ref or references.shipped_reference(scene_name, res)
+            path = args.cornell_ref or references.shipped_reference(ROOT / "scenes" / f"{scene_name}.toml", res)
             print(f"{scene_name}: no reference at {path}: skipped (make one with "
                   f"{references.make_command(f'scenes/{scene_name}.toml', path, res)})")
             continue

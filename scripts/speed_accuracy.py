@@ -98,9 +98,9 @@ def load_reference(scene_name, res, ref_path):
     closed form (se 0)."""
     if scene_name == "cornell-diffuse":
         from ppm_cl.validation import references
-        path = ref_path or references.shipped_reference(scene_name, res)
+        path = ref_path or references.shipped_reference(ROOT / "scenes" / f"{scene_name}.toml", res)
         try:
-            L, se, meta = references.load_reference(path, f"scenes/{scene_name}.toml", res)
+            L, se, meta = references.load_reference(path, ROOT / "scenes" / f"{scene_name}.toml", res)
         except (FileNotFoundError, ValueError) as err:
             raise SystemExit(f"{err} (or --scene point-plane)") from None
         print(f"reference: {path} ({meta.get('spp')} spp, {meta.get('seeds')} seeds, Mitsuba "
@@ -246,8 +246,8 @@ def term_reference(name, res, ref_dir: Path | None):
     from ppm_cl.validation import references
     scene_path = ROOT / "scenes" / f"{name}.toml"
     if name in MITSUBA_SCENES:
-        path = (ref_dir / f"{name}-{res[0]}x{res[1]}.exr") if ref_dir else references.shipped_reference(name, res)
-        L, se, _ = references.load_reference(path, scene_path.relative_to(ROOT), res)
+        path = (ref_dir / f"{name}-{res[0]}x{res[1]}.exr") if ref_dir else references.shipped_reference(ROOT / "scenes" / f"{name}.toml", res)
+        L, se, _ = references.load_reference(path, scene_path, res)
         return L, se
     scene = load_scene(scene_path, resolution=res)
     return analytic.reference_luminance(scene, res[0], res[1], "sppm"), np.zeros(res[0] * res[1])

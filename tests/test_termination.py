@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -402,8 +403,8 @@ def test_mean_error_flagged_on_the_cornell_box(device):
     from ppm_cl.validation import references
 
     res = (64, 48)
-    L, _, _ = references.load_reference(references.shipped_reference("cornell-diffuse", res),
-                                        "scenes/cornell-diffuse.toml", res)
+    scene = Path(__file__).resolve().parents[1] / "scenes" / "cornell-diffuse.toml"
+    L, _, _ = references.load_reference(references.shipped_reference(scene, res), scene, res)
     r = Renderer("scenes/cornell-diffuse.toml", device=device, passes=48, photons_per_pass=50_000, resolution=res,
                  seed=6, photon_slots=16)
     for _ in range(48):

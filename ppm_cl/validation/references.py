@@ -25,19 +25,18 @@ import numpy as np
 
 from ..constants import LUMINANCE_WEIGHTS
 
-ROOT = Path(__file__).resolve().parents[2]
-SHIPPED = ROOT / "scenes" / "ref"
-
-
 def scene_sha256(scene_path) -> str:
     """The SHA-256 of the scene file's bytes (recorded by ``scripts/reference.py``)."""
     return hashlib.sha256(Path(scene_path).read_bytes()).hexdigest()
 
 
-def shipped_reference(scene_name: str, resolution) -> Path:
-    """The path a shipped reference of ``scene_name`` at ``resolution`` (W, H) has (it may not exist)."""
+def shipped_reference(scene_path, resolution) -> Path:
+    """Where the shipped reference of the scene file ``scene_path`` at ``resolution`` (W, H) lies
+    (it may not exist): ``ref/NAME-WxH.exr`` beside the scene file, so it is found from a source
+    tree and from any working directory, with no path inside the installed package."""
     W, H = resolution
-    return SHIPPED / f"{scene_name}-{W}x{H}.exr"
+    scene_path = Path(scene_path)
+    return scene_path.parent / "ref" / f"{scene_path.stem}-{W}x{H}.exr"
 
 
 def make_command(scene_path, out: Path, resolution, spp: int = 16384, seeds: int = 16) -> str:
@@ -52,8 +51,6 @@ def load_reference(path, scene_path, resolution):
     makes it) if absent, ``ValueError`` if its size or its scene's hash does not match."""
     from ..film import read_exr
     path = Path(path)
-    if not Path(scene_path).is_file() and (ROOT / scene_path).is_file():
-        scene_path = ROOT / scene_path          # a repository-relative path, from another folder
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no reference; make it with {make_command(scene_path, path, resolution)}")
     layers, meta = read_exr(path, required=("rgb", "stderr_Y"))
@@ -69,4 +66,4 @@ def load_reference(path, scene_path, resolution):
     return L, layers["stderr_Y"].astype(np.float64).ravel(), meta
 
 
-__all__ = ["SHIPPED", "scene_sha256", "shipped_reference", "make_command", "load_reference"]
+__all__ = ["scene_sha256", "shipped_reference", "make_command", "load_reference"]
