@@ -238,6 +238,18 @@ def _lambert_polygon(x, n, poly):
     return 0.5 * np.abs(acc)
 
 
+def _shadow_ray(scene: Scene, x, nrm, P, device):
+    """(w = P - x, |w|^2, cos at x, lit) for a point source at P seen from points x with normals
+    nrm: lit where it is in front of x and nothing blocks the segment."""
+    from ..intersect import occluded
+    w = P - x
+    d2 = np.einsum("ij,ij->i", w, w)
+    dist = np.sqrt(d2)
+    cos = np.einsum("ij,ij->i", w, nrm) / dist
+    occ = occluded(scene, x + EPS * nrm, w / dist[:, None], device=device, tmax=dist * (1 - 1e-5))
+    return w, d2, cos, (cos > 0) & ~occ
+
+
 def direct_radiance(scene: Scene, hits: Hits, device=None) -> np.ndarray:
     """(n, 3) outgoing radiance at the diffuse hits from direct light (point lights with shadow
     rays, area lights by Lambert's formula without occlusion, point lights mirrored in planar
@@ -257,14 +269,7 @@ def direct_radiance(scene: Scene, hits: Hits, device=None) -> np.ndarray:
         if isinstance(light, PointLight):
             P = np.asarray(light.position, float)
             I = np.asarray(light.intensity, float)
-            w = P - x
-            d2 = np.einsum("ij,ij->i", w, w)
-            dist = np.sqrt(d2)
-            cos = np.einsum("ij,ij->i", w, nrm) / dist
-            lit = cos > 0
-            o = x + EPS * nrm
-            occ = occluded(scene, o, w / dist[:, None], device=device, tmax=dist * (1 - 1e-5))
-            lit &= ~occ
+            w, d2, cos, lit = _shadow_ray(scene, x, nrm, P, device)
             E += np.where(lit, cos / d2, 0.0)[:, None] * I
             for c, u, vv, mn, refl in mirrors:
                 # the light's image in the mirror plane; the path x -> crossing -> P is valid if the
@@ -297,15 +302,8 @@ def direct_radiance(scene: Scene, hits: Hits, device=None) -> np.ndarray:
                 E += np.where(ok, cos / d2, 0.0)[:, None] * I * refl
         elif isinstance(light, LuminaireLight):
             # a point source with the table's bilinear intensity towards x (shadow rays, no mirrors)
-            P = np.asarray(light.position, float)
-            w = P - x
-            d2 = np.einsum("ij,ij->i", w, w)
-            dist = np.sqrt(d2)
-            cos = np.einsum("ij,ij->i", w, nrm) / dist
-            lit = cos > 0
-            occ = occluded(scene, x + EPS * nrm, w / dist[:, None], device=device, tmax=dist * (1 - 1e-5))
-            lit &= ~occ
-            cd = light.intensity(-w / dist[:, None])
+            w, d2, cos, lit = _shadow_ray(scene, x, nrm, np.asarray(light.position, float), device)
+            cd = light.intensity(-w / np.sqrt(d2)[:, None])
             E += np.where(lit, cd * cos / d2, 0.0)[:, None] * light.watts_per_lumen()
         elif isinstance(light, AreaLight):
             Le = np.asarray(light.radiance, float)
