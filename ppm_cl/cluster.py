@@ -428,16 +428,19 @@ class ClusterRenderer(Renderer):
         for j0, j1 in self.submit_order(new):
             self._submit(j0, j1, 0)
 
-    def _failed(self, j0: int):
-        """Block ``j0``'s task failed: a non-finite pass ends the render; a worker that cannot run
-        blocks is named and dropped; anything else is tried again, up to MAX_ATTEMPTS."""
+    def _failed(self, j0: int, awaited: int):
+        """Block ``j0``'s task failed: a non-finite pass ends the render once the blocks before it
+        are merged (``j0`` is the one ``awaited``); a worker that cannot run blocks is named and
+        dropped; anything else is tried again, up to MAX_ATTEMPTS."""
         j1, fut, attempt, _ = self._inflight[j0]
         try:
             err = fut.exception(timeout=10) if fut.status == "error" else None
         except Exception as e:  # noqa: BLE001
             err = e
         if isinstance(err, NonFiniteError):
-            raise err
+            if j0 == awaited:
+                raise err
+            return False
         if isinstance(err, WorkerSetupError):
             if err.worker not in self.failed_workers:
                 self.failed_workers[err.worker] = err.why
@@ -450,6 +453,7 @@ class ClusterRenderer(Renderer):
             log.warning("block %d-%d: %s (%s); running it again", j0, j1, fut.status, err)
         self.resubmitted += 1
         self._submit(j0, j1, attempt)
+        return True
 
     def _await(self, j0: int):
         """Block ``j0``'s result (and seconds spent fetching it once done), handling failures of
@@ -460,9 +464,10 @@ class ClusterRenderer(Renderer):
             for k in list(self._inflight):
                 f = self._inflight[k][1]
                 if f.status in ("error", "cancelled"):
-                    self._failed(k)
+                    if self._failed(k, j0):
+                        pending.append(self._inflight[k][1])
                 elif f.status != "finished":
-                    pending.append(self._inflight[k][1])
+                    pending.append(f)
             fut, submitted = self._inflight[j0][1], self._inflight[j0][3]
             if fut.status == "finished":
                 t = time.perf_counter()
