@@ -48,11 +48,11 @@ def save(r, path: str | os.PathLike, compress: bool = True) -> Path:
     meta = {"scene": str(Path(r.scene.path).resolve()), "options": asdict(r.options), "elapsed": r.elapsed,
             "version": __version__, "devices": [d.device.name.strip() for d in r.devices],
             "files": file_hashes([Path(r.scene.path).resolve(), *r.scene.files])}
-    if hasattr(r, "cluster_info"):           # the blocks merged into these sums (ppm_cl.cluster)
+    if r.cluster_info() is not None:         # the blocks merged into these sums (ppm_cl.cluster)
         meta["cluster"] = r.cluster_info()
     try:
         with open(tmp, "wb") as f:
-            sensors = getattr(r, "sensors", None)       # the sensors' own state, prefixed (ppm_cl/sensors.py)
+            sensors = r.sensors                        # the sensors' own state, prefixed (ppm_cl/sensors.py)
             extra = {f"{SENSOR_PREFIX}{k}": v for k, v in sensors.arrays().items()} if sensors is not None else {}
             (np.savez_compressed if compress else np.savez)(f, __meta__=np.array(json.dumps(meta, default=list)),
                                                             **r.state.arrays(), **extra)

@@ -230,7 +230,7 @@ def metadata(r) -> dict:
             "luminous_efficacy_lm_per_W": photometry.LUMINOUS_EFFICACY,
             "luminance_weights": list(photometry.LUMINANCE_WEIGHTS),
             "scene_files": [str(f) for f in r.scene.files],
-            **({"sensors": r.sensor_set.names()} if getattr(r, "sensor_set", None) is not None else {})}
-    if hasattr(r, "cluster_info"):           # a cluster render: its workers, blocks merged, failures
+            **({"sensors": r.sensor_set.names()} if r.sensor_set is not None else {})}
+    if r.cluster_info() is not None:         # a cluster render: its workers, blocks merged, failures
         meta["cluster"] = r.cluster_info()
     return meta

@@ -304,6 +304,10 @@ class Renderer:
         self.log.append(rec)
         return rec
 
+    def cluster_info(self) -> dict | None:
+        """A cluster render's workers and merged blocks (:mod:`.cluster` overrides it); None here."""
+        return None
+
     def end(self) -> None:
         """The run loop is over (called by :func:`ppm_cl.run.loop`): nothing to release for one
         process; a cluster render cancels its blocks in flight (:mod:`.cluster`)."""

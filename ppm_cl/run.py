@@ -211,7 +211,7 @@ def _progress_bar(r: Renderer, enabled: bool):
     o = r.options
     bar = tqdm(total=o.pass_cap if math.isfinite(o.pass_cap) else None, initial=r.state.passes, unit="pass",
                disable=not enabled, dynamic_ncols=True)
-    level = r.sensors.record_level if getattr(r, "sensors", None) is not None else None
+    level = r.sensors.record_level if r.sensors is not None else None
     predictor = outputs.stop_predictor(o, level) if o.error is not None else None
 
     def update(rend, rec):

@@ -44,3 +44,13 @@ def small_render(scene, passes: int = 4, **kw):
     r = Renderer(scene, passes=passes, **kw)
     recs = [r.step() for _ in range(passes)]
     return r, layers(r), recs
+
+
+def closed_box_walls(material: str) -> str:
+    """The six inward quads of the closed box [-1, 1]^3 in ``material``, as ``[[shapes]]`` TOML."""
+    walls = []
+    for corner, u, v in [([-1, -1, -1], [0, 0, 2], [2, 0, 0]), ([-1, 1, -1], [2, 0, 0], [0, 0, 2]),
+                         ([-1, -1, -1], [2, 0, 0], [0, 2, 0]), ([-1, -1, 1], [0, 2, 0], [2, 0, 0]),
+                         ([-1, -1, -1], [0, 2, 0], [0, 0, 2]), ([1, -1, -1], [0, 0, 2], [0, 2, 0])]:
+        walls.append(f'[[shapes]]\ntype = "quad"\nmaterial = "{material}"\ncorner = {corner}\nu = {u}\nv = {v}\n')
+    return "".join(walls)

@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from conftest import closed_box_walls
 from ppm_cl import photometry
 from ppm_cl.photometry import PhotometryError, PhotometryWarning, SamplingTable, read_photometry
 from ppm_cl.render import Renderer
@@ -75,11 +76,7 @@ def sphere_scene(folder: Path, lights: str, albedo: float = 0.0) -> Path:
 
 def box_scene(folder: Path, lights: str, albedo: float = 0.0, resolution=(16, 16)) -> Path:
     """A closed box [-1, 1]^3 of one diffuse material, camera inside (as tests/test_render.py's)."""
-    walls = []
-    for corner, u, v in [([-1, -1, -1], [0, 0, 2], [2, 0, 0]), ([-1, 1, -1], [2, 0, 0], [0, 0, 2]),
-                         ([-1, -1, -1], [2, 0, 0], [0, 2, 0]), ([-1, -1, 1], [0, 2, 0], [2, 0, 0]),
-                         ([-1, -1, -1], [0, 2, 0], [0, 0, 2]), ([1, -1, -1], [0, 0, 2], [0, 2, 0])]:
-        walls.append(f'[[shapes]]\ntype = "quad"\nmaterial = "wall"\ncorner = {corner}\nu = {u}\nv = {v}\n')
+    walls = closed_box_walls("wall")
     p = Path(folder) / "box.toml"
     p.write_text(textwrap.dedent(f"""\
         [camera]
@@ -90,7 +87,7 @@ def box_scene(folder: Path, lights: str, albedo: float = 0.0, resolution=(16, 16
         [materials.wall]
         type = "diffuse"
         albedo = {albedo}
-        """) + "".join(walls) + lights)
+        """) + walls + lights)
     return p
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import closed_box_walls
 from ppm_cl.validation.closed_form import point_plane_radiance
 from ppm_cl.render import Renderer
 from ppm_cl.run import loop
@@ -100,11 +101,7 @@ def test_termination_at_target():
 
 def _closed_box(tmp_path, inside: str, albedo: float = 0.0) -> str:
     """A closed black box [-1, 1]^3 (every photon's first diffuse hit is stored, then absorbed)."""
-    walls = []
-    for corner, u, v in [([-1, -1, -1], [0, 0, 2], [2, 0, 0]), ([-1, 1, -1], [2, 0, 0], [0, 0, 2]),
-                         ([-1, -1, -1], [2, 0, 0], [0, 2, 0]), ([-1, -1, 1], [0, 2, 0], [2, 0, 0]),
-                         ([-1, -1, -1], [0, 2, 0], [0, 0, 2]), ([1, -1, -1], [0, 0, 2], [0, 2, 0])]:
-        walls.append(f'[[shapes]]\ntype = "quad"\nmaterial = "black"\ncorner = {corner}\nu = {u}\nv = {v}\n')
+    walls = closed_box_walls("black")
     text = f"""
 [camera]
 position = [0.0, 0.0, 0.9]
@@ -117,7 +114,7 @@ albedo = {albedo}
 [materials.glass]
 type = "glass"
 ior = 1.5
-{''.join(walls)}
+{walls}
 {inside}
 """
     p = tmp_path / "box.toml"
