@@ -90,5 +90,44 @@ def sphere_indirect_irradiance(intensity: float, radius: float, albedo: float, b
     return e_d * rho * (1.0 - rho ** int(bounces)) / (1.0 - rho)
 
 
-__all__ = ["point_irradiance", "spot_irradiance", "luminaire_irradiance", "corner_factor", "parallel_rectangle_irradiance",
+def scene_sensor_lux(scene, sensor) -> np.ndarray | None:
+    """(P,) lux (or W/m^2 x 179 for an irradiance sensor) at every point of ``sensor`` from the
+    closed forms above, times the sensor's maintenance factor; ``None`` where the scene has
+    geometry (nothing then is closed-form) or an area light that is not one parallel rectangle
+    facing the sensor. White lights only need no colour: the luminance of each light's RGB is used."""
+    from ..constants import LUMINANCE_WEIGHTS
+    from ..photometry import LUMINOUS_EFFICACY
+    from ..scene.types import AreaLight, LuminaireLight, PointLight, SpotLight
+
+    area_tris = sum(len(l.triangles) for l in scene.lights if isinstance(l, AreaLight))
+    if len(scene.spheres) or len(scene.tri_verts) != area_tris:
+        return None
+    x = sensor.world()
+    n = np.broadcast_to(np.asarray(sensor.normal, float), x.shape)
+    w = np.asarray(LUMINANCE_WEIGHTS, float)
+    E = np.zeros(len(x))
+    for light in scene.lights:
+        if isinstance(light, PointLight):
+            E += LUMINOUS_EFFICACY * point_irradiance(x, n, light.position, float(np.asarray(light.intensity) @ w))
+        elif isinstance(light, SpotLight):
+            E += LUMINOUS_EFFICACY * spot_irradiance(x, n, light.position, light.direction,
+                                                     float(np.asarray(light.intensity) @ w), light.cos_cone(),
+                                                     light.falloff)
+        elif isinstance(light, LuminaireLight):
+            E += luminaire_irradiance(x, n, light)
+        elif isinstance(light, AreaLight):
+            t = np.asarray(light.triangles, float)
+            if len(t) != 2:
+                return None
+            corner, u, v = t[0, 0], t[0, 1] - t[0, 0], t[1, 2] - t[0, 0]
+            nrm = np.cross(u, v)
+            if abs(np.dot(u, v)) > 1e-9 * np.dot(u, u) or np.linalg.norm(np.cross(nrm, sensor.normal)) > 1e-9 * np.linalg.norm(nrm):
+                return None
+            E += LUMINOUS_EFFICACY * parallel_rectangle_irradiance(x, corner, u, v, float(np.asarray(light.radiance) @ w))
+        else:
+            return None
+    return E * float(sensor.maintenance_factor)
+
+
+__all__ = ["scene_sensor_lux", "point_irradiance", "spot_irradiance", "luminaire_irradiance", "corner_factor", "parallel_rectangle_irradiance",
            "sphere_indirect_irradiance"]
