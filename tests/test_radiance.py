@@ -17,7 +17,7 @@ import pytest
 
 from conftest import write_scene
 from ppm_cl.scene.format import load_scene
-from ppm_cl.scene.radiance import RadianceError, _euler_xyz, _polygons, radiance_bin, to_radiance
+from ppm_cl.scene.radiance import RadianceError, _euler_xyz, _polygons, radiance_bin, run_radiance, to_radiance
 from ppm_cl.validation import sensor_closed_form as cf
 from ppm_cl.validation.radiance import RtraceSettings, radiance_lux, rtrace_irradiance
 
@@ -196,7 +196,13 @@ def test_export_notes_what_does_not_map_and_writes_meshes(tmp_path):
     text = " ".join(ex.notes)
     assert "glass tint" in text and "does not reflect" in text, ex.notes
     rad = ex.rad.read_text()
-    assert " mesh mesh" in rad and (ex.folder / "mesh1.rtm").is_file()
+    k = [m.name for m in scene.materials].index("chrome")
+    assert f"m{k} mesh mesh{k}" in rad and (ex.folder / f"mesh{k}.rtm").is_file()
+    # a ray down onto the reflector (z = r^2 / 4f, f = 0.05) hits the mesh with the mirror's
+    # material (a mesh whose faces resolve to no material reads "void" here)
+    hit = run_radiance(["rtrace", "-h", "-ab", "0", "-oLm", ex.octree.name], cwd=ex.folder,
+                       stdin=b"0.05 0 0.1 0 0 -1\n").split()
+    assert float(hit[0]) == pytest.approx(0.1 - 0.05 ** 2 / 0.2, abs=1e-3) and hit[1].decode() == f"m{k}", hit
     assert "dielectric" in rad and "metal" in rad
     assert ex.octree.stat().st_size > 0
     vf = ex.view.read_text().split()

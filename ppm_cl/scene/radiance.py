@@ -247,18 +247,17 @@ def _mesh(k: int, tris: np.ndarray, normals: np.ndarray, folder: Path) -> str:
     ``mesh`` primitive."""
     t = np.asarray(tris, float).reshape(-1, 3, 3)
     n = np.asarray(normals, float).reshape(-1, 3, 3)
-    lines = [f"usemtl m{k}"]
-    lines += ["v " + _vec(v) for v in t.reshape(-1, 3)]
-    lines += ["vn " + _vec(v) for v in n.reshape(-1, 3)]
+    lines = ["v " + _vec(v) for v in t.reshape(-1, 3)]
+    lines += ["vn " + _vec(v) for v in n.reshape(-1, 3)]   # no usemtl: the faces take the mesh's modifier
     lines += [f"f {3 * j + 1}//{3 * j + 1} {3 * j + 2}//{3 * j + 2} {3 * j + 3}//{3 * j + 3}" for j in range(len(t))]
     (folder / f"mesh{k}.obj").write_text("\n".join(lines) + "\n")
     run_radiance(["obj2mesh", f"mesh{k}.obj", f"mesh{k}.rtm"], cwd=folder, timeout=300)
-    return _prim("void", "mesh", f"mesh{k}", strings=(f"mesh{k}.rtm",))
+    return _prim(f"m{k}", "mesh", f"mesh{k}", strings=(f"mesh{k}.rtm",))
 
 
 def _polygons(tv: np.ndarray, tm: np.ndarray, use: np.ndarray):
     """(first triangle index, (n, 3) vertices) of the polygons for the triangles ``use`` selects:
-    a pair ``(a, b, c), (a, c, d)`` of one material, in a plane (a quad as
+    a pair ``(a, b, c), (a, c, d)`` of one material that is a parallelogram (a quad as
     :func:`ppm_cl.scene.geometry.quad` makes it) becomes the one polygon ``a b c d``; every other
     triangle stays a triangle. Radiance samples a polygon light source over cells of its bounding
     rectangle, and a right triangle's cells are not its own: a 1 x 0.5 lamp exported as two
@@ -273,9 +272,10 @@ def _polygons(tv: np.ndarray, tm: np.ndarray, use: np.ndarray):
         if j + 1 < n and use[j + 1] and tm[j + 1] == tm[j]:
             a2, c2, d = tv[j + 1]
             nrm = np.cross(b - a, c - a)
-            scale = max(np.abs(tv[j]).max(), 1e-30)
-            if (np.array_equal(a, a2) and np.array_equal(c, c2)
-                    and abs(np.dot(d - a, nrm)) <= 1e-6 * scale * np.linalg.norm(nrm)
+            tol = 8.0 * float(np.finfo(np.float32).eps) * max(np.abs(tv[j]).max(), np.abs(d).max(), 1e-30)
+            # a parallelogram (d - a = c - b, to float32 rounding) is planar by construction; two
+            # facets of a curved mesh are not, and Radiance warns about (and mis-shades) them
+            if (np.array_equal(a, a2) and np.array_equal(c, c2) and np.abs((d - a) - (c - b)).max() <= tol
                     and np.dot(np.cross(c - a, d - a), nrm) > 0):
                 yield j, np.array([a, b, c, d])
                 j += 2
