@@ -16,8 +16,10 @@ For each sensor of SCENE this script
    reference is then the inverse-variance weighted mean of the two, with its own standard error
    stated. A system is never judged against itself alone.
 3. climbs **Radiance's ladder**: ``rtrace -I`` with ``-aa 0`` (no cache: independent per point)
-   at growing ``-ab``/``-ad``, then with ambient caching, and with ``--caustic`` a caustic photon
-   map (``mkpmap -apc``) of growing size;
+   at growing ``-ab``/``-ad``, then with ambient caching; with ``--caustic`` instead a caustic
+   photon map (``mkpmap -apc``) of growing size, each point's irradiance read off the diffuse
+   wall behind it (``E = pi L / rho``), because ``rtrace -I`` cannot see a caustic
+   (:func:`ppm_cl.validation.radiance.rtrace_surface_irradiance`);
 4. climbs **ppm-cl's ladder** of ``--max-time`` budgets (``ppm-cl render --no-image``, one
    process each);
 5. prints a table of wall time, mean and max relative error over the points, and ppm-cl's own
@@ -56,7 +58,7 @@ sys.path.insert(0, str(ROOT))
 from ppm_cl.scene.format import load_scene  # noqa: E402
 from ppm_cl.scene.radiance import to_radiance  # noqa: E402
 from ppm_cl.validation.radiance import (CAUSTIC_LADDER, DIFFUSE_LADDER, RtraceSettings, radiance_lux,  # noqa: E402
-                                        rtrace_irradiance)
+                                        rtrace_irradiance, rtrace_surface_irradiance)
 from ppm_cl.validation.sensor_closed_form import scene_sensor_lux  # noqa: E402
 
 #: Radiance with its irradiance cache (what a lighting engineer runs): -aa accuracy, -ar resolution.
@@ -106,8 +108,15 @@ def run_ppm(scene_path: Path, out: Path, seconds: float, confidence: float, seed
     return Rung("ppm-cl", f"--max-time {seconds:g}", wall, lux, bound, flag)
 
 
-def run_radiance(export, scene, s: RtraceSettings, system: str, threads: int, repeats: int = 1):
-    """One rtrace process per sensor (mkpmap once per rung); lux, and with repeats the standard error."""
+def run_radiance(export, scene, s: RtraceSettings, system: str, threads: int, repeats: int = 1,
+                 surface: bool = False):
+    """One rtrace process per sensor (mkpmap once per rung, its time counted once per sensor);
+    lux, and with repeats the standard error of the mean. Repeated points get independent samples
+    (rtrace's sample index moves on with every primary ray). With a few repeats each point's own
+    spread is a poor estimate (2 degrees of freedom for 3), so the relative variance is pooled
+    over the sensor's lit points. ``surface``: read the irradiance off the wall behind each point
+    (:func:`rtrace_surface_irradiance`; the caustic scenes)."""
+    measure = rtrace_surface_irradiance if surface else rtrace_irradiance
     lux, se, total = {}, {}, 0.0
     for sen in scene.sensors:
         if repeats > 1:
@@ -115,11 +124,14 @@ def run_radiance(export, scene, s: RtraceSettings, system: str, threads: int, re
             rep = export.folder / f"{sen.name}.rep.pts"
             rep.write_bytes(pts * repeats)
             export.sensors[f"{sen.name}.rep"] = rep
-            r = rtrace_irradiance(export, f"{sen.name}.rep", s, threads=threads)
+            r = measure(export, f"{sen.name}.rep", s, threads=threads)
             v = radiance_lux(r.rgb, maintenance_factor=sen.maintenance_factor).reshape(repeats, -1)
-            lux[sen.name], se[sen.name] = v.mean(0), v.std(0, ddof=1) / math.sqrt(repeats)
+            m = v.mean(0)
+            lit = m > 1e-3 * max(m.max(), 1e-30)
+            rel_var = float(np.mean((v.std(0, ddof=1)[lit] / m[lit]) ** 2)) if lit.any() else 0.0
+            lux[sen.name], se[sen.name] = m, np.abs(m) * math.sqrt(rel_var / repeats)
         else:
-            r = rtrace_irradiance(export, sen.name, s, threads=threads)
+            r = measure(export, sen.name, s, threads=threads)
             lux[sen.name] = radiance_lux(r.rgb, maintenance_factor=sen.maintenance_factor)
         total += r.seconds
     return Rung(system, s.label(), total, lux), se
@@ -158,7 +170,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scene", type=Path)
     ap.add_argument("--quick", action="store_true", help="short ladders and reference runs (a few minutes)")
-    ap.add_argument("--caustic", action="store_true", help="climb Radiance's caustic photon-map ladder too")
+    ap.add_argument("--caustic", action="store_true",
+                    help="a caustic scene: Radiance climbs its caustic photon-map ladder only, and reads each point's "
+                         "irradiance off the diffuse wall behind it (rtrace -I cannot see a caustic)")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "vs_radiance")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--confidence", type=float, default=0.9)
@@ -178,8 +192,8 @@ def main(argv=None) -> int:
         print(f"export note: {n}")
     tq = stats.norm.ppf(0.5 + a.confidence / 2)
     quick = a.quick
-    diffuse = DIFFUSE_LADDER[:4] if quick else DIFFUSE_LADDER
-    cached = CACHED_LADDER[:3] if quick else CACHED_LADDER
+    diffuse = [] if a.caustic else DIFFUSE_LADDER[:4] if quick else DIFFUSE_LADDER
+    cached = [] if a.caustic else CACHED_LADDER[:3] if quick else CACHED_LADDER
     caustic = (CAUSTIC_LADDER[:4] if quick else CAUSTIC_LADDER) if a.caustic else []
     ppm_times = QUICK_PPM_TIMES if quick else PPM_TIMES
     ref_time = a.ref_time or (60.0 if quick else 600.0)
@@ -199,7 +213,7 @@ def main(argv=None) -> int:
             top = QUICK_REFERENCE if quick else REFERENCE
         print(f"reference: ppm-cl {ref_time:g} s and Radiance {top.label()} x {repeats} repeats ...", flush=True)
         ppm_long = run_ppm(scene_path, out / "ppm-ref", ref_time, a.confidence, seed=1000, threads=a.threads)
-        rad_long, rad_se = run_radiance(export, scene, top, "Radiance", a.threads, repeats)
+        rad_long, rad_se = run_radiance(export, scene, top, "Radiance", a.threads, repeats, surface=a.caustic)
         agree_share, ref, ref_se = [], {}, {}
         for k in ppm_long.lux:
             sp = ppm_long.bound[k] / tq                 # ppm-cl's standard error (bias included as a bound)
@@ -236,7 +250,7 @@ def main(argv=None) -> int:
         rungs.append(run_radiance(export, scene, s, "Radiance cached", a.threads)[0])
         print(f"  {rungs[-1].system:18s} {rungs[-1].label:32s} {rungs[-1].seconds:7.2f} s", flush=True)
     for s in caustic:
-        rungs.append(run_radiance(export, scene, s, "Radiance pmap", a.threads)[0])
+        rungs.append(run_radiance(export, scene, s, "Radiance pmap", a.threads, surface=True)[0])
         print(f"  {rungs[-1].system:18s} {rungs[-1].label:32s} {rungs[-1].seconds:7.2f} s", flush=True)
     for i, t in enumerate(ppm_times):
         rungs.append(run_ppm(scene_path, out / f"ppm-{t:g}", t, a.confidence, seed=1 + i, threads=a.threads))

@@ -218,3 +218,61 @@ def test_missing_binary_is_a_clear_error(monkeypatch):
     with pytest.raises(RadianceError, match="'rtrace' is not installed: pip install pyradiance"):
         radiance_bin("rtrace")
     assert math.isfinite(1.0)
+
+
+@needs_radiance
+def test_irradiance_read_off_the_wall_behind_the_points(tmp_path):
+    """The caustic scenes' measurement (rtrace_surface_irradiance: E = pi L / rho of the diffuse
+    surface behind each point) equals the closed form for a point light over a grey floor, and
+    refuses a point with nothing diffuse behind it."""
+    from ppm_cl.photometry import LUMINOUS_EFFICACY
+    from ppm_cl.validation.radiance import rtrace_surface_irradiance
+
+    path = write_scene(tmp_path, "floor", """
+        name = "floor"
+        [camera]
+        position = [0.0, 3.0, 0.0]
+        look_at = [0.0, 0.0, 0.0]
+        up = [0.0, 0.0, -1.0]
+        fov = 50.0
+        resolution = [8, 8]
+        [materials.grey]
+        type = "diffuse"
+        albedo = [0.5, 0.4, 0.3]
+        [[shapes]]
+        type = "quad"
+        material = "grey"
+        corner = [-2.0, 0.0, -2.0]
+        u = [0.0, 0.0, 4.0]
+        v = [4.0, 0.0, 0.0]
+        [[lights]]
+        type = "point"
+        position = [0.3, 1.5, 0.1]
+        intensity = 2.0
+        [[sensors]]
+        name = "on"
+        corner = [-1.0, 0.01, -1.0]
+        u = [2.0, 0.0, 0.0]
+        v = [0.0, 0.0, 2.0]
+        normal = [0.0, 1.0, 0.0]
+        points = [6, 6]
+        quantity = "illuminance"
+        [[sensors]]
+        name = "air"
+        corner = [-1.0, 1.0, -1.0]
+        u = [2.0, 0.0, 0.0]
+        v = [0.0, 0.0, 2.0]
+        normal = [0.0, 1.0, 0.0]
+        points = [2, 2]
+        quantity = "illuminance"
+        """)
+    scene = load_scene(path)
+    ex = to_radiance(scene, tmp_path / "rad")
+    s = scene.sensors[0]
+    lux = radiance_lux(rtrace_surface_irradiance(ex, "on", DIRECT).rgb)
+    floor = s.world() * [1.0, 0.0, 1.0]                       # the floor points behind the sensor's
+    ref = LUMINOUS_EFFICACY * cf.point_irradiance(floor, np.broadcast_to([0.0, 1.0, 0.0], floor.shape),
+                                                  scene.lights[0].position, 2.0)
+    np.testing.assert_allclose(lux, ref, rtol=0.01)
+    with pytest.raises(RadianceError, match="sensor 'air' point 0: behind it"):
+        rtrace_surface_irradiance(ex, "air", DIRECT)

@@ -147,6 +147,7 @@ class RadianceExport:
     sensors: dict = field(default_factory=dict)  # sensor name -> its .pts file
     view: Path | None = None
     notes: list = field(default_factory=list)    # what does not map exactly, one sentence each
+    albedo: dict = field(default_factory=dict)   # diffuse modifier name (m<k>) -> its RGB albedo
 
     def sensor_input(self, name: str) -> bytes:
         return Path(self.sensors[name]).read_bytes()
@@ -300,6 +301,7 @@ def to_radiance(scene: Scene, folder, *, point_radius: float = POINT_RADIUS, oct
     if not point_radius > 0:
         raise PpmClError(f"point_radius = {point_radius!r}: must be > 0")
     notes: list[str] = []
+    albedo: dict = {}
     out = [f"# {scene.name or scene.path}: exported by ppm-cl (ppm_cl/scene/radiance.py)\n"]
     light_of = {f"__light_{i}": l for i, l in enumerate(scene.lights) if isinstance(l, AreaLight)}
     for k, mat in enumerate(scene.materials):
@@ -311,6 +313,8 @@ def to_radiance(scene: Scene, folder, *, point_radius: float = POINT_RADIUS, oct
                              f"{np.asarray(mat.color, float).tolist()}")
         else:
             out.append(_material(k, mat, notes))
+            if mat.kind == "diffuse":
+                albedo[f"m{k}"] = np.asarray(mat.color, float).reshape(3)
     tv = np.asarray(scene.tri_verts, float).reshape(-1, 3, 3)
     tm = np.asarray(scene.tri_mat, int)
     tn = scene.tri_normals
@@ -360,7 +364,8 @@ def to_radiance(scene: Scene, folder, *, point_radius: float = POINT_RADIUS, oct
     if octree:
         oct_path = folder / "scene.oct"
         oct_path.write_bytes(run_radiance(["oconv", "-f", rad.name], cwd=folder, timeout=600))
-    return RadianceExport(folder=folder, rad=rad, octree=oct_path, sensors=sensors, view=view, notes=notes)
+    return RadianceExport(folder=folder, rad=rad, octree=oct_path, sensors=sensors, view=view, notes=notes,
+                          albedo=albedo)
 
 
 #: Radiance's own luminance weights for its RGB (``bright()`` in color.h), for its own lux.

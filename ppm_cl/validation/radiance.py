@@ -110,6 +110,46 @@ def rtrace_irradiance(export: RadianceExport, sensor: str, settings: RtraceSetti
     return RadianceResult(rgb=rgb, seconds=seconds + t_pm, settings=settings, pmap_seconds=t_pm)
 
 
+def rtrace_surface_irradiance(export: RadianceExport, sensor: str, settings: RtraceSettings = RtraceSettings(), *,
+                              threads: int = 1, max_distance: float = 0.05,
+                              timeout: float | None = None) -> RadianceResult:
+    """Radiance's irradiance at ``sensor``'s points **read off the diffuse surface behind them**:
+    a ray from each point against its measuring normal finds the surface (within
+    ``max_distance``), and ``E = pi L / rho`` per channel (a Lambertian surface of albedo rho
+    under irradiance E has radiance rho E / pi).
+
+    This is how a Radiance user measures a caustic (a headlamp's beam on its test screen):
+    ``rtrace -I`` at a point gathers by backward rays only, and a backward ray that reaches a lamp
+    through a mirror counts nothing (light sources are direct light only), while the caustic
+    photon map is looked up where rays hit surfaces. Measured on ``scenes/headlamp-screen.toml``,
+    0.2 M caustic photons: ``-I`` at HV gives 71 lux, the wall's luminance gives 716 lux.
+    ppm-cl's virtual screen 1 cm in front of the wall sees the same light as the wall, except for
+    the light that crosses the 1 cm gap at a grazing angle."""
+    if export.octree is None:
+        raise RadianceError(f"{export.folder}: no octree (export with octree=True)")
+    pm, t_pm = make_photon_maps(export, settings, threads=threads, timeout=timeout)
+    p = np.loadtxt(export.sensors[sensor], ndmin=2)
+    rays = np.hstack([p[:, :3], -p[:, 3:]])
+    t0 = time.perf_counter()
+    out = run_radiance(["rtrace", "-h", "-ovLm", "-n", str(threads), *settings.args(), *pm, export.octree.name],
+                       cwd=export.folder, stdin="\n".join(" ".join(f"{x:.9g}" for x in r) for r in rays).encode() + b"\n",
+                       timeout=timeout)
+    seconds = time.perf_counter() - t0
+    rows = [line.split() for line in out.decode().splitlines() if line.strip()]
+    if len(rows) != len(p):
+        raise RadianceError(f"rtrace returned {len(rows)} rows for {len(p)} points of sensor {sensor!r}")
+    rgb = np.empty((len(p), 3))
+    for i, r in enumerate(rows):
+        L, dist, mod = np.array(r[:3], float), float(r[3]), r[4]
+        rho = export.albedo.get(mod)
+        if rho is None or not dist <= max_distance or np.any(rho <= 0):
+            raise RadianceError(f"sensor {sensor!r} point {i}: behind it (within {max_distance}) is {mod!r} at "
+                                f"{dist:g}, not a diffuse surface with albedo > 0 in every channel: it cannot be "
+                                "read off a surface")
+        rgb[i] = np.pi * L / rho
+    return RadianceResult(rgb=rgb, seconds=seconds + t_pm, settings=settings, pmap_seconds=t_pm)
+
+
 def radiance_lux(rgb, *, maintenance_factor: float = 1.0, weights: str = "ppm-cl") -> np.ndarray:
     """Lux from RGB irradiance: ``179 (w . E) x maintenance_factor`` with ppm-cl's Rec. 709 weights
     (``weights="ppm-cl"``, for comparing with ppm-cl) or Radiance's (``"radiance"``)."""
@@ -118,4 +158,5 @@ def radiance_lux(rgb, *, maintenance_factor: float = 1.0, weights: str = "ppm-cl
 
 
 __all__ = ["RtraceSettings", "RadianceResult", "DIFFUSE_LADDER", "CAUSTIC_LADDER", "rtrace_irradiance",
+           "rtrace_surface_irradiance",
            "radiance_lux", "make_photon_maps"]
