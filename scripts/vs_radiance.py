@@ -62,12 +62,14 @@ from ppm_cl.validation.radiance import (CAUSTIC_LADDER, DIFFUSE_LADDER, RtraceSe
 from ppm_cl.validation.sensor_closed_form import scene_sensor_lux  # noqa: E402
 
 #: Radiance with its irradiance cache (what a lighting engineer runs): -aa accuracy, -ar resolution.
-CACHED_LADDER = [RtraceSettings(ab=ab, ad=ad, as_=ad // 2, aa=aa, extra=("-ar", str(ar)))
-                 for ab, ad, aa, ar in [(3, 512, 0.2, 32), (5, 1024, 0.15, 64), (7, 2048, 0.1, 128), (8, 4096, 0.05, 256)]]
+#: With a few hundred points and no ambient file the cache does not amortise (measured on the office:
+#: -ab 3 -ad 512 -as 256 -aa 0.2 took 27 s against 2.4 s for -ab 3 -ad 256 -aa 0), so the rungs are few.
+CACHED_LADDER = [RtraceSettings(ab=ab, ad=ad, aa=aa, extra=("-ar", str(ar)))
+                 for ab, ad, aa, ar in [(3, 256, 0.2, 32), (5, 512, 0.15, 64), (7, 1024, 0.1, 128)]]
 #: Radiance's reference rung (no cache, many bounces: -ab 10 leaves rho^11 of the light, 0.4 % of
 #: the indirect part in a room of albedo 0.6) and the shorter one of --quick.
 REFERENCE = RtraceSettings(ab=10, ad=4096, lw=1e-5)
-QUICK_REFERENCE = RtraceSettings(ab=8, ad=1024, lw=1e-5)
+QUICK_REFERENCE = RtraceSettings(ab=8, ad=512, lw=1e-5)
 CAUSTIC_REFERENCE = RtraceSettings(ab=4, ad=1024, lw=1e-5, caustic_photons=3_000_000)
 QUICK_CAUSTIC_REFERENCE = RtraceSettings(ab=3, ad=512, lw=1e-5, caustic_photons=1_000_000)
 PPM_TIMES = [2, 4, 8, 16, 32, 64, 128]
@@ -193,7 +195,7 @@ def main(argv=None) -> int:
     tq = stats.norm.ppf(0.5 + a.confidence / 2)
     quick = a.quick
     diffuse = [] if a.caustic else DIFFUSE_LADDER[:4] if quick else DIFFUSE_LADDER
-    cached = [] if a.caustic else CACHED_LADDER[:3] if quick else CACHED_LADDER
+    cached = [] if a.caustic else CACHED_LADDER[:1] if quick else CACHED_LADDER
     caustic = (CAUSTIC_LADDER[:4] if quick else CAUSTIC_LADDER) if a.caustic else []
     ppm_times = QUICK_PPM_TIMES if quick else PPM_TIMES
     ref_time = a.ref_time or (60.0 if quick else 600.0)
