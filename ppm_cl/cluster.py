@@ -6,14 +6,18 @@ counter-based RNG keyed by the pass index. So a *block* of passes ``[j0, j1]`` c
 a fresh :class:`~ppm_cl.progressive.ProgressiveState` (the host's ``r1_sq``/``rl1_sq``,
 ``passes = j0 - 1``, zero sums), and its sums added to the host's: every field of the state is a
 sum over passes except the radii constants (``r1_sq``, ``rl1_sq``, ``r_sq``) and the per-pixel
-schedule's ``n_acc``/``tau``, which this path refuses.
+schedule's ``n_acc``/``tau``, which this path refuses. The sensors (:class:`~ppm_cl.sensors.SensorStats`)
+are the same again: their points' state is a :class:`ProgressiveState` of its own (global schedule,
+its own initial radii, sent to the workers in the payload), beside two per-sensor sums
+(``SensorStats.SUMS``); a block returns both parts and the host merges both in the same order.
 
 Host (:class:`ClusterRenderer`, a :class:`~ppm_cl.render.Renderer` whose :meth:`step` merges
 one block): parses the scene, runs the pilot pass for the initial radius, ships the parsed scene
 once (:func:`make_payload`: arrays, not paths; the worker checks the ppm-cl version and a digest
 of its Python and OpenCL sources against the host's), keeps a window of blocks submitted ahead,
 and merges them strictly in pass order, whichever finished first. After each merged block it
-estimates, logs one record and applies :func:`ppm_cl.run.loop`'s stop rules (the same loop: this
+estimates (the image and the sensors, as :meth:`Renderer.step` does), logs one record and applies
+:func:`ppm_cl.run.loop`'s stop rules (the same loop: this
 module copies none of them); the stop cancels the blocks in flight and discards any finished past
 it, so the stop is deterministic too. Result for a given seed and ``block_passes``: bit-identical
 however many workers ran it and in whatever order they finished (among identical devices).
@@ -104,13 +108,10 @@ def parse_cluster(spec) -> tuple[str, object]:
                       f"tcp://HOST:PORT (the address of a running Dask scheduler)")
 
 
-def refuse_unsplittable(o: RenderOptions, scene=None) -> None:
+def refuse_unsplittable(o: RenderOptions) -> None:
     """The per-pixel radius schedule cannot be split into blocks: its radii at pass j depend on the
     photon counts of every pass before j, so pass j cannot start before pass j - 1 is merged.
-    Sensor statistics are not merged across blocks yet, so a scene with sensors is refused too."""
-    if scene is not None and scene.sensors:
-        raise OptionError("--cluster with [[sensors]]: the sensors' sums are not merged across blocks yet (only the "
-                          "image's are); render a scene with sensors without --cluster")
+    (The sensors always use the global schedule: they split like the image.)"""
     if SCHEDULE_ALIASES.get(o.radius_schedule, o.radius_schedule) == "per-pixel":
         raise OptionError("--cluster with radius_schedule = per-pixel: that schedule shrinks each pixel's radius "
                           "by the photons it gathered in every earlier pass, so pass j needs pass j - 1's result "
@@ -210,16 +211,21 @@ def worker_options(o: RenderOptions) -> RenderOptions:
 
 def make_payload(r: Renderer, threads: dict | None = None) -> dict:
     """What every worker gets once: the parsed scene (its arrays; the path and file list are
-    replaced by a note, so a worker never opens a file), the options, the initial radii, the
-    host's version and source digest, and a key (a hash of all of it) for the worker's cache."""
+    replaced by a note, so a worker never opens a file), the options, the initial radii (the
+    image's, and the sensors' with their pilot, as ``SensorStats.initial_arrays``: a worker runs no
+    pilot of its own), the host's version and source digest, and a key (a hash of all of it) for
+    the worker's cache."""
     host = socket.gethostname()
     scene = replace(r.scene, path=f"{host}:{r.scene.path} (parsed on the host)", files=[])
     o = worker_options(r.options)
     st = r.state
-    body = (scene, asdict(o), st.r1_sq.tobytes(), st.rl1_sq.tobytes(), __version__, source_digest())
+    sensors = r.sensors.initial_arrays() if r.sensors is not None else None
+    body = (scene, asdict(o), st.r1_sq.tobytes(), st.rl1_sq.tobytes(),
+            sorted((k, np.asarray(v).tobytes()) for k, v in (sensors or {}).items()), __version__, source_digest())
     key = hashlib.sha256(pickle.dumps(body, protocol=5)).hexdigest()[:20]
     return {"key": key, "version": __version__, "digest": source_digest(), "host": host, "scene": scene,
-            "options": o, "r1_sq": st.r1_sq.copy(), "rl1_sq": st.rl1_sq.copy(), "threads": dict(threads or {})}
+            "options": o, "r1_sq": st.r1_sq.copy(), "rl1_sq": st.rl1_sq.copy(), "sensors": sensors,
+            "threads": dict(threads or {})}
 
 
 # --- the worker side ----------------------------------------------------------------------------
@@ -266,7 +272,8 @@ def _runner(p: dict) -> Renderer:
                 raise RuntimeError(f"runs ppm-cl {__version__} (sources {source_digest()}, from {tree_root()}) but "
                                    f"the host {p['version']} (sources {p['digest']}): install the host's ppm-cl")
             devices = _devices(p["threads"])
-            got = Renderer(p["scene"], p["options"], devices, state=ProgressiveState.new(p["r1_sq"], p["rl1_sq"]))
+            got = Renderer(p["scene"], p["options"], devices, state=ProgressiveState.new(p["r1_sq"], p["rl1_sq"]),
+                           sensor_state=p.get("sensors"))
         except WorkerSetupError as err:
             got = err.why
         except Exception as err:  # noqa: BLE001
@@ -286,14 +293,28 @@ def run_block(p: dict, j0: int, j1: int) -> dict:
         return block_sums(_runner(p), p["r1_sq"], p["rl1_sq"], j0, j1)
 
 
+def _part(st: ProgressiveState, j0: int, j1: int) -> dict:
+    """One state's share of a block: its :data:`SUMMED` arrays, ``r_sq`` after the block, the passes
+    and photons it added."""
+    return {"j0": j0, "j1": j1, "passes": st.passes - (j0 - 1), "emitted": st.emitted, "r_sq": st.r_sq,
+            "sums": {n: getattr(st, n) for n in SUMMED}}
+
+
 def block_sums(r: Renderer, r1_sq: np.ndarray, rl1_sq: np.ndarray, j0: int, j1: int) -> dict:
-    """Passes ``j0..j1`` on ``r``'s devices, on a fresh state (``passes = j0 - 1``, zero sums);
-    ``r``'s own state is left as it was. Returns ``sums`` (the :data:`SUMMED` arrays), ``r_sq``
-    after the block, ``passes``, ``emitted`` and what it cost (seconds, stage times, stored
-    photons, the worker and its device). A non-finite pass raises :class:`NonFiniteError`."""
+    """Passes ``j0..j1`` on ``r``'s devices, on a fresh state (``passes = j0 - 1``, zero sums), and
+    with sensors on fresh sensor sums too (``SensorStats.bind`` to their ``initial_arrays``); ``r``'s
+    own state and sensors are left as they were. Returns the image's part (``sums``, the
+    :data:`SUMMED` arrays; ``r_sq`` after the block; ``passes``; ``emitted``), ``sensors`` (None
+    without: the same for the points, plus ``extra``, the ``SensorStats.SUMS``, and the last pass's
+    ``crossed``/``stored`` crossings that its record shows), and what it cost (seconds, stage times,
+    stored photons, the worker and its device). A non-finite pass raises :class:`NonFiniteError`."""
     st = ProgressiveState.new(r1_sq, rl1_sq)
     st.passes = j0 - 1
     saved, r.progressive.state = r.progressive.state, st
+    saved_sensors = r.sensors
+    if saved_sensors is not None:
+        r.sensors = saved_sensors.bind(r, saved_sensors.initial_arrays())
+        r.sensors.state.passes = j0 - 1
     stages0, stored0 = r.group.stage_times(), r.group.stored
     t0 = time.perf_counter()
     try:
@@ -301,28 +322,50 @@ def block_sums(r: Renderer, r1_sq: np.ndarray, rl1_sq: np.ndarray, j0: int, j1: 
             r.run_pass()
     finally:
         r.progressive.state = saved
-    return {"j0": j0, "j1": j1, "passes": st.passes - (j0 - 1), "emitted": st.emitted, "r_sq": st.r_sq,
-            "sums": {n: getattr(st, n) for n in SUMMED}, "seconds": time.perf_counter() - t0,
+        s, r.sensors = r.sensors, saved_sensors
+    sensors = None
+    if saved_sensors is not None:
+        sensors = {**_part(s.state, j0, j1), "extra": {n: getattr(s, n) for n in s.SUMS},
+                   "crossed": s.last_crossed, "stored": s.last_stored}
+    return {**_part(st, j0, j1), "sensors": sensors, "seconds": time.perf_counter() - t0,
             "stage_seconds": {k: v - stages0.get(k, 0.0) for k, v in r.group.stage_times().items()},
             "stored": r.group.stored - stored0, "worker": worker_id(), "pid": os.getpid(),
             "device": r.device.info["device"], "finished": time.time()}
 
 
-def merge(st: ProgressiveState, block: dict) -> None:
-    """Add ``block``'s sums into ``st``; blocks must come in pass order (``j0 = passes + 1``)."""
+def merge(st: ProgressiveState, block: dict, into=None) -> None:
+    """Add ``block``'s sums into ``st``; blocks must come in pass order (``j0 = passes + 1``).
+    ``block["extra"]`` (the sensors' ``SensorStats.SUMS``) goes into the same-named arrays of ``into``."""
     if block["j0"] != st.passes + 1:
         raise AssertionError(f"block {block['j0']}-{block['j1']} merged after pass {st.passes}")
     for name in SUMMED:
         a = getattr(st, name)
         np.add(a, block["sums"][name], out=a)
+    for name, v in block.get("extra", {}).items():
+        a = getattr(into, name)
+        np.add(a, v, out=a)
     st.r_sq = np.array(block["r_sq"], np.float64)
     st.passes += int(block["passes"])
     st.emitted += int(block["emitted"])
 
 
+def merge_block(r: Renderer, block: dict) -> None:
+    """Merge ``block`` into ``r``: the image's sums into ``r.state``, the sensors' into ``r.sensors``
+    (its state, its ``SUMS``, and the crossings of the block's last pass for the record)."""
+    merge(r.state, block)
+    if r.sensors is not None:
+        s = block.get("sensors")
+        if s is None:
+            raise AssertionError(f"block {block['j0']}-{block['j1']} has no sensor sums (the host has sensors)")
+        merge(r.sensors.state, s, into=r.sensors)
+        r.sensors.last_crossed, r.sensors.last_stored = int(s["crossed"]), int(s["stored"])
+
+
 def block_bytes(block: dict) -> int:
     """The bytes of a block's arrays (what it costs on the wire, less a few hundred of framing)."""
-    return int(sum(a.nbytes for a in block["sums"].values()) + np.asarray(block["r_sq"]).nbytes)
+    parts = [block] + ([block["sensors"]] if block.get("sensors") else [])
+    return int(sum(sum(np.asarray(a).nbytes for a in (*p["sums"].values(), *p.get("extra", {}).values(), p["r_sq"]))
+                   for p in parts))
 
 
 def block_ranges(first: int, cap: float, block_passes: int):
@@ -335,11 +378,11 @@ def block_ranges(first: int, cap: float, block_passes: int):
 
 
 def serial_blocks(r: Renderer, passes: int, block_passes: int) -> ProgressiveState:
-    """The reference a cluster render must equal bit for bit: ``r``'s state advanced to ``passes``
-    by the same blocks, run one after another in this process and merged in order."""
+    """The reference a cluster render must equal bit for bit: ``r``'s state (and its sensors') advanced
+    to ``passes`` by the same blocks, run one after another in this process and merged in order."""
     st = r.state
     for j0, j1 in block_ranges(st.passes + 1, passes, block_passes):
-        merge(st, block_sums(r, st.r1_sq, st.rl1_sq, j0, j1))
+        merge_block(r, block_sums(r, st.r1_sq, st.rl1_sq, j0, j1))
     return st
 
 
@@ -351,13 +394,15 @@ class ClusterRenderer(Renderer):
     checkpoint loaded) with :meth:`attach`; :func:`ppm_cl.run.run` then drives it like any other."""
 
     window: int | None = None             # blocks in flight; None: twice the workers (at least 2)
+    block_steps = True                    # a step is a block: checkpoints at most every checkpoint_seconds
 
     @classmethod
     def attach(cls, r: Renderer, client, blocks_done: list | None = None, state: ProgressiveState | None = None,
-               **options) -> "ClusterRenderer":
-        """``r``'s scene, devices (for the pilot pass) and state (or ``state``) on ``client``'s
-        workers; ``options``: changes to those that may change on resume (the caps, the target,
-        ``block_passes``). ``r`` itself is left as it was, unless its state is taken over."""
+               sensor_state: dict | None = None, **options) -> "ClusterRenderer":
+        """``r``'s scene, devices (for the pilot pass) and state (or ``state``), and its sensors' state
+        (or ``sensor_state``, as ``SensorStats.arrays``), on ``client``'s workers; ``options``: changes
+        to those that may change on resume (the caps, the target, ``block_passes``). ``r`` itself is
+        left as it was, unless its state is taken over."""
         from .options import resume_conflicts
         bad = resume_conflicts(asdict(r.options), options)
         if bad:
@@ -370,6 +415,14 @@ class ClusterRenderer(Renderer):
         if state is not None:
             self.progressive = Progressive(state, r.progressive.schedule, r.progressive.alpha,
                                            r.progressive.alpha_laplacian)
+        if r.sensors is not None:                # the sensors read this renderer's options
+            if state is not None and sensor_state is None:
+                raise OptionError("attach: a scene with sensors needs sensor_state beside state (the sensors' "
+                                  "sums start where the image's do)")
+            self.sensors = r.sensors.bind(self, sensor_state)
+            if self.sensors.state.passes != self.state.passes:
+                raise OptionError(f"attach: the image's state has {self.state.passes} passes, the sensors' "
+                                  f"{self.sensors.state.passes} (give both state and sensor_state)")
         self.log = list(r.log)
         self.client = client
         self._token = secrets.token_hex(4)
@@ -501,9 +554,9 @@ class ClusterRenderer(Renderer):
         t0 = time.perf_counter()
         b, fetch, submitted = self._await(j0)
         t1 = time.perf_counter()
-        merge(st, b)
+        merge_block(self, b)
         t2 = time.perf_counter()
-        est = self.estimate(luminance_only=(o.channel == "luminance")) if o.estimate_error else None
+        est, srec = self.pass_estimates()
         t3 = time.perf_counter()
         self._fill()                                   # the next blocks start while this one is logged
         self._stored += b["stored"]
@@ -516,6 +569,8 @@ class ClusterRenderer(Renderer):
         rec["stage_seconds"] = {**self._stages, "host": t3 - t1}
         if est is not None:
             rec["stored_photons"] = self._stored
+        if srec is not None:
+            rec["sensors"] = srec
         rec["block"] = {"first": j0, "last": j1, "worker": b["worker"], "pid": b["pid"], "device": b["device"],
                         "finished": b["finished"],
                         "seconds": b["seconds"], "wait": t1 - t0, "latency": t1 - submitted, "fetch": fetch,
@@ -573,7 +628,7 @@ def render(scene, output=None, device=None, *, cluster, checkpoint=None, referen
     parse_cluster(cluster)
     sc = scene if isinstance(scene, Scene) else load_scene(scene)
     o = from_sources(sc.render_settings, sc.path, **options)
-    refuse_unsplittable(o, sc)
+    refuse_unsplittable(o)
     files = OutputSet.for_output(output, checkpoint) if output is not None else None
     if files is not None:
         files.check()
@@ -595,11 +650,11 @@ def resume(path, output=None, device=None, *, cluster, checkpoint=None, referenc
         files.check()
     meta, _ = ckpt.read(path)
     r = ckpt.load(path, device=device, allow_changed_scene=allow_changed_scene, **options)
-    refuse_unsplittable(r.options, r.scene)
+    refuse_unsplittable(r.options)
     with Connection(cluster) as conn:
         r = ClusterRenderer.attach(r, conn.client, blocks_done=meta.get("cluster", {}).get("blocks"))
         return run.run(r, files, reference=reference, progress=progress, handle_signals=handle_signals, resumed=True)
 
 
 __all__ = ["ClusterRenderer", "ClusterError", "WorkerSetupError", "Connection", "render", "resume", "run_block",
-           "block_sums", "merge", "serial_blocks", "block_ranges", "make_payload", "SUMMED"]
+           "block_sums", "merge", "merge_block", "serial_blocks", "block_ranges", "make_payload", "SUMMED"]

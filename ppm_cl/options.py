@@ -250,6 +250,12 @@ class RenderOptions:
                                "pass order, logs one line and applies the stop rules per block (the result is "
                                "bit-identical for a given block size; another size changes only the rounding)",
                                kind="int", unit="passes", resume=True, check=_at_least(1), group="cluster")
+    checkpoint_seconds: float = option(120.0, "with --cluster: the least wall time between periodic checkpoints; a "
+                                       "merged block that crosses a multiple of checkpoint_every writes one only "
+                                       "if this long has passed since the last (or the start), since each rewrites "
+                                       "the whole state, 328 bytes a pixel (258 MB at 1024x768); the final "
+                                       "checkpoint is always written; 0: every such block", kind="float", unit="s",
+                                       resume=True, check=_at_least(0), group="cluster")
 
     @property
     def no_image(self) -> bool:

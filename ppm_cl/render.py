@@ -290,12 +290,10 @@ class Renderer:
     def step(self) -> dict:
         """Run one pass (:meth:`run_pass`), estimate, and return the pass's log record."""
         from .outputs import pass_record
-        o = self.options
         t0 = time.perf_counter()
         r2, rl2, t_update = self.run_pass()
         t1 = time.perf_counter()
-        est = self.estimate(luminance_only=(o.channel == "luminance")) if o.estimate_error and not o.no_image else None
-        srec = self.sensors.record() if self.sensors is not None and o.estimate_error else None
+        est, srec = self.pass_estimates()
         t2 = time.perf_counter()
         self.elapsed += t2 - t0
         rec = pass_record(self, est, r2, rl2, host=t_update + t2 - t1)
@@ -303,6 +301,18 @@ class Renderer:
             rec["sensors"] = srec
         self.log.append(rec)
         return rec
+
+    def pass_estimates(self) -> tuple[ErrorEstimate | None, dict | None]:
+        """What a pass's (or a cluster block's) record holds of the sums so far: the image's estimate
+        (None without the image or with ``estimate_error`` off) and the sensors' record (None without
+        sensors or with ``estimate_error`` off)."""
+        o = self.options
+        est = self.estimate(luminance_only=(o.channel == "luminance")) if o.estimate_error and not o.no_image else None
+        srec = self.sensors.record() if self.sensors is not None and o.estimate_error else None
+        return est, srec
+
+    #: Whether each :meth:`step` merges a block of passes run elsewhere (a cluster render, :mod:`.cluster`).
+    block_steps = False
 
     def cluster_info(self) -> dict | None:
         """A cluster render's workers and merged blocks (:mod:`.cluster` overrides it); None here."""

@@ -9,7 +9,8 @@ The same code serves the command line and Python: ``ppm-cl render SCENE -o out/x
    before the first pass;
 2. :func:`loop`: :meth:`Renderer.step` until the pass cap, the time cap or the error target, or
    a SIGINT/SIGTERM (the pass in flight finishes); the log gets a line per pass and the
-   checkpoint is rewritten every ``checkpoint_every`` passes;
+   checkpoint is rewritten every ``checkpoint_every`` passes (on a cluster at most once every
+   ``checkpoint_seconds``);
 3. the outputs: EXR, JSON, PNG and the checkpoint, each written on its own, so a failure to
    write one loses none of the others (the failures are reported in :attr:`RenderResult.failed`).
 """
@@ -20,6 +21,7 @@ import fcntl
 import math
 import os
 import signal
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,7 +59,8 @@ def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
     checkpoint is saved every ``options.checkpoint_every`` passes. With ``handle_signals``
     SIGINT/SIGTERM end the loop after the pass in flight. A step may merge several passes (a
     cluster render's block, :mod:`.cluster`): the rules are then applied after each block, and the
-    checkpoint is saved whenever a block crosses a multiple of ``checkpoint_every``."""
+    checkpoint is saved whenever a block crosses a multiple of ``checkpoint_every`` and at least
+    ``checkpoint_seconds`` have passed since the last one (:func:`checkpoint_due`)."""
     o = r.options
     stop = {"signal": None}
     old = {}
@@ -66,6 +69,7 @@ def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
             stop["signal"] = signal.Signals(signum).name
         for s in (signal.SIGINT, signal.SIGTERM):
             old[s] = signal.signal(s, handler)
+    last_save = time.monotonic()
     try:
         while True:
             if r.state.passes >= o.pass_cap:
@@ -83,8 +87,9 @@ def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
                 return "non_finite"
             if on_pass:
                 on_pass(r, rec)
-            if checkpoint and o.checkpoint_every and r.state.passes // o.checkpoint_every > before // o.checkpoint_every:
+            if checkpoint and checkpoint_due(r, before, time.monotonic() - last_save):
                 ckpt.save(r, checkpoint, compress=False)      # fast; the final one is compressed
+                last_save = time.monotonic()
             if stop["signal"]:
                 return f"interrupted:{stop['signal']}"
             if o.error is None or r.state.passes < max(o.min_passes, 2):
@@ -97,6 +102,17 @@ def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
         r.end()                                      # a cluster cancels the blocks past the stop
         for s, h in old.items():
             signal.signal(s, h)
+
+
+def checkpoint_due(r: Renderer, before: int, since: float) -> bool:
+    """Whether the step from pass ``before`` to ``r.state.passes`` writes the periodic checkpoint:
+    it crossed a multiple of ``checkpoint_every``, and, on a cluster (whose steps are blocks, each
+    of which would otherwise rewrite the whole state), ``since`` (seconds since the last one, or
+    since the loop began) is at least ``checkpoint_seconds``."""
+    o = r.options
+    if not o.checkpoint_every or r.state.passes // o.checkpoint_every <= before // o.checkpoint_every:
+        return False
+    return not r.block_steps or since >= o.checkpoint_seconds
 
 
 def no_light(r: Renderer) -> bool:

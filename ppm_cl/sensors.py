@@ -75,6 +75,7 @@ illuminance (lux), times the sensor's maintenance factor.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -282,7 +283,6 @@ class SensorStats:
         self.sset: SensorSet = renderer.sensor_set
         self.kernels: list[SensorKernels] = [k.sensor_kernels for k in renderer.group.kernels]
         pk = renderer.pass_kernels
-        P = self.sset.n_points
         self.direct = None
         if o.sensor_direct == "shadow-rays":
             self.direct = DirectLight(renderer.scene, pk.dscene, self.sset.world, self.sset.normals, float(pk.eps),
@@ -293,19 +293,14 @@ class SensorStats:
         self.cut_distance = self._cut_distance()
         n_s = len(self.sset.sensors)
         if state:
-            pstate = ProgressiveState.from_arrays({k[2:]: v for k, v in state.items() if k.startswith("p_")})
-            if len(pstate.r1_sq) != P:
-                raise SensorError(f"the checkpoint's sensor state has {len(pstate.r1_sq)} points, the scene's "
-                                  f"sensors {P}")
-            self.avg_x, self.avg_xx = np.array(state["avg_x"], float), np.array(state["avg_xx"], float)
-            self.pilot_crossings = int(state.get("pilot_crossings", 1))
+            self.load(state)
         else:
             r1 = self.initial_radius()
             r1_sq = r1 * r1
-            pstate = ProgressiveState.new(r1_sq, r1_sq * o.laplacian_radius_scale ** 2)
+            self.progressive = Progressive(ProgressiveState.new(r1_sq, r1_sq * o.laplacian_radius_scale ** 2),
+                                           "global", o.alpha, o.alpha_laplacian)
             self.avg_x, self.avg_xx = np.zeros(n_s), np.zeros(n_s)
-        self.progressive = Progressive(pstate, "global", o.alpha, o.alpha_laplacian)
-        rl1 = np.sqrt(pstate.rl1_sq)
+        rl1 = np.sqrt(self.state.rl1_sq)
         self.sset.margin = np.array([1.01 * rl1[sl].max() for sl in self.sset.slices])
         for k in self.kernels:
             k.set_table(self.sset.table())
@@ -412,9 +407,44 @@ class SensorStats:
     def state(self) -> ProgressiveState:
         return self.progressive.state
 
+    #: The per-pass sums beside the points' :class:`ProgressiveState` (per sensor: the grid mean's
+    #: paired samples and their squares); a cluster block returns them with the state's sums.
+    SUMS = ("avg_x", "avg_xx")
+
     def arrays(self) -> dict:
+        """The whole state (a checkpoint's ``sensor__`` arrays; :meth:`load` reads them back)."""
         out = {f"p_{k}": v for k, v in self.state.arrays().items()}
         out.update(avg_x=self.avg_x, avg_xx=self.avg_xx, pilot_crossings=np.array(self.pilot_crossings))
+        return out
+
+    def initial_arrays(self) -> dict:
+        """:meth:`arrays` before the first pass: the same radii and pilot, zero sums. Another process
+        builds the same sensors from it without a pilot pass of its own (a cluster worker)."""
+        st = self.state
+        out = {f"p_{k}": v for k, v in ProgressiveState.new(st.r1_sq, st.rl1_sq).arrays().items()}
+        out.update(avg_x=np.zeros_like(self.avg_x), avg_xx=np.zeros_like(self.avg_xx),
+                   pilot_crossings=np.array(self.pilot_crossings))
+        return out
+
+    def load(self, state: dict) -> None:
+        """Take the state :meth:`arrays` wrote (a checkpoint's, or :meth:`initial_arrays`)."""
+        o, P = self.r.options, self.sset.n_points
+        pstate = ProgressiveState.from_arrays({k[2:]: v for k, v in state.items() if k.startswith("p_")})
+        if len(pstate.r1_sq) != P:
+            raise SensorError(f"the checkpoint's sensor state has {len(pstate.r1_sq)} points, the scene's "
+                              f"sensors {P}")
+        self.progressive = Progressive(pstate, "global", o.alpha, o.alpha_laplacian)
+        self.avg_x, self.avg_xx = np.array(state["avg_x"], float), np.array(state["avg_xx"], float)
+        self.pilot_crossings = int(state.get("pilot_crossings", 1))
+
+    def bind(self, renderer, state: dict | None = None) -> "SensorStats":
+        """These sensors on ``renderer``, another :class:`~ppm_cl.render.Renderer` of the same scene and
+        devices (a cluster host, :mod:`.cluster`): a shallow copy that reads ``renderer``'s options;
+        its sums are this one's (taken over) or, with ``state`` (:meth:`arrays`), those."""
+        out = copy.copy(self)
+        out.r = renderer
+        if state is not None:
+            out.load(state)
         return out
 
     @property

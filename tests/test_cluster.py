@@ -2,7 +2,10 @@
 is bit-identical to the same blocks run one after another here, whatever the order the blocks
 finish in; a worker killed mid-block changes nothing; a worker that cannot open its device is named
 and the render goes on; Ctrl-C on the host and a resume on another cluster continue exactly;
-the per-pixel schedule is refused."""
+the per-pixel schedule is refused. Sensors distribute like the image: bit-identical to the same
+blocks run serially, equal to a single-process render to rounding, and a sensor-only render stops
+by itself and writes the files a single-process one writes. Checkpoints on a cluster come at most
+every checkpoint_seconds."""
 from __future__ import annotations
 
 import json
@@ -28,6 +31,8 @@ from ppm_cl.render import Renderer  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = "scenes/smallppm.toml"
 SMALL = dict(resolution=(48, 36), photons_per_pass=4000, seed=5)
+#: An area light over a sensor grid (its direct light sampled every pass) and an image of 24x24.
+SENSORS, SENSORS_SMALL = "scenes/sensor-area.toml", dict(resolution=(24, 24), photons_per_pass=4000, seed=5)
 CLI_SMALL = ["--resolution", "48x36", "--photons-per-pass", "4000", "--seed", "5"]
 
 
@@ -44,28 +49,55 @@ def base():
     return Renderer(SCENE, **SMALL)
 
 
+@pytest.fixture(scope="module")
+def sbase():
+    """The host renderer of a scene with sensors and an image (sensor pilot run)."""
+    return Renderer(SENSORS, **SENSORS_SMALL)
+
+
 def fresh(base) -> ProgressiveState:
     return ProgressiveState.new(base.state.r1_sq, base.state.rl1_sq)
 
 
-def serial(base, passes: int, block: int) -> ProgressiveState:
-    """The same blocks run one after another in this process, merged in order."""
+def fresh_sensors(base):
+    """The sensors' ``sensor_state`` before the first pass (None without sensors)."""
+    return base.sensors.initial_arrays() if base.sensors is not None else None
+
+
+def serial(base, passes: int, block: int, sensors: bool = False):
+    """The same blocks run one after another in this process, merged in order: the state (and
+    with ``sensors`` the sensors too, as (state, SensorStats))."""
     keep, base.progressive.state = base.progressive.state, fresh(base)
+    keep_sensors = base.sensors
+    if keep_sensors is not None:
+        base.sensors = keep_sensors.bind(base, fresh_sensors(base))
     try:
-        return cluster.serial_blocks(base, passes, block)
+        st = cluster.serial_blocks(base, passes, block)
+        return (st, base.sensors) if sensors else st
     finally:
-        base.progressive.state = keep
+        base.progressive.state, base.sensors = keep, keep_sensors
 
 
-def on_cluster(base, conn, passes: int, block: int, cls=cluster.ClusterRenderer, **kw):
-    r = cls.attach(base, conn.client, state=fresh(base), passes=passes, block_passes=block, **kw)
-    res = run.run(r)
+def on_cluster(base, conn, passes: int, block: int, cls=cluster.ClusterRenderer, output=None, **kw):
+    r = cls.attach(base, conn.client, state=fresh(base), sensor_state=fresh_sensors(base), passes=passes,
+                   block_passes=block, **kw)
+    res = run.run(r, output)
     return r, res
 
 
 def assert_same(a: ProgressiveState, b: ProgressiveState):
     for name, x in a.arrays().items():
         assert np.array_equal(x, b.arrays()[name]), name
+
+
+def assert_same_sensors(a, b):
+    """Two SensorStats' sums, and their per-point values and bounds, equal bit for bit."""
+    assert_same(a.state, b.state)
+    for name in a.SUMS:
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    pa, pb = a.points(), b.points()
+    for name in ("E", "bound", "bias", "noise"):
+        assert np.array_equal(getattr(pa, name), getattr(pb, name)), name
 
 
 def blocks_of(log):
@@ -259,8 +291,78 @@ def test_cli_ctrl_c_then_resume_stops_by_itself_with_every_file(tmp_path, base):
     assert meta["cluster"]["block_passes"] == 4 and meta["passes"] == recs[-1]["pass"]
 
 
-def test_scene_with_sensors_is_refused_before_any_worker_starts(tmp_path):
-    from ppm_cl import cluster
-    from ppm_cl.options import OptionError
-    with pytest.raises(OptionError, match=r"--cluster with \[\[sensors\]\]"):
-        cluster.render("scenes/office.toml", tmp_path / "o", cluster="local:1", passes=2)
+# --- sensors -------------------------------------------------------------------------------------
+
+def test_sensors_bit_identical_to_the_same_blocks_run_serially_in_any_finishing_order(sbase, conn):
+    ref, ref_sensors = serial(sbase, 12, 3, sensors=True)
+    for cls in (cluster.ClusterRenderer, LastFirst):
+        r, res = on_cluster(sbase, conn, 12, 3, cls=cls)
+        assert res.stop_reason == "passes" and blocks_of(res.log) == [(1, 3), (4, 6), (7, 9), (10, 12)]
+        assert all("error" in rec["sensors"] for rec in res.log[1:])     # a sensor record per merged block
+        assert_same(r.state, ref)
+        assert_same_sensors(r.sensors, ref_sensors)
+        assert r.sensors.state.passes == 12 and r.sensors.state.emitted == 12 * SENSORS_SMALL["photons_per_pass"]
+        assert sbase.sensors.state.passes == 0 and r.sensors.r is r       # the host's sensors: its own sums
+    finished = [rec["block"]["finished"] for rec in sorted(res.log, key=lambda x: x["block"]["first"])]
+    assert finished != sorted(finished), "the blocks finished in pass order: the test did not test the order"
+
+
+def test_sensors_equal_a_single_process_render_up_to_rounding(sbase, conn):
+    """The sensors' sums, values and bounds of a cluster render agree with a pass-by-pass
+    single-process render of the same passes to rounding (only the grouping of the sums differs)."""
+    r, res = on_cluster(sbase, conn, 12, 4)
+    single = Renderer(SENSORS, passes=12, **SENSORS_SMALL)
+    for _ in range(12):
+        single.step()
+    a, b = r.sensors, single.sensors
+    for name, x in a.state.arrays().items():
+        y = b.state.arrays()[name]
+        scale = np.max(np.abs(y)) if np.ndim(y) else abs(y)
+        assert np.allclose(x, y, rtol=1e-12, atol=1e-12 * scale), name
+    for name in a.SUMS:
+        assert np.allclose(getattr(a, name), getattr(b, name), rtol=1e-12), name
+    assert not np.array_equal(a.state.s_ll, b.state.s_ll)                  # grouped sums: not the same bits
+    pa, pb = a.points(), b.points()
+    assert np.all(np.isfinite(pa.E)) and np.all(np.isfinite(pa.bound)) and pa.E.mean() > 0
+    assert np.allclose(pa.E, pb.E, rtol=1e-10) and np.allclose(pa.bound, pb.bound, rtol=1e-8)
+    sa, sb = res.log[-1]["sensors"], single.log[-1]["sensors"]
+    assert sa["crossings"] == sb["crossings"] and np.isclose(sa["error"]["max"], sb["error"]["max"], rtol=1e-8)
+    assert np.isclose(a.summary(0)["E_avg"]["bound"], b.summary(0)["E_avg"]["bound"], rtol=1e-8)
+
+
+def test_sensor_only_render_stops_by_itself_and_writes_a_single_process_renders_files(conn, tmp_path):
+    """--no-image on the cluster: the sensors' target is evaluated after each merged block, the
+    stop is the first block that meets it, and the files are those of a single-process render,
+    the checkpoint's sensor sums those of the same blocks run serially."""
+    kw = dict(image=False, error=0.12, relative=True, metric="max", photons_per_pass=4000, seed=5, block_passes=2)
+    res = cluster.render(SENSORS, tmp_path / "c" / "s", cluster=conn.client, **kw)
+    one = run.render(SENSORS, tmp_path / "one" / "s", **kw)
+    assert res.stop_reason == one.stop_reason == "error", (res.verdict, one.verdict)
+    assert sorted(res.files) == sorted(one.files) and not res.failed
+    assert sorted(f.name for f in (tmp_path / "c").iterdir()) == sorted(f.name for f in (tmp_path / "one").iterdir())
+    errors = [rec["sensors"]["error"]["max"] for rec in res.log]
+    assert errors[-1] <= 0.12 and all(e > 0.12 for e in errors[1:-1])     # the first block that meets it
+    assert blocks_of(res.log) == [(j, j + 1) for j in range(1, res.passes, 2)]
+    base = Renderer(SENSORS, **kw)
+    _, ref = serial(base, res.passes, 2, sensors=True)
+    with np.load(tmp_path / "c" / "s.ckpt.npz") as z:
+        for name, x in ref.arrays().items():
+            assert np.array_equal(z[f"sensor__{name}"], x), name
+        assert int(z["passes"]) == res.passes and z["r1_sq"].shape == (1,)       # the image: one placeholder pixel
+    summ = json.loads((tmp_path / "c" / "s.plane.json").read_text())
+    assert summ["passes"] == res.passes and summ["E_min"]["low"] <= summ["E_min"]["value"] <= summ["E_min"]["high"]
+    assert res.log[-1]["block"]["bytes"] < 30_000                      # no image sums to speak of on the wire
+
+
+def test_cluster_checkpoints_at_most_every_checkpoint_seconds(base, conn, tmp_path, monkeypatch):
+    """Every block crosses a multiple of checkpoint_every = 2; with checkpoint_seconds = 0 each
+    writes the checkpoint, with an hour none does (only the final one is written)."""
+    from ppm_cl import checkpoint as ckpt
+    saves = []
+    real = ckpt.save
+    monkeypatch.setattr(ckpt, "save", lambda r, path, compress=True: saves.append(compress) or real(r, path, compress))
+    on_cluster(base, conn, 8, 2, output=tmp_path / "a.exr", checkpoint_every=2, checkpoint_seconds=0)
+    assert saves == [False] * 4 + [True]
+    saves.clear()
+    on_cluster(base, conn, 8, 2, output=tmp_path / "b.exr", checkpoint_every=2, checkpoint_seconds=3600)
+    assert saves == [True]
