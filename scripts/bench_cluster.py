@@ -45,6 +45,7 @@ def on_cluster(base, n_workers, passes, block, window=None):
     try:
         r = cluster.ClusterRenderer.attach(base, conn.client, state=ProgressiveState.new(base.state.r1_sq,
                                                                                          base.state.rl1_sq),
+                                           sensor_state=base.sensors.initial_arrays() if base.sensors else None,
                                            passes=passes, block_passes=block)
         r.window = window
         t = time.perf_counter()

@@ -345,6 +345,7 @@ def test_sensor_only_render_stops_by_itself_and_writes_a_single_process_renders_
     assert blocks_of(res.log) == [(j, j + 1) for j in range(1, res.passes, 2)]
     base = Renderer(SENSORS, **kw)
     _, ref = serial(base, res.passes, 2, sensors=True)
+    assert ref.record()["error"]["max"] <= 0.12 < serial(base, res.passes - 2, 2, sensors=True)[1].record()["error"]["max"]
     with np.load(tmp_path / "c" / "s.ckpt.npz") as z:
         for name, x in ref.arrays().items():
             assert np.array_equal(z[f"sensor__{name}"], x), name
