@@ -56,12 +56,12 @@ import numpy as np
 from . import __version__
 from .errors import PpmClError
 from .options import OPTIONS, OptionError, RenderOptions, from_sources
-from .progressive import SCHEDULE_ALIASES, Progressive, ProgressiveState, schedule_factor
+from .progressive import SCHEDULE_ALIASES, Progressive, ProgressiveState, block_last_pass, schedule_factor
 from .render import NonFiniteError, Renderer
 
 #: Fields of :class:`ProgressiveState` that are not sums over passes (the radii constants, the
 #: per-pixel schedule's accumulators, the counters merged on their own).
-NOT_SUMMED = ("passes", "emitted", "r1_sq", "rl1_sq", "r_sq", "n_acc", "tau")
+NOT_SUMMED = ("passes", "emitted", "r1_sq", "rl1_sq", "r_sq", "n_acc", "tau", "scale")
 #: The per-pass sums a block returns and the host adds, in this order.
 SUMMED = tuple(f.name for f in fields(ProgressiveState) if f.name not in NOT_SUMMED)
 #: Tries of one block before the render gives up on it (worker deaths the scheduler itself
@@ -111,6 +111,10 @@ def refuse_unsplittable(o: RenderOptions, scene=None) -> None:
     if scene is not None and scene.sensors:
         raise OptionError("--cluster with [[sensors]]: the sensors' sums are not merged across blocks yet (only the "
                           "image's are); render a scene with sensors without --cluster")
+    if o.adaptive_radius:
+        raise OptionError("--cluster with adaptive_radius = true: each block's radius scale comes from the merged "
+                          "statistics of every block before it, so blocks cannot run ahead on the workers; render "
+                          "without --cluster or without adaptive_radius")
     if SCHEDULE_ALIASES.get(o.radius_schedule, o.radius_schedule) == "per-pixel":
         raise OptionError("--cluster with radius_schedule = per-pixel: that schedule shrinks each pixel's radius "
                           "by the photons it gathered in every earlier pass, so pass j needs pass j - 1's result "
@@ -329,7 +333,7 @@ def block_ranges(first: int, cap: float, block_passes: int):
     """The blocks from pass ``first`` on: ``[(k - 1) b + 1, k b]`` cut at ``first`` and at the pass cap."""
     j = first
     while j <= cap:
-        j1 = int(min(((j - 1) // block_passes + 1) * block_passes, cap))
+        j1 = int(min(block_last_pass(j, block_passes), cap))
         yield j, j1
         j = j1 + 1
 

@@ -88,3 +88,23 @@ def defines() -> dict[str, str]:
         "RADIX_MAX_BINS": str(RADIX_MAX_BINS),
         "PPM_PLANE_PAD": str(PLANE_PAD),
     }
+
+#: The adaptive radius (``adaptive_radius``; ``ppm_cl.adaptive``, docs/error-framework.md, "Adaptive
+#: radius"): each pixel's radius is ``s`` times the global schedule's, with ``s`` chosen per block
+#: of passes to balance the estimated bias^2 and variance. Bounds: at most 2x (the radiance
+#: gather's work grows as s^2, and the Laplacian radius stays global, so the bias estimate's own
+#: noise in the paired samples grows as s^4 in variance: at s = 2 it adds ~30 % to the noise part
+#: of the bound's variance); at least 1/4, and never so small that a disc holds fewer than
+#: ``ADAPTIVE_MIN_PHOTONS`` photons of one pass on average (below that the per-pass samples are
+#: Poisson-skewed and the t bound under-covers).
+ADAPTIVE_SCALE_MIN = 0.25
+ADAPTIVE_SCALE_MAX = 2.0
+ADAPTIVE_MIN_PHOTONS = 8.0
+#: The scale moves away from 1 only when the Laplacian's own confidence limits (mean +- this many
+#: standard errors) agree on the direction (the dead zone that keeps noise from steering it).
+ADAPTIVE_LAPLACIAN_T = 2.0
+#: Where the bias model fails (ErrorEstimate.flagged: edges, caustic outlines; the bias is first
+#: order in R there and larger than the Laplacian says) the scale is this (or the photon floor).
+#: On fail-caustic (64 x 64, 50k photons, 64 passes) the image's squared error was 0.98 / 0.78 /
+#: 0.71 / 0.77 of the non-adaptive render's for 1, 0.7, 0.5 and the photon floor (~1/4) there.
+ADAPTIVE_EDGE_SCALE = 0.5

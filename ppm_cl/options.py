@@ -204,6 +204,10 @@ class RenderOptions:
     alpha: float = option(2.0 / 3.0, "radius schedule exponent alpha", kind="float", check=_open_unit)
     radius: float | None = option(None, "initial radius (default: from radius_photons)", kind="float",
                                   unit="scene units", check=_positive)
+    adaptive_radius: bool = option(False, "per-pixel radius scale s in [1/4, 2] times the global schedule, set after "
+                                   "each block of block_passes passes from the pixel's estimated bias^2/variance "
+                                   "balance (docs/error-framework.md, 'Adaptive radius'; global schedule only)",
+                                   kind="bool")
     radius_photons: float = option(32.0, "default initial radius: this many photons of one pass per disc on average",
                                    kind="float", unit="photons", check=_positive)
     # --- the error estimate --------------------------------------------------------------------
@@ -246,10 +250,12 @@ class RenderOptions:
     exposure: float = option(0.0, "exposure of the PNG preview", kind="float", unit="stops", resume=True,
                              check=lambda v: None if abs(v) <= 64 else "must be within +-64 stops", group="output")
     # --- a cluster render (--cluster, a run argument like --device: where it runs, not what) ------
-    block_passes: int = option(8, "passes per block with --cluster: a task runs one block, the host merges blocks in "
+    block_passes: int = option(8, "passes per block: with --cluster a task runs one block, the host merges blocks in "
                                "pass order, logs one line and applies the stop rules per block (the result is "
-                               "bit-identical for a given block size; another size changes only the rounding)",
-                               kind="int", unit="passes", resume=True, check=_at_least(1), group="cluster")
+                               "bit-identical for a given block size; another size changes only the rounding); "
+                               "with adaptive_radius the radius scale is recomputed after each block and frozen "
+                               "within it", kind="int", unit="passes", resume=True, check=_at_least(1),
+                               group="cluster")
 
     @property
     def no_image(self) -> bool:
@@ -281,6 +287,11 @@ class RenderOptions:
         if self.error is not None and not self.estimate_error:
             raise OptionError(f"{source} error = {self.error!r}: a target needs the error estimate "
                               f"(estimate_error = true)")
+        if self.adaptive_radius and (self.radius_schedule != "global" or not self.estimate_error):
+            why = ("radius_schedule = 'per-pixel' shrinks each pixel's radius its own way" if self.radius_schedule != "global"
+                   else "estimate_error = false: the rule needs the Laplacian and the variance")
+            raise OptionError(f"{source} adaptive_radius = true: {why}; it scales the global schedule from the error "
+                              f"estimate")
         if self.error is not None and self.target == "mean-error" and self.metric != "mean":
             raise OptionError(f"{source} metric = {self.metric!r}: aggregates the per-pixel bounds, so it needs "
                               f"target = 'bound' (the mean-error target is the image's mean error)")

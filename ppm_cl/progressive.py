@@ -19,7 +19,10 @@ where each photon's flux Phi already carries the 1/N_e,j of its pass (the photon
 the lights' power by the photons emitted), so the classic ``tau / (R^2 N_e,total)`` becomes
 ``tau / (R^2 i)`` after i passes of equal size. We keep the running sums the error bound needs (``sum L``, ``sum L^2``, ``sum R^2 L``, ``sum R^2``,
 ``sum R^4``, ``sum DL``, ``sum DL^2``, and with ``q_j = R_j^2 DL_j``: ``sum q``, ``sum q^2``,
-``sum L q``). Memory is fixed: nothing grows with the number of passes.
+``sum L q``), and ``sum 1/R^2`` for the adaptive radius (``ppm_cl.adaptive``: with
+``adaptive_radius`` each pixel's R_j is ``scale`` times the global one, frozen per block of passes;
+every sum above is at the radius actually used). Memory is fixed: nothing grows with the number of
+passes.
 """
 from __future__ import annotations
 
@@ -35,6 +38,8 @@ LUMA = np.array(LUMINANCE_WEIGHTS)
 #: hitpoint shrinks its own radius by its photon count). "pppm" and "ppm" are the older spellings.
 SCHEDULES = ("global", "per-pixel")
 SCHEDULE_ALIASES = {"pppm": "global", "ppm": "per-pixel"}
+#: State arrays newer than some checkpoints, and their values before any pass.
+OPTIONAL_ARRAYS = {"s_ir2": lambda P: np.zeros(P), "scale": lambda P: np.ones(P)}
 
 
 def with_luminance(rgb: np.ndarray) -> np.ndarray:
@@ -43,6 +48,13 @@ def with_luminance(rgb: np.ndarray) -> np.ndarray:
     out[..., :3] = rgb
     out[..., 3] = rgb @ LUMA
     return out
+
+
+def block_last_pass(j: int, block_passes: int) -> int:
+    """The last pass of the block that holds pass ``j``: passes are grouped in blocks
+    ``[(k - 1) b + 1, k b]`` of ``b = block_passes`` (the project's one block notion: a cluster
+    task runs one, ppm_cl.cluster; the adaptive radius is frozen over one, ppm_cl.adaptive)."""
+    return ((int(j) - 1) // int(block_passes) + 1) * int(block_passes)
 
 
 def schedule_factor(j: int, alpha: float) -> float:
@@ -76,13 +88,16 @@ class ProgressiveState:
     s_count: np.ndarray          # (P,) photons within R, summed over passes
     n_valid: np.ndarray          # (P,) passes in which the pixel had a diffuse hitpoint
     s_wy: np.ndarray             # (P,) sum of the eye weights' luminance (for the no-photon bound)
+    s_ir2: np.ndarray            # (P,) sum 1 / R_j^2 of the radii actually used (the adaptive radius' variance model)
+    scale: np.ndarray            # (P,) radius scale of the current block (adaptive_radius; 1 otherwise)
 
     @classmethod
     def new(cls, r1_sq: np.ndarray, rl1_sq: np.ndarray) -> "ProgressiveState":
         P = len(r1_sq)
         z = lambda *s: np.zeros((P, *s))  # noqa: E731
         return cls(0, 0, np.asarray(r1_sq, float).copy(), np.asarray(rl1_sq, float).copy(),
-                   np.asarray(r1_sq, float).copy(), z(), z(3), z(3), z(4), z(4), z(4), z(), z(), z(4), z(4), z(4), z(4), z(4), z(), z(), z())
+                   np.asarray(r1_sq, float).copy(), z(), z(3), z(3), z(4), z(4), z(4), z(), z(), z(4), z(4), z(4), z(4), z(4), z(), z(), z(), z(),
+                   np.ones(P))
 
     def arrays(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -90,7 +105,11 @@ class ProgressiveState:
     @classmethod
     def from_arrays(cls, d: dict) -> "ProgressiveState":
         kw = {}
+        P = len(d["r1_sq"])
         for f in fields(cls):
+            if f.name not in d and f.name in OPTIONAL_ARRAYS:     # a checkpoint from before they existed
+                kw[f.name] = OPTIONAL_ARRAYS[f.name](P)
+                continue
             v = d[f.name]
             kw[f.name] = int(v) if f.name in ("passes", "emitted") else np.array(v, np.float64)
         return cls(**kw)
@@ -100,7 +119,7 @@ class Progressive:
     """Applies the radius schedules and accumulates the per-pass statistics."""
 
     def __init__(self, state: ProgressiveState, schedule: str = "global", alpha: float = 2 / 3,
-                 alpha_laplacian: float = 0.8):
+                 alpha_laplacian: float = 0.8, adapt=None):
         schedule = SCHEDULE_ALIASES.get(schedule, schedule)
         if schedule not in SCHEDULES:
             raise ValueError(f"radius schedule {schedule!r}: choose one of {SCHEDULES}")
@@ -108,7 +127,12 @@ class Progressive:
             raise ValueError(f"alpha = {alpha}: must be in (0, 1)")
         if not 0.0 < alpha_laplacian <= 1.0:
             raise ValueError(f"alpha_laplacian = {alpha_laplacian}: must be in (0, 1]")
+        if adapt is not None and schedule != "global":
+            raise ValueError("the adaptive radius scales the global schedule's radii: radius_schedule = 'global'")
         self.state, self.schedule, self.alpha, self.alpha_laplacian = state, schedule, alpha, alpha_laplacian
+        #: ppm_cl.adaptive.RadiusAdaptation, or None: at the end of each block of passes it sets
+        #: ``state.scale``, which multiplies the next block's radiance radii
+        self.adapt = adapt
         self.luminance_only = False
 
     def view(self, pixels=None, luminance_only: bool = False) -> "Progressive":
@@ -131,7 +155,7 @@ class Progressive:
         s = self.state
         j = s.passes + 1
         if self.schedule == "global":
-            r2 = s.r1_sq * schedule_factor(j, self.alpha)
+            r2 = s.r1_sq * schedule_factor(j, self.alpha) * (s.scale * s.scale)   # scale: 1 unless adaptive
         else:
             r2 = s.r_sq
         return r2, s.rl1_sq * schedule_factor(j, self.alpha_laplacian)
@@ -159,6 +183,7 @@ class Progressive:
         s.s_qq += np.multiply(q, q, out=t)
         s.s_lq += np.multiply(L, q, out=t)
         s.s_wy += w @ LUMA
+        s.s_ir2 += 1.0 / r2
         s.s_count += count
         s.n_valid += valid
         s.direct_sum += direct
@@ -173,6 +198,8 @@ class Progressive:
             s.r_sq = r2
         s.passes += 1
         s.emitted += int(n_emitted)
+        if self.adapt is not None and self.adapt.block_end(s.passes):
+            s.scale = self.adapt.scales(self)
 
     @staticmethod
     def _per_pass(num, denom, direct) -> np.ndarray:

@@ -156,7 +156,12 @@ class Renderer:
                 r1 = o.radius if o.radius is not None else self.default_radius()
             r1_sq = np.full(self.width * self.height, r1 * r1)
             state = ProgressiveState.new(r1_sq, r1_sq * o.laplacian_radius_scale ** 2)
-        self.progressive = Progressive(state, o.radius_schedule, o.alpha, o.alpha_laplacian)
+        adapt = None
+        if o.adaptive_radius:
+            from .adaptive import RadiusAdaptation
+            adapt = RadiusAdaptation(self.radiance_kernel.k2, o.block_passes, o.alpha, shape=(self.height, self.width),
+                                     dilate=self.flag_dilation)
+        self.progressive = Progressive(state, o.radius_schedule, o.alpha, o.alpha_laplacian, adapt)
         self.sensors = None
         if self.sensor_set is not None:       # ppm_cl/sensors.py: points, direct light, radii, sums
             from .sensors import SensorStats
@@ -342,8 +347,12 @@ class Renderer:
     def flagged(self, est: ErrorEstimate) -> np.ndarray:
         """The flag mask with the image's shape: neighbour filter, and a dilation of about the
         Laplacian radius in pixels (1 pixel at 64 px across, so it scales with the resolution)."""
-        dilate = max(1, round(min(self.width, self.height) / 64))
-        return est.flagged((self.height, self.width), dilate=dilate)
+        return est.flagged((self.height, self.width), dilate=self.flag_dilation)
+
+    @property
+    def flag_dilation(self) -> int:
+        """About the Laplacian radius in pixels: 1 pixel at 64 px across, scaling with the resolution."""
+        return max(1, round(min(self.width, self.height) / 64))
 
 
 __all__ = ["RenderOptions", "Renderer", "PassGroup", "photon_shares", "schedule_factor"]

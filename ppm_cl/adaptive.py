@@ -1,0 +1,123 @@
+"""The adaptive radius: a per-pixel scale of the global radius schedule from the bias/variance balance.
+
+With ``adaptive_radius`` each pixel p gathers pass j at ``R_p,j = s_p R_j`` (``R_j^2 = R_1^2 f(j)``
+the global schedule, so the rate stays Knaus and Zwicker's), and ``s_p`` is chosen -- after each
+block of ``block_passes`` passes, frozen over the next block -- to minimise the pixel's estimated
+mean squared error, as Kaplanyan and Dachsbacher's adaptive PPM (2013) does, from this project's
+own estimates (docs/error-framework.md, "Adaptive radius", derives every step):
+
+* bias per pass ``b_j = 1/2 k2 r^2 DL`` (the Laplacian of the error framework, at its own, global,
+  radius: it is not scaled, so its estimates are comparable across blocks and a larger radius
+  cannot feed back into a smaller measured curvature);
+* variance per pass ``c / r^2`` (density estimation: the photons in a disc grow as r^2), with ``c``
+  from the sample variance of the paired bias-corrected samples and the radii actually used:
+  ``c = V_X i / sum_j 1/r_j^2``;
+* if every pass 1..n ran at scale s: ``MSE(s) = (1/2 k2 DL s^2 A)^2 + c H / (s^2 n)`` with
+  ``A = mean R_j^2``, ``H = mean 1/R_j^2``, minimal at ``s^6 = c H / (2 n (1/2 k2 DL A)^2)``. With
+  alpha = 2/3, ``H / (n A^2)`` tends to a constant: the optimal s does not drift with n.
+
+The Laplacian is noisy where it is small, so ``s`` leaves 1 only when both ends of its confidence
+interval ``|DL| +- t se`` agree: it grows (to the s of the upper end) when even the largest
+curvature the data allow asks for a larger disc, and shrinks (to the s of the lower end) when even
+the smallest one asks for a smaller one; otherwise it stays 1. The sixth root makes the rule
+insensitive to the estimates' noise (a factor 2 in ``c`` or ``DL^2`` moves s by 12 %). Bounds:
+``[ADAPTIVE_SCALE_MIN, ADAPTIVE_SCALE_MAX]`` and never fewer than ``ADAPTIVE_MIN_PHOTONS`` photons
+of one pass per disc on average (``ppm_cl.constants`` says why).
+
+Every statistic downstream (the per-pass R_j^2 sums, the paired samples ``X_j = L_j - 1/2 k2
+R_p,j^2 DL_j``, the bias and the bound) is accumulated at the radius actually used, by
+``Progressive.update``. Within a block the passes are independent given the block's start (the
+scale is a function of the earlier passes only), so the per-pass errors form a martingale
+difference sequence and the t bound's mean and spread stay right; see the docs for the measured
+coverage.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .constants import (ADAPTIVE_EDGE_SCALE, ADAPTIVE_LAPLACIAN_T, ADAPTIVE_MIN_PHOTONS, ADAPTIVE_SCALE_MAX, ADAPTIVE_SCALE_MIN)
+from .estimate import estimate
+from .progressive import block_last_pass, schedule_factor
+
+
+def schedule_means(n: int, alpha: float) -> tuple[float, float]:
+    """``(mean f(j), mean 1/f(j))`` over passes j = 1..n of the global schedule ``f(j) = R_j^2 / R_1^2``."""
+    k = np.arange(1, max(int(n), 1), dtype=np.float64)
+    logf = np.concatenate([[0.0], np.cumsum(np.log((k + alpha) / (k + 1.0)))])
+    return float(np.exp(logf).mean()), float(np.exp(-logf).mean())
+
+
+def balance_scale(bias_coef, var_coef, A, H, n) -> np.ndarray:
+    """The s minimising ``(bias_coef s^2 A)^2 + var_coef H / (s^2 n)``:
+    ``(var_coef H / (2 n bias_coef^2 A^2))^(1/6)`` (inf where ``bias_coef`` is 0)."""
+    b2 = np.asarray(bias_coef, np.float64) ** 2
+    num = np.asarray(var_coef, np.float64) * H
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(b2 > 0, (num / np.maximum(2.0 * n * b2 * A * A, 1e-300)) ** (1.0 / 6.0), np.inf)
+
+
+def choose_scale(s_grow, s_shrink, lower, upper) -> np.ndarray:
+    """The dead-zone rule: ``s_grow`` (the balance at the upper curvature limit) where it exceeds 1,
+    else ``s_shrink`` (at the lower limit) where it is below 1, else 1; then clipped to
+    ``[lower, upper]``."""
+    s = np.where(s_grow > 1.0, s_grow, np.where(s_shrink < 1.0, s_shrink, 1.0))
+    return np.clip(s, lower, upper)
+
+
+@dataclass(frozen=True)
+class RadiusAdaptation:
+    """The rule's settings; :meth:`scales` reads a :class:`ppm_cl.progressive.Progressive`."""
+
+    k2: float                       # the radiance kernel's second moment (bias = 1/2 k2 R^2 DL)
+    block_passes: int               # the scale is recomputed after passes b, 2b, ... and frozen between
+    alpha: float                    # the global schedule's exponent
+    t: float = ADAPTIVE_LAPLACIAN_T
+    s_min: float = ADAPTIVE_SCALE_MIN
+    s_max: float = ADAPTIVE_SCALE_MAX
+    min_photons: float = ADAPTIVE_MIN_PHOTONS
+    edge_scale: float = ADAPTIVE_EDGE_SCALE
+    shape: tuple[int, int] | None = None   # the image (H, W): the flag's neighbour filter and dilation
+    dilate: int = 1                        # as Renderer.flagged
+
+    def block_end(self, passes: int) -> bool:
+        return passes >= 1 and block_last_pass(passes, self.block_passes) == passes
+
+    def scales(self, prog) -> np.ndarray:
+        """(P,) the radius scale for the next block from the statistics of the passes so far
+        (luminance channel), float64; 1 where a pixel has no usable estimate yet."""
+        st = prog.state
+        i = st.passes
+        P = len(st.r1_sq)
+        if i < 2:
+            return np.ones(P)
+        h = 0.5 * self.k2
+        lum = slice(-1, None)
+        sd, sdd = st.s_d[:, lum][:, 0], st.s_dd[:, lum][:, 0]
+        D = np.abs(sd / i)
+        se = np.sqrt(np.maximum(sdd - sd * sd / i, 0.0) / (i - 1) / i)
+        sx = (st.s_l - h * st.s_q)[:, -1]
+        sxx = (st.s_ll - 2.0 * h * st.s_lq + h * h * st.s_qq)[:, -1]
+        vx = np.maximum(sxx - sx * sx / i, 0.0) / (i - 1)
+        c = vx * i / np.maximum(st.s_ir2, 1e-300)                 # per-pass variance = c / r^2
+        n = i + self.block_passes                                 # the next block's last pass
+        fa, fh = schedule_means(n, self.alpha)
+        A, H = st.r1_sq * fa, fh / st.r1_sq
+        s_grow = balance_scale(h * (D + self.t * se), c, A, H, n)
+        s_shrink = balance_scale(h * np.maximum(D - self.t * se, 0.0), c, A, H, n)
+        # photons per disc per pass at s = 1 and the next pass's radius: the density from the counts
+        r2_next = st.r1_sq * schedule_factor(i + 1, self.alpha)
+        n1 = st.s_count / np.maximum(st.s_r2, 1e-300) * r2_next
+        with np.errstate(divide="ignore"):
+            floor = np.sqrt(self.min_photons / n1)
+        lower = np.minimum(np.maximum(self.s_min, floor), 1.0)
+        s = choose_scale(s_grow, s_shrink, lower, self.s_max)
+        # Where the second-order model fails (edges, caustic outlines: ErrorEstimate.flagged) the bias
+        # is first order in R and the Laplacian, smoothed over its larger disc, underestimates it
+        # (docs/validation.md): there the radius shrinks by a fixed ADAPTIVE_EDGE_SCALE (never
+        # below the photon floor), which halves a first-order bias for 4x the variance.
+        flagged = estimate(prog.view(luminance_only=True), self.k2).flagged(self.shape, dilate=self.dilate)
+        s = np.where(flagged, np.maximum(lower, self.edge_scale), s)
+        known = (st.n_valid > 0) & (st.s_count > 0) & (vx > 0) & (se > 0) & np.isfinite(s)
+        return np.where(known, s, 1.0)
