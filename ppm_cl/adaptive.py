@@ -106,9 +106,9 @@ class RadiusAdaptation:
         A, H = st.r1_sq * fa, fh / st.r1_sq
         s_grow = balance_scale(h * (D + self.t * se), c, A, H, n)
         s_shrink = balance_scale(h * np.maximum(D - self.t * se, 0.0), c, A, H, n)
-        # photons per disc per pass at s = 1 and the next pass's radius: the density from the counts
-        r2_next = st.r1_sq * schedule_factor(i + 1, self.alpha)
-        n1 = st.s_count / np.maximum(st.s_r2, 1e-300) * r2_next
+        # the photon floor: a scaled disc at the first pass's radius holds >= min_photons of one pass
+        # (from the pixel's photon density; the global schedule then shrinks every disc alike)
+        n1 = st.s_count / np.maximum(st.s_r2, 1e-300) * st.r1_sq
         with np.errstate(divide="ignore"):
             floor = np.sqrt(self.min_photons / n1)
         lower = np.minimum(np.maximum(self.s_min, floor), 1.0)

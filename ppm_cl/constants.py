@@ -94,9 +94,11 @@ def defines() -> dict[str, str]:
 #: of passes to balance the estimated bias^2 and variance. Bounds: at most 2x (the radiance
 #: gather's work grows as s^2, and the Laplacian radius stays global, so the bias estimate's own
 #: noise in the paired samples grows as s^4 in variance: at s = 2 it adds ~30 % to the noise part
-#: of the bound's variance); at least 1/4, and never so small that a disc holds fewer than
-#: ``ADAPTIVE_MIN_PHOTONS`` photons of one pass on average (below that the per-pass samples are
-#: Poisson-skewed and the t bound under-covers).
+#: of the bound's variance); at least 1/4, and never so small that the disc at the first pass's
+#: radius would hold fewer than ``ADAPTIVE_MIN_PHOTONS`` photons of one pass on average at the
+#: pixel's photon density (a scale s is a schedule started with s^2 the photons per disc; the
+#: default starts at 32, so a pixel of average density shrinks to 1/2 at most, a caustic 4x as
+#: bright to 1/4).
 ADAPTIVE_SCALE_MIN = 0.25
 ADAPTIVE_SCALE_MAX = 2.0
 ADAPTIVE_MIN_PHOTONS = 8.0

@@ -5,6 +5,7 @@
     python scripts/speed_accuracy.py                   # longer runs (~25 min)
     python scripts/speed_accuracy.py --quick --docs    # also docs/img/speed-accuracy*.png
     python scripts/speed_accuracy.py --termination --quick [--docs]   # both targets, every scene
+    python scripts/speed_accuracy.py --adaptive --quick    # adaptive radius on/off: RMSE at equal time
 
 Scene: ``cornell-diffuse`` (64 x 48) against the Mitsuba reference of ``scripts/reference.py``
 (``--ref``; default the one shipped in ``scenes/ref/cornell-diffuse-64x48.exr``, 16384 spp, so no
@@ -52,6 +53,18 @@ for both targets, the stop prediction's error after 10 % and 50 % of the passes
 (``StopPredictor`` fed the records so far), the time saved, the rates the issue asks for, and the
 estimator's own check at every pass; it writes ``OUT/termination.{json,md,png}`` (``--docs``:
 ``docs/img/termination-quick.png``).
+
+``--adaptive`` compares the adaptive radius (``adaptive_radius``, issue 16 part 1) with the
+default at equal wall time on ``ADAPT_SCENES``: per scene one render without and one with it (same
+seed, photons and passes); the RMSE of the luminance at the time the faster one ended (the other's
+RMSE interpolated log-log between its passes), and, at the last pass of each, the coverage of the
+90 % and 95 % bounds (``|L_i - L| <= |B| + E``) and of the centred intervals (``|L_i - B - L| <= E``)
+over the covered pixels. References: closed forms, the shipped Mitsuba EXRs (their own noise
+counted in neither), and for ``ring`` a non-adaptive render of ``--ref-passes`` passes (its own
+RMS 90 % bound is printed: it is part of every number measured against it). Pixels that see
+emission directly (or through mirrors and glass) are left out of every number: their error is the
+eye ray's, identical in both renders. Writes
+``OUT/adaptive.{json,md}``.
 """
 from __future__ import annotations
 
@@ -571,6 +584,100 @@ def main_termination(a) -> int:
     return 0
 
 
+# --- the adaptive radius (--adaptive) -----------------------------------------------------------
+#: name: (resolution, options besides the defaults, reference kind)
+ADAPT_SCENES = {
+    "point-plane": ((64, 64), {}, "closed"),
+    "fail-caustic": ((64, 64), {}, "closed"),
+    "cornell-diffuse": ((64, 48), {"photon_slots": 16}, "mitsuba"),
+    "cornell-caustics": ((64, 48), {"photon_slots": 16}, "mitsuba"),
+    "ring": ((64, 48), {}, "long"),
+}
+
+
+def adapt_reference(name, res, extra, kind, photons, ref_passes):
+    """(L, note): the closed form, the shipped Mitsuba EXR, or a long non-adaptive render."""
+    if kind != "long":
+        L, _ = term_reference(name, res, None)
+        return L, "closed form" if kind == "closed" else "Mitsuba (shipped EXR)"
+    r = Renderer(ROOT / "scenes" / f"{name}.toml", passes=ref_passes, photons_per_pass=photons, resolution=res,
+                 seed=999, **extra)
+    for _ in range(ref_passes):
+        r.step()
+    est = r.estimate()
+    cov = est.covered
+    own = float(np.sqrt(np.mean(est.bound[cov, 3] ** 2)))
+    return est.radiance[:, 3], f"non-adaptive, {ref_passes} passes, seed 999 (its RMS 90 % bound {own:.4f})"
+
+
+def adapt_run(name, res, extra, L, photons, passes, adaptive, seed):
+    """Per pass: wall time and RMSE over the covered pixels that never see emission directly (or
+    through mirrors and glass: their error is the eye ray's, the same in both renders, and the
+    lamp's 80x radiance would swamp the RMSE); at the end the bound's coverage over the same pixels."""
+    from ppm_cl.estimate import estimate
+    r = Renderer(ROOT / "scenes" / f"{name}.toml", passes=passes, photons_per_pass=photons, resolution=res,
+                 seed=seed, adaptive_radius=adaptive, **extra)
+    t, e = [], []
+    for _ in range(passes):
+        r.step()
+        Y = r.progressive.radiance()[:, 3]
+        cov = (r.state.n_valid > 0) & ~(r.state.direct_sum > 0).any(axis=1)
+        t.append(r.elapsed)
+        e.append(float(np.sqrt(np.mean((Y - L)[cov] ** 2))))
+    out = {"time": t, "rmse": e, "scale": np.percentile(r.state.scale[cov], [5, 50, 95]).tolist(),
+           "pixels": int(cov.sum())}
+    for c in (0.9, 0.95):
+        est = estimate(r.progressive.view(luminance_only=True), r.radiance_kernel.k2, c, r.options.samples,
+                       r.photon_bound)
+        d = est.radiance[:, 0] - L
+        out[f"bound{int(100 * c)}"] = float(np.mean((np.abs(d) <= est.bound[:, 0])[cov]))
+        out[f"centred{int(100 * c)}"] = float(np.mean((np.abs(d - est.bias[:, 0]) <= est.noise[:, 0])[cov]))
+    return out
+
+
+def at_time(run, T):
+    """RMSE at wall time T (log-log interpolation between passes; clamped to the run's ends)."""
+    t, e = np.log(run["time"]), np.log(run["rmse"])
+    return float(np.exp(np.interp(np.log(T), t, e)))
+
+
+def main_adaptive(a) -> int:
+    a.out.mkdir(parents=True, exist_ok=True)
+    passes = a.passes or (64 if a.quick else 256)
+    ref_passes = a.ref_passes or (16 * passes)
+    t0 = time.perf_counter()
+    rows = []
+    for name in a.scenes or list(ADAPT_SCENES):
+        res, extra, kind = ADAPT_SCENES[name]
+        L, note = adapt_reference(name, res, extra, kind, a.photons, ref_passes)
+        off = adapt_run(name, res, extra, L, a.photons, passes, False, a.first_seed)
+        on = adapt_run(name, res, extra, L, a.photons, passes, True, a.first_seed)
+        T = min(off["time"][-1], on["time"][-1])
+        row = {"scene": name, "reference": note, "passes": passes, "T": T, "rmse_off": at_time(off, T),
+               "rmse_on": at_time(on, T), "off": off, "on": on}
+        row["change"] = row["rmse_on"] / row["rmse_off"] - 1.0
+        rows.append(row)
+        print(f"{name}: at {T:.2f} s RMSE off {row['rmse_off']:.5f} on {row['rmse_on']:.5f} ({100 * row['change']:+.1f} %); "
+              f"s 5/50/95 % {on['scale'][0]:.2f}/{on['scale'][1]:.2f}/{on['scale'][2]:.2f}; reference: {note}", flush=True)
+    lines = [f"adaptive radius, {passes} passes of {a.photons} photons per render, seed {a.first_seed}; "
+             f"RMSE of the luminance at equal time (the faster render's end)", "",
+             "| scene | seconds | RMSE off | RMSE on | change | s (5/50/95 %) | 90 % bound off / on | 95 % bound off / on "
+             "| 90 % centred off / on | 95 % centred off / on | reference |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        f, n = r["off"], r["on"]
+        cell = lambda k: f"{f[k]:.3f} / {n[k]:.3f}"  # noqa: E731
+        lines.append(f"| {r['scene']} | {r['T']:.1f} | {r['rmse_off']:.5f} | {r['rmse_on']:.5f} | "
+                     f"{100 * r['change']:+.1f} % | {'/'.join(f'{x:.2f}' for x in n['scale'])} | {cell('bound90')} | "
+                     f"{cell('bound95')} | {cell('centred90')} | {cell('centred95')} | {r['reference']} |")
+    md = "\n".join(lines) + "\n"
+    print(md)
+    (a.out / "adaptive.md").write_text(md)
+    (a.out / "adaptive.json").write_text(json.dumps(rows))
+    print(f"wrote {a.out}/adaptive.json, .md in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="actual error against time; termination at thresholds")
     ap.add_argument("--quick", action="store_true")
@@ -589,15 +696,23 @@ def main(argv=None) -> int:
     ap.add_argument("--from-json", type=Path, default=None, help="only redraw the chart from a saved .json")
     ap.add_argument("--termination", action="store_true",
                     help="the termination study: both targets on every scene with a reference")
-    ap.add_argument("--scenes", nargs="+", default=None, choices=sorted(TERM_SCENES),
-                    help="--termination: these scenes (default all)")
+    ap.add_argument("--scenes", nargs="+", default=None, choices=sorted(set(TERM_SCENES) | set(ADAPT_SCENES)),
+                    help="--termination / --adaptive: these scenes (default all)")
     ap.add_argument("--seeds", type=int, default=None, help="--termination: seeds per scene (default 8; quick 3)")
     ap.add_argument("--first-seed", type=int, default=1, help="--termination: seeds from this one (default 1)")
     ap.add_argument("--merge", type=Path, nargs="+", default=None,
                     help="--termination: only summarise these termination.json files together")
     ap.add_argument("--ref-dir", type=Path, default=None,
                     help="--termination: Mitsuba references NAME-WxH.exr from here (default: scenes/ref/)")
+    ap.add_argument("--adaptive", action="store_true",
+                    help="the adaptive radius against the default at equal time (ADAPT_SCENES)")
+    ap.add_argument("--ref-passes", type=int, default=None,
+                    help="--adaptive: passes of the non-adaptive reference render of ring (default 16x --passes)")
     a = ap.parse_args(argv)
+    if a.adaptive:
+        if a.scenes and set(a.scenes) - set(ADAPT_SCENES):
+            raise SystemExit(f"--adaptive scenes: choose from {sorted(ADAPT_SCENES)}")
+        return main_adaptive(a)
     if a.termination:
         return main_termination(a)
     if a.from_json:

@@ -328,3 +328,15 @@ def test_no_photons(device):
     flux, lap, ref, grid, lgrid = _run(device, tuple(case), "biweight", "biweight")
     assert grid.stored == 0 and lgrid.stored == 0
     assert np.all(flux == 0) and np.all(lap == 0)
+
+
+def test_gather_adaptive_radius_scales(device):
+    """The adaptive radius (ppm_cl/adaptive.py): per-hitpoint radii s R with s from 1/4 to 2
+    (log-uniform) while the cells stay sized from the mean radius, as PassKernels.set_grid does: a
+    hitpoint at 2 R visits more cells, one at R/4 fewer; the sums must be the oracle's exactly."""
+    rng = np.random.default_rng(16)
+    pos, pw, dirs, used, hp, nrm, r2, rl2 = cube_case(rng, n_ph=15000, n_hp=1000, rmin=0.06, rmax=0.06)
+    s = np.exp(rng.uniform(np.log(0.25), np.log(2.0), len(r2)))
+    case = (pos, pw, dirs, used, hp, nrm, (r2 * s * s).astype(np.float32), rl2)
+    flux, lap, ref, grid, lgrid = _run(device, case, "biweight", "biweight")
+    check(flux, lap, ref)

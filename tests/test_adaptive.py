@@ -1,0 +1,168 @@
+"""The adaptive radius (issue 16, part 1; ppm_cl/adaptive.py, docs/error-framework.md "Adaptive radius").
+
+Unit tests of the rule on synthetic per-pass data fed through the real Progressive.update (the
+model of tests/test_estimate.py: L_j = L + 1/2 k2 R_j^2 DL + sigma_L eps, DL_j = DL + sigma_D eta),
+and one seeded render of the closed-form point-plane scene with the rule on. Everything is seeded,
+so each check is deterministic; the tolerances say what they allow for.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ppm_cl.adaptive import RadiusAdaptation, balance_scale, choose_scale, schedule_means
+from ppm_cl.constants import ADAPTIVE_EDGE_SCALE, ADAPTIVE_SCALE_MAX
+from ppm_cl.options import OptionError, RenderOptions
+from ppm_cl.progressive import Progressive, ProgressiveState, block_last_pass, schedule_factor
+from ppm_cl.smoothing import KERNELS
+
+K2 = KERNELS["biweight"].k2
+H = 0.5 * K2
+R1_SQ = 0.01
+RL1_SQ = 9 * R1_SQ          # the default Laplacian radius, 3 R
+
+
+def test_balance_scale_minimises_the_model_mse():
+    """s^6 = c H / (2 n b^2 A^2) is the minimum of (b s^2 A)^2 + c H / (s^2 n): against a grid search
+    to 0.1 % (the grid's step)."""
+    A, Hm, n = 0.01, 120.0, 40
+    s_grid = np.exp(np.linspace(np.log(0.05), np.log(20), 20001))
+    for b, c in ((3.0, 1e-4), (0.1, 1e-2), (30.0, 1e-5)):
+        mse = (b * s_grid ** 2 * A) ** 2 + c * Hm / (s_grid ** 2 * n)
+        best = s_grid[np.argmin(mse)]
+        assert balance_scale(b, c, A, Hm, n) == pytest.approx(best, rel=1e-3)
+    assert balance_scale(0.0, 1e-3, A, Hm, n) == np.inf
+
+
+def test_choose_scale_dead_zone_and_clamps():
+    grow = np.array([1.5, 0.8, 0.8, 5.0, 0.8, 0.8])
+    shrink = np.array([np.inf, 0.6, 1.2, np.inf, 0.1, 0.1])
+    lower = np.array([0.25, 0.25, 0.25, 0.25, 0.25, 0.7])
+    s = choose_scale(grow, shrink, lower, 2.0)
+    # grows when even the upper curvature says so; shrinks when even the lower one does; else 1;
+    # clipped to [lower, 2]
+    assert s.tolist() == [1.5, 0.6, 1.0, 2.0, 0.25, 0.7]
+
+
+def test_schedule_means():
+    n, a = 37, 2 / 3
+    f = np.array([schedule_factor(j, a) for j in range(1, n + 1)])
+    fa, fh = schedule_means(n, a)
+    assert fa == pytest.approx(f.mean(), rel=1e-12) and fh == pytest.approx((1 / f).mean(), rel=1e-12)
+
+
+def test_block_last_pass_is_the_cluster_block():
+    from ppm_cl.cluster import block_ranges
+    ranges = list(block_ranges(1, 20, 8))
+    assert ranges == [(1, 8), (9, 16), (17, 20)]
+    assert [block_last_pass(j, 8) for j in (1, 8, 9, 16, 17)] == [8, 8, 16, 16, 24]
+
+
+class Pixels:
+    """Synthetic pixels through Progressive.update with the adaptive rule on (luminance = RGB grey,
+    so the rule's luminance channel sees exactly these numbers). ``L_j`` is drawn at the radius the
+    state asks for, so the data follow the scale the rule chose."""
+
+    def __init__(self, seed, L, DL, sigma_l, sigma_d, count, block=8):
+        self.rng = np.random.default_rng(seed)
+        self.L, self.DL = np.asarray(L, float), np.asarray(DL, float)
+        self.sigma_l, self.sigma_d, self.count = np.asarray(sigma_l, float), float(sigma_d), np.asarray(count, float)
+        P = len(self.L)
+        self.state = ProgressiveState.new(np.full(P, R1_SQ), np.full(P, RL1_SQ))
+        self.prog = Progressive(self.state, "global", 2 / 3, 0.8, RadiusAdaptation(K2, block, 2 / 3))
+        self.r2_used = np.zeros(P)
+
+    def step(self):
+        P, rng = len(self.L), self.rng
+        r2, rl2 = self.prog.radii()
+        self.r2_used += r2
+        # variance per pass c / r^2 with c = sigma_l^2 R_1^2 (the density estimate's 1/r^2 law)
+        sig = self.sigma_l * np.sqrt(R1_SQ / r2)
+        Lj = self.L + H * r2 * self.DL + sig * rng.normal(size=P)
+        DLj = self.DL + self.sigma_d * rng.normal(size=P)
+        grey = lambda v: np.repeat(v[:, None], 3, axis=1)  # noqa: E731
+        self.prog.update(np.ones((P, 3)), np.ones(P, bool), np.zeros((P, 3)), grey(Lj * r2), self.count * r2 / R1_SQ,
+                         grey(DLj * rl2 * rl2), 100_000)
+
+
+def test_rule_moves_the_right_way_and_clamps():
+    """Four kinds of pixel, 64 of each, 24 passes (three blocks of 8):
+
+    0. noise-dominated: flat (DL = 0), noisy (sigma_L = 0.3): grows, to the 2x clamp;
+    1. bias-dominated: DL = 10, sigma_L = 0.002: the image bias 1/2 k2 DL mean(R_j^2) = 3e-3 is ~5x
+       the noise of the mean, and the curvature ratio 1/2 k2 R_lap^2 DL / L = 1.5 % < 3 % (not an
+       edge): shrinks, to the balance s^6 = c H / (2 n b^2 A^2) = 0.5 after pass 24 (0.4 < s < 0.75);
+    2. the same with 10 photons per disc per pass: the photon floor sqrt(8 / 10) = 0.89 holds it;
+    3. a sharp feature (DL = 200: curvature ratio ~ 1.1 > 3 %, the bias model's flag): the fixed
+       edge scale 1/2.
+    The Laplacian's noise (sigma_D = 0.05) keeps its t-statistic far from the dead zone for 1-3."""
+    n = 64
+    kinds = np.repeat(np.arange(4), n)
+    L = np.full(4 * n, 2.0)
+    DL = np.choose(kinds, [0.0, 10.0, 10.0, 200.0])
+    sigma = np.choose(kinds, [0.3, 0.002, 0.002, 0.002])
+    count = np.choose(kinds, [50.0, 50.0, 10.0, 50.0])
+    px = Pixels(5, L, DL, sigma, 0.05, count)
+    for j in range(1, 25):
+        px.step()
+        if j < 8:
+            assert np.all(px.state.scale == 1.0), "the first block runs at the global radius"
+    s = px.state.scale
+    assert np.all(s[kinds == 0] == ADAPTIVE_SCALE_MAX)
+    assert np.all((s[kinds == 1] > 0.4) & (s[kinds == 1] < 0.75))
+    assert np.allclose(s[kinds == 2], np.sqrt(8 / 10), rtol=1e-6)
+    assert np.allclose(s[kinds == 3], ADAPTIVE_EDGE_SCALE)
+    # the sums carry the radii actually used (the bias, the paired samples and the bound read them)
+    assert np.allclose(px.state.s_r2, px.r2_used, rtol=1e-12)
+
+
+def test_rule_keeps_one_where_the_laplacian_is_noise():
+    """A Laplacian whose sign the data cannot tell (|DL| < 2 se): neither limit of its interval
+    agrees on a direction at a noise level where the point estimate alone would move s, so s stays 1."""
+    P = 200
+    # DL = 0.5, its standard error after 16 passes 20 / 4 = 5 (t ~ 0.1): the balance at the upper
+    # limit |DL| + 2 se ~ 10.5 asks to shrink (s ~ 0.6), the lower limit (0) to grow: no agreement
+    px = Pixels(9, np.full(P, 2.0), np.full(P, 0.5), np.full(P, 0.004), 20.0, np.full(P, 50.0))
+    for _ in range(16):
+        px.step()
+    s = px.state.scale
+    # ~5 % of the pixels draw |DL| > 2 se by chance and move
+    assert np.mean(s == 1.0) > 0.9
+
+
+def test_options_refuse_what_the_rule_cannot_do():
+    with pytest.raises(OptionError, match="adaptive_radius"):
+        RenderOptions(adaptive_radius=True, radius_schedule="ppm")
+    with pytest.raises(OptionError, match="adaptive_radius"):
+        RenderOptions(adaptive_radius=True, estimate_error=False)
+    from ppm_cl.cluster import refuse_unsplittable
+    with pytest.raises(OptionError, match="adaptive_radius"):
+        refuse_unsplittable(RenderOptions(adaptive_radius=True))
+
+
+def test_adaptive_render_bias_corrected_value_within_the_bound_at_the_nominal_rate():
+    """point-plane (closed form), 64 x 64, 50k photons per pass, 48 passes, seed 2, the rule on:
+    the radius scale moves (most pixels grow: the default radius is noise-dominated here), and the
+    bias-corrected value L_i - B_i lies within its noise bound E_i at the nominal rate. Tolerance
+    +-0.03: the 4096 pixels are correlated through shared photons (a disc spans ~3 pixels, so some
+    ~500 independent trials: a binomial sigma of 0.013 at 90 %), and the non-adaptive render of the
+    same seed covers 0.89-0.90 (docs/error-framework.md). The reported bound |B| + E covers at least
+    that often. With the radius bookkeeping broken (sums at the global radius while the gather used
+    the scaled one) the centred coverage falls to 0.001."""
+    from ppm_cl.render import Renderer
+    from test_render import point_plane_truth
+    r = Renderer("scenes/point-plane.toml", passes=48, photons_per_pass=50_000, resolution=(64, 64), seed=2,
+                 adaptive_radius=True)
+    for _ in range(48):
+        r.step()
+    L = point_plane_truth(r)
+    s = r.state.scale
+    assert np.median(s) > 1.3 and s.max() <= ADAPTIVE_SCALE_MAX
+    from ppm_cl.estimate import estimate
+    for c in (0.9, 0.95):
+        est = estimate(r.progressive, r.radiance_kernel.k2, c)
+        assert np.all(np.isfinite(est.bound))
+        d = est.radiance[:, 3] - L
+        centred = np.mean(np.abs(d - est.bias[:, 3]) <= est.noise[:, 3])
+        assert abs(centred - c) <= 0.03, f"{c}: centred coverage {centred:.3f}"
+        assert np.mean(np.abs(d) <= est.bound[:, 3]) >= centred - 1e-12
