@@ -39,7 +39,7 @@ import numpy as np
 
 from .constants import (ADAPTIVE_EDGE_SCALE, ADAPTIVE_LAPLACIAN_T, ADAPTIVE_MIN_PHOTONS, ADAPTIVE_SCALE_MAX, ADAPTIVE_SCALE_MIN)
 from .estimate import estimate
-from .progressive import block_last_pass, schedule_factor
+from .progressive import block_last_pass
 
 
 def schedule_means(n: int, alpha: float) -> tuple[float, float]:
