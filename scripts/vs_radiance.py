@@ -207,7 +207,7 @@ def main(argv=None) -> int:
     if all(v is not None for v in closed.values()):
         ref, ref_se = closed, {k: np.zeros_like(v) for k, v in closed.items()}
         info["reference"] = "closed form (ppm_cl/validation/sensor_closed_form.py)"
-        ppm_long = None
+        ppm_long = rad_long = None
     else:
         if a.caustic:
             top = QUICK_CAUSTIC_REFERENCE if quick else CAUSTIC_REFERENCE
@@ -284,16 +284,19 @@ def main(argv=None) -> int:
     print(text)
     (out / f"{name}.md").write_text(f"### {name}\n\n{text}\n")
     (out / f"{name}.json").write_text(json.dumps({"info": info, "curves": curves}, indent=1))
-    last_rad = [r for r in rungs if r.system != "ppm-cl"][-1]
-    last_ppm = [r for r in rungs if r.system == "ppm-cl"][-1]
-    write_points(out / f"{name}.points.csv", scene, ref, ref_se, last_rad, ppm_long or last_ppm)
+    # per point: the long runs where they were made, else each system's most accurate rung
+    best = {k: min((r for r in rungs if (r.system == "ppm-cl") == (k == "ppm-cl")), key=lambda r: errors(r, ref, lit)[0])
+            for k in ("ppm-cl", "Radiance")}
+    write_points(out / f"{name}.points.csv", scene, ref, ref_se, rad_long or best["Radiance"], ppm_long or best["ppm-cl"])
     chart(out / f"{name}.png", name, curves, rel_se)
     print(f"wrote {out / (name + '.png')}, {out / (name + '.md')}, {out / (name + '.points.csv')}")
     return 0
 
 
 def write_points(path: Path, scene, ref, ref_se, rad: Rung, ppm: Rung) -> None:
+    """Every point: the reference, Radiance's and ppm-cl's lux (and which runs, in the header)."""
     with path.open("w", newline="") as f:
+        f.write(f"# radiance: {rad.system} {rad.label} ({rad.seconds:.1f} s); ppm-cl: {ppm.label} ({ppm.seconds:.1f} s)\n")
         w = csv.writer(f)
         w.writerow(["sensor", "point", "reference_lux", "reference_se_lux", "radiance_lux", "ppm_lux", "ppm_bound_lux",
                     "ppm_flag", "radiance_minus_ppm_lux", "within_ppm_bound"])
