@@ -71,7 +71,7 @@ CACHED_LADDER = [RtraceSettings(ab=ab, ad=ad, aa=aa, extra=("-ar", str(ar)))
 REFERENCE = RtraceSettings(ab=10, ad=4096, lw=1e-5)
 QUICK_REFERENCE = RtraceSettings(ab=8, ad=512, lw=1e-5)
 CAUSTIC_REFERENCE = RtraceSettings(ab=4, ad=1024, lw=1e-5, caustic_photons=3_000_000)
-QUICK_CAUSTIC_REFERENCE = RtraceSettings(ab=3, ad=512, lw=1e-5, caustic_photons=1_000_000)
+QUICK_CAUSTIC_REFERENCE = RtraceSettings(ab=2, ad=256, lw=1e-5, caustic_photons=1_000_000)
 PPM_TIMES = [2, 4, 8, 16, 32, 64, 128]
 QUICK_PPM_TIMES = [2, 4, 8, 16]
 
@@ -116,12 +116,21 @@ def run_radiance(export, scene, s: RtraceSettings, system: str, threads: int, re
     lux, and with repeats the standard error of the mean. Repeated points get independent samples
     (rtrace's sample index moves on with every primary ray). With a few repeats each point's own
     spread is a poor estimate (2 degrees of freedom for 3), so the relative variance is pooled
-    over the sensor's lit points. ``surface``: read the irradiance off the wall behind each point
+    over the sensor's lit points. With a photon map the repeats are independent maps instead
+    (``mkpmap -apr``), each point's own spread (its density estimates differ per point).
+    ``surface``: read the irradiance off the wall behind each point
     (:func:`rtrace_surface_irradiance`; the caustic scenes)."""
     measure = rtrace_surface_irradiance if surface else rtrace_irradiance
     lux, se, total = {}, {}, 0.0
     for sen in scene.sensors:
-        if repeats > 1:
+        if repeats > 1 and (s.global_photons or s.caustic_photons):
+            # a photon map's noise is frozen in the map: repeat with independent maps (-apr seeds)
+            runs = [measure(export, sen.name, s, threads=threads, seed=1 + k) for k in range(repeats)]
+            v = np.stack([radiance_lux(r.rgb, maintenance_factor=sen.maintenance_factor) for r in runs])
+            r = runs[0]
+            total += sum(x.seconds for x in runs[1:])
+            lux[sen.name], se[sen.name] = v.mean(0), v.std(0, ddof=1) / math.sqrt(repeats)
+        elif repeats > 1:
             pts = export.sensor_input(sen.name)
             rep = export.folder / f"{sen.name}.rep.pts"
             rep.write_bytes(pts * repeats)

@@ -90,11 +90,12 @@ def make_photon_maps(export: RadianceExport, s: RtraceSettings, *, threads: int 
 
 
 def rtrace_irradiance(export: RadianceExport, sensor: str, settings: RtraceSettings = RtraceSettings(), *,
-                      threads: int = 1, timeout: float | None = None) -> RadianceResult:
-    """Radiance's irradiance (RGB, W/m^2) at ``sensor``'s points, by ``rtrace -I``."""
+                      threads: int = 1, seed: int = 1, timeout: float | None = None) -> RadianceResult:
+    """Radiance's irradiance (RGB, W/m^2) at ``sensor``'s points, by ``rtrace -I`` (``seed``: the
+    photon maps', if the settings have any)."""
     if export.octree is None:
         raise RadianceError(f"{export.folder}: no octree (export with octree=True)")
-    pm, t_pm = make_photon_maps(export, settings, threads=threads, timeout=timeout)
+    pm, t_pm = make_photon_maps(export, settings, threads=threads, seed=seed, timeout=timeout)
     pts = export.sensor_input(sensor)
     t0 = time.perf_counter()
     out = run_radiance(["rtrace", "-h", "-I+", "-ov", "-n", str(threads), *settings.args(), *pm,
@@ -111,7 +112,7 @@ def rtrace_irradiance(export: RadianceExport, sensor: str, settings: RtraceSetti
 
 
 def rtrace_surface_irradiance(export: RadianceExport, sensor: str, settings: RtraceSettings = RtraceSettings(), *,
-                              threads: int = 1, max_distance: float = 0.05,
+                              threads: int = 1, seed: int = 1, max_distance: float = 0.05,
                               timeout: float | None = None) -> RadianceResult:
     """Radiance's irradiance at ``sensor``'s points **read off the diffuse surface behind them**:
     a ray from each point against its measuring normal finds the surface (within
@@ -127,7 +128,7 @@ def rtrace_surface_irradiance(export: RadianceExport, sensor: str, settings: Rtr
     the light that crosses the 1 cm gap at a grazing angle."""
     if export.octree is None:
         raise RadianceError(f"{export.folder}: no octree (export with octree=True)")
-    pm, t_pm = make_photon_maps(export, settings, threads=threads, timeout=timeout)
+    pm, t_pm = make_photon_maps(export, settings, threads=threads, seed=seed, timeout=timeout)
     p = np.loadtxt(export.sensors[sensor], ndmin=2)
     rays = np.hstack([p[:, :3], -p[:, 3:]])
     t0 = time.perf_counter()
