@@ -70,8 +70,10 @@ CACHED_LADDER = [RtraceSettings(ab=ab, ad=ad, aa=aa, extra=("-ar", str(ar)))
 #: the indirect part in a room of albedo 0.6) and the shorter one of --quick.
 REFERENCE = RtraceSettings(ab=10, ad=4096, lw=1e-5)
 QUICK_REFERENCE = RtraceSettings(ab=8, ad=512, lw=1e-5)
-CAUSTIC_REFERENCE = RtraceSettings(ab=4, ad=1024, lw=1e-5, caustic_photons=3_000_000)
-QUICK_CAUSTIC_REFERENCE = RtraceSettings(ab=2, ad=256, lw=1e-5, caustic_photons=1_000_000)
+CAUSTIC_REFERENCE = RtraceSettings(ab=1, ad=512, lw=1e-5, global_photons=1_000_000, caustic_photons=3_000_000,
+                                   bwidth=100)
+QUICK_CAUSTIC_REFERENCE = RtraceSettings(ab=1, ad=256, lw=1e-5, global_photons=300_000, caustic_photons=1_000_000,
+                                         bwidth=100)
 PPM_TIMES = [2, 4, 8, 16, 32, 64, 128]
 QUICK_PPM_TIMES = [2, 4, 8, 16]
 
@@ -122,6 +124,7 @@ def run_radiance(export, scene, s: RtraceSettings, system: str, threads: int, re
     (:func:`rtrace_surface_irradiance`; the caustic scenes)."""
     measure = rtrace_surface_irradiance if surface else rtrace_irradiance
     lux, se, total = {}, {}, 0.0
+    dof = {}
     for sen in scene.sensors:
         if repeats > 1 and (s.global_photons or s.caustic_photons):
             # a photon map's noise is frozen in the map: repeat with independent maps (-apr seeds)
@@ -130,6 +133,7 @@ def run_radiance(export, scene, s: RtraceSettings, system: str, threads: int, re
             r = runs[0]
             total += sum(x.seconds for x in runs[1:])
             lux[sen.name], se[sen.name] = v.mean(0), v.std(0, ddof=1) / math.sqrt(repeats)
+            dof[sen.name] = repeats - 1
         elif repeats > 1:
             pts = export.sensor_input(sen.name)
             rep = export.folder / f"{sen.name}.rep.pts"
@@ -141,11 +145,12 @@ def run_radiance(export, scene, s: RtraceSettings, system: str, threads: int, re
             lit = m > 1e-3 * max(m.max(), 1e-30)
             rel_var = float(np.mean((v.std(0, ddof=1)[lit] / m[lit]) ** 2)) if lit.any() else 0.0
             lux[sen.name], se[sen.name] = m, np.abs(m) * math.sqrt(rel_var / repeats)
+            dof[sen.name] = (repeats - 1) * max(int(lit.sum()), 1)
         else:
             r = measure(export, sen.name, s, threads=threads)
             lux[sen.name] = radiance_lux(r.rgb, maintenance_factor=sen.maintenance_factor)
         total += r.seconds
-    return Rung(system, s.label(), total, lux), se
+    return Rung(system, s.label(), total, lux), (se, dof)
 
 
 def errors(rung: Rung, ref: dict, lit: dict) -> tuple[float, float]:
@@ -224,13 +229,17 @@ def main(argv=None) -> int:
             top = QUICK_REFERENCE if quick else REFERENCE
         print(f"reference: ppm-cl {ref_time:g} s and Radiance {top.label()} x {repeats} repeats ...", flush=True)
         ppm_long = run_ppm(scene_path, out / "ppm-ref", ref_time, a.confidence, seed=1000, threads=a.threads)
-        rad_long, rad_se = run_radiance(export, scene, top, "Radiance", a.threads, repeats, surface=a.caustic)
+        rad_long, (rad_se, rad_dof) = run_radiance(export, scene, top, "Radiance", a.threads, repeats,
+                                                   surface=a.caustic)
         agree_share, ref, ref_se = [], {}, {}
         for k in ppm_long.lux:
             sp = ppm_long.bound[k] / tq                 # ppm-cl's standard error (bias included as a bound)
             sr = rad_se[k]
+            # Radiance's interval from its repeats: Student-t with their degrees of freedom (2 for
+            # three photon maps per point; many when the variance is pooled over the points)
+            tr = stats.t.ppf(0.5 + a.confidence / 2, rad_dof[k])
             d = np.abs(ppm_long.lux[k] - rad_long.lux[k])
-            ok = d <= np.sqrt(ppm_long.bound[k] ** 2 + (tq * sr) ** 2)
+            ok = d <= np.sqrt(ppm_long.bound[k] ** 2 + (tr * sr) ** 2)
             use = ~ppm_long.flag[k]
             agree_share.append((ok[use].sum(), use.sum()))
             w1, w2 = 1.0 / np.maximum(sp, 1e-30) ** 2, 1.0 / np.maximum(sr, 1e-30) ** 2

@@ -59,8 +59,12 @@ class RtraceSettings:
 #: Diffuse scenes: bounces and ambient divisions, no caching (every point independent).
 DIFFUSE_LADDER = [RtraceSettings(ab=ab, ad=ad) for ab, ad in
                   [(2, 128), (3, 256), (4, 512), (6, 1024), (8, 2048), (8, 4096), (10, 8192)]]
-#: Caustic scenes: a caustic photon map of growing size, with direct light by shadow rays.
-CAUSTIC_LADDER = [RtraceSettings(ab=1, ad=256, caustic_photons=n) for n in
+#: Caustic scenes: a caustic photon map of growing size and a global one of a third of it, with
+#: direct light by shadow rays. The caustic map alone is consulted where rays first meet a diffuse
+#: surface, so the light a caustic spreads further (a headlamp's beam spot lighting the floor,
+#: which lights the wall beside the beam) needs the global map: measured on the headlamp, the
+#: caustic map alone put the wall outside the beam 15 % low at any -ab, with both maps 1 %.
+CAUSTIC_LADDER = [RtraceSettings(ab=1, ad=256, global_photons=n // 3, caustic_photons=n) for n in
                   (10_000, 30_000, 100_000, 300_000, 1_000_000, 3_000_000)]
 
 
