@@ -55,6 +55,7 @@ from scipy import stats
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from ppm_cl.photometry import LUMINOUS_EFFICACY  # noqa: E402
 from ppm_cl.scene.format import load_scene  # noqa: E402
 from ppm_cl.scene.radiance import to_radiance  # noqa: E402
 from ppm_cl.validation.radiance import (CAUSTIC_LADDER, DIFFUSE_LADDER, RtraceSettings, radiance_lux,  # noqa: E402
@@ -106,8 +107,9 @@ def run_ppm(scene_path: Path, out: Path, seconds: float, confidence: float, seed
     for p in sorted(out.glob("r.*.csv")):
         name = p.name[2:-4]
         rows = list(csv.DictReader(p.open()))
-        lux[name] = np.array([float(x["E_lux"]) for x in rows])
-        bound[name] = np.array([float(x["bound_lux"]) for x in rows])
+        unit, scale = ("lux", 1.0) if "E_lux" in rows[0] else ("W/m^2", LUMINOUS_EFFICACY)   # irradiance sensors
+        lux[name] = scale * np.array([float(x[f"E_{unit}"]) for x in rows])
+        bound[name] = scale * np.array([float(x[f"bound_{unit}"]) for x in rows])
         flag[name] = np.array([bool(x["flag"]) for x in rows])
     return Rung("ppm-cl", f"--max-time {seconds:g}", wall, lux, bound, flag)
 
@@ -160,6 +162,15 @@ def errors(rung: Rung, ref: dict, lit: dict) -> tuple[float, float]:
 
 def mean_rel_bound(rung: Rung, ref: dict, lit: dict) -> float:
     return float(np.concatenate([rung.bound[k][lit[k]] / ref[k][lit[k]] for k in ref]).mean())
+
+
+def coverage(rung: Rung, ref: dict, ref_se: dict, lit: dict, tq: float) -> tuple[float, float]:
+    """Share of the lit points whose reference lies within ppm-cl's bound (widened by the
+    reference's own interval), over all points and over the unflagged ones."""
+    ok = {k: np.abs(rung.lux[k] - ref[k]) <= np.sqrt(rung.bound[k] ** 2 + (tq * ref_se[k]) ** 2) for k in ref}
+    every = np.concatenate([ok[k][lit[k]] for k in ref])
+    unflagged = np.concatenate([ok[k][lit[k] & ~rung.flag[k]] for k in ref])
+    return float(every.mean()), float(unflagged.mean()) if unflagged.size else float("nan")
 
 
 def pct(x: float) -> str:
@@ -231,7 +242,7 @@ def main(argv=None) -> int:
         ppm_long = run_ppm(scene_path, out / "ppm-ref", ref_time, a.confidence, seed=1000, threads=a.threads)
         rad_long, (rad_se, rad_dof) = run_radiance(export, scene, top, "Radiance", a.threads, repeats,
                                                    surface=a.caustic)
-        agree_share, ref, ref_se = [], {}, {}
+        agree_share, ref, ref_se, ppm_weight = [], {}, {}, []
         for k in ppm_long.lux:
             sp = ppm_long.bound[k] / tq                 # ppm-cl's standard error (bias included as a bound)
             sr = rad_se[k]
@@ -245,11 +256,12 @@ def main(argv=None) -> int:
             w1, w2 = 1.0 / np.maximum(sp, 1e-30) ** 2, 1.0 / np.maximum(sr, 1e-30) ** 2
             ref[k] = (w1 * ppm_long.lux[k] + w2 * rad_long.lux[k]) / (w1 + w2)
             ref_se[k] = 1.0 / np.sqrt(w1 + w2)
+            ppm_weight.append(w1 / (w1 + w2))
         n_ok, n_all = map(sum, zip(*agree_share))
         share = n_ok / max(n_all, 1)
         info.update(reference=f"long runs agreeing: ppm-cl {ppm_long.seconds:.0f} s, Radiance {top.label()} x{repeats} "
                               f"({rad_long.seconds:.0f} s); {n_ok}/{n_all} unflagged points agree at {a.confidence:.0%}",
-                    agree_share=share)
+                    agree_share=share, ppm_weight=float(np.concatenate(ppm_weight).mean()))
         print(f"  ppm-cl {ppm_long.seconds:.1f} s, Radiance {rad_long.seconds:.1f} s: {n_ok}/{n_all} points agree "
               f"({share:.1%}) within the combined {a.confidence:.0%} bound", flush=True)
         if share < a.confidence - a.agree_margin:
@@ -277,16 +289,20 @@ def main(argv=None) -> int:
         print(f"  {'ppm-cl':18s} {rungs[-1].label:32s} {rungs[-1].seconds:7.2f} s", flush=True)
 
     # --- report -----------------------------------------------------------------------------------
-    table = ["| system | settings | wall s | mean rel. error | max rel. error | ppm-cl's mean rel. bound |",
-             "|---|---|---|---|---|---|"]
+    table = ["| system | settings | wall s | mean rel. error | max rel. error | ppm-cl's mean rel. bound "
+             f"| ppm-cl's {a.confidence:.0%} bound covers (all / unflagged) |",
+             "|---|---|---|---|---|---|---|"]
     curves: dict[str, list] = {}
     for r in rungs:
         me, mx = errors(r, ref, lit)
         b = mean_rel_bound(r, ref, lit) if r.bound is not None else None
         curves.setdefault(r.system, []).append((r.seconds, me, mx, b))
+        cov = "" if r.bound is None else "%.3f / %.3f" % coverage(r, ref, ref_se, lit, tq)
         table.append(f"| {r.system} | `{r.label}` | {r.seconds:.2f} | {pct(me)} | {pct(mx)} | "
-                     f"{'' if b is None else pct(b)} |")
-    lines = ["", f"Reference: {info['reference']}; mean relative standard error {pct(rel_se)}.", ""]
+                     f"{'' if b is None else pct(b)} | {cov} |")
+    weight = (f"; ppm-cl's long run carries {info['ppm_weight']:.0%} of its weight (a bias common to ppm-cl's runs "
+              f"is that much less visible)" if "ppm_weight" in info else "")
+    lines = ["", f"Reference: {info['reference']}; mean relative standard error {pct(rel_se)}{weight}.", ""]
     for target in (0.05, 0.02):
         times = {k: time_to([(t, e) for t, e, _, _ in v], target) for k, v in curves.items()}
         ppm_t = times.get("ppm-cl")
