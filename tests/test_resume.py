@@ -276,6 +276,9 @@ print(json.dumps(res))
     ("sppm", "pppm", {}), ("ppm", "ppm", {}), ("sppm", "ppm", {}), ("ppm", "pppm", {}),
     ("sppm", "pppm", {"samples": "pooled", "relative": True, "metric": "p95", "channel": "rgb"}),
     ("sppm", "pppm", {"estimate_error": False}),
+    # the adaptive radius: the checkpoint (pass 3) falls inside a block of 2, so the resumed
+    # render must carry the frozen per-pixel scale and the sums it is recomputed from
+    ("sppm", "pppm", {"adaptive_radius": True, "block_passes": 2}),
 ])
 def test_resume_bit_identical_every_mode(tmp_path, device, mode, schedule, extra):
     """N passes straight == k passes, checkpoint, a new Renderer from it, N - k passes. ppm mode's
