@@ -174,6 +174,25 @@ __kernel void permute_photons(const int n_max, __global const uint* n_dev, __glo
     sdir[i + 2u * stride] = d.z;
 }
 
+/* Guided emission's learning planes (ppm_cl/guided.py): for the sorted photon i (order[i] its slot in
+ * the photon pass's ph, whose position w is its emitter row e), plane c of `out` (stride floats each,
+ * c < 3) gets luminance(flux)^2 if row_group[e] == group0 + c, else 0; the gather, run on these planes
+ * in place of the flux, sums K Phi^2 per light group (the second moment that sets the group's share). */
+__kernel void guided_planes(const int n_max, __global const uint* n_dev, __global const uint* order,
+                            __global const float4* ph, __global const int* row_group, const int group0,
+                            const uint stride, __global float* out)
+{
+    const uint i = (uint)get_global_id(0);
+    if ((int)i >= n_max || i >= n_dev[0]) return;
+    const uint s = order[i];
+    const int c = row_group[(int)ph[3u * s].w] - group0;
+    const float y = luminance(ph[3u * s + 1u].xyz);
+    const float v = y * y;
+    out[i] = c == 0 ? v : 0.0f;
+    out[i + stride] = c == 1 ? v : 0.0f;
+    out[i + 2u * stride] = c == 2 ? v : 0.0f;
+}
+
 /* planes (n_planes of stride floats) -> float4 rows (unused components 0): for host read-back */
 __kernel void planes_to_rows(const int n, __global const float* planes, const uint stride, const int n_planes,
                              __global float4* rows)

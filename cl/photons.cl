@@ -14,8 +14,11 @@
  * gather scales their flux by lap_every); the c-th such path of this launch (laplacian_column)
  * puts its k-th key at ph_lkey[k * lap_stride + c].
  * Every photon of a pass carries total_power / n_total (for emitters picked by power this is the
- * unbiased flux), a luminaire's photon that times I / (Phi pdf) (expectation 1); index_offset lets
- * several devices share one pass. `lum` holds every luminaire's sampling table (Scene.luminaire_table).
+ * unbiased flux) times em_weight[e] (its row's power share over its selection probability in `cdf`:
+ * 1 when `cdf` is the power CDF; guided emission, ppm_cl/guided.py, learns another CDF per block
+ * of passes), a luminaire's photon that times I / (Phi pdf) (expectation 1); index_offset lets
+ * several devices share one pass. A stored photon's position w is its emitter row e (exact in
+ * float32; the grid build does not read it; guided emission's learning pass does). `lum` holds every luminaire's sampling table (Scene.luminaire_table).
  * The low PPM_COUNT_SHIFT bits of ph_info[i]: the ray segments (closest-hit queries) photon i
  * traced, for throughput figures (one uint per photon with the stored count, no atomics). Built
  * with PPM_DUMP_RAYS, the kernel also writes every segment's origin and direction (benchmarks: the
@@ -75,6 +78,7 @@ inline void emit(__global const float4* emitters, __global const float* lum, int
 __kernel void trace_photons(const int n, SCENE_PARAMS,
                             __global const Material* mats, __global const int* prim_mat,
                             __global const float4* emitters, __global const float* cdf, const int n_emitters,
+                            __global const float* em_weight,
                             __global const float* lum,
                             const float total_scalar, const float inv_n_total,
                             const uint seed, const uint pass, const uint index_offset,
@@ -97,6 +101,7 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
     float3 o, d, flux;
     const int e = pick_emitter(cdf, n_emitters, rng_next(&rng));
     emit(emitters, lum, e, total_scalar, inv_n_total, &rng, eps, &o, &d, &flux);
+    flux *= em_weight[e];                       /* power share / selection probability (1: by power) */
 
     int stored = 0, segments = 0;
     const uint g = index_offset + (uint)gid;
@@ -129,7 +134,7 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
         const float3 nf = dot(ng, d) < 0.0f ? ng : -ng;
         if (kind == MAT_DIFFUSE) {
             const uint s = (uint)stored * slot_stride + (uint)gid;
-            ph[3 * s] = (float4)(p, 0.0f);
+            ph[3 * s] = (float4)(p, (float)e);
             ph[3 * s + 1] = (float4)(flux, 0.0f);
             ph[3 * s + 2] = (float4)(-d, 0.0f);
             ph_key[s] = grid_hash(grid_cell(p, grid), mask);

@@ -10,7 +10,8 @@
  *             tint rgb, kind (MAT_*)], emission = [emitted radiance rgb, ior]
  * Everything else is float4 (or uint, int) arrays, indexed by hand:
  *   emitters  4 float4 per emitter (Scene.emitters): [pos or v0, type (EMITTER_*)],
- *             [dir or edge1, cos cone], [edge2, falloff], [power rgb, scalar power]; emitter_cdf floats;
+ *             [dir or edge1, cos cone], [edge2, falloff], [power rgb, scalar power]; emitter_cdf floats (the selection CDF),
+ *             emitter_weight floats (power share / selection probability; ppm_cl/guided.py);
  *             a luminaire (EMITTER_LUMINAIRE): [pos, type], [local +x (C0), offset of its table in lum],
  *             [local +y (C90), 0], [power rgb, scalar power]
  *   lum       (photons.cl) every luminaire's sampling table, floats (Scene.luminaire_table): nC, nG
@@ -20,7 +21,7 @@
  *   hitpoints (eye.cl) one float4 per pixel in each of hp_pos (position, w = 0), hp_nrm (normal facing
  *             the eye ray, w = 1 if there is a hitpoint, else 0), hp_wgt (throughput * diffuse BRDF,
  *             w = 0) and direct (emission seen on the way, w = 0)
- *   photons   (photons.cl) slot s is three float4 at ph[3 s .. 3 s + 2]: (position, 0), (flux rgb, 0),
+ *   photons   (photons.cl) slot s is three float4 at ph[3 s .. 3 s + 2]: (position, emitter row), (flux rgb, 0),
  *             (direction towards where the photon came from, 0); the k-th stored photon of path i
  *             is slot k N + i; its grid keys are ph_key[s] and ph_lkey; per path, seg_count =
  *             stored << PPM_COUNT_SHIFT | ray segments

@@ -32,6 +32,8 @@ from .progressive import ProgressiveState
 
 #: Checkpoint arrays of the sensors' state (``SensorStats.arrays``) carry this prefix.
 SENSOR_PREFIX = "sensor__"
+#: ... and those of guided emission's learnt selection (``GuidedEmission.arrays``) this one.
+GUIDED_PREFIX = "guided__"
 
 
 class CheckpointError(PpmClError, ValueError):
@@ -54,6 +56,8 @@ def save(r, path: str | os.PathLike, compress: bool = True) -> Path:
         with open(tmp, "wb") as f:
             sensors = r.sensors                        # the sensors' own state, prefixed (ppm_cl/sensors.py)
             extra = {f"{SENSOR_PREFIX}{k}": v for k, v in sensors.arrays().items()} if sensors is not None else {}
+            if getattr(r, "guided", None) is not None:     # guided emission's learnt selection (ppm_cl/guided.py)
+                extra.update({f"{GUIDED_PREFIX}{k}": v for k, v in r.guided.arrays().items()})
             (np.savez_compressed if compress else np.savez)(f, __meta__=np.array(json.dumps(meta, default=list)),
                                                             **r.state.arrays(), **extra)
             f.flush()
@@ -102,6 +106,7 @@ def read(path: str | os.PathLike) -> tuple[dict, ProgressiveState]:
             arrays = {k: z[k] for k in z.files if k != "__meta__"}
         state = ProgressiveState.from_arrays(arrays)
         meta["sensor_state"] = {k[len(SENSOR_PREFIX):]: v for k, v in arrays.items() if k.startswith(SENSOR_PREFIX)}
+        meta["guided_state"] = {k[len(GUIDED_PREFIX):]: v for k, v in arrays.items() if k.startswith(GUIDED_PREFIX)}
         meta["options"], meta["elapsed"], meta["scene"] = dict(meta["options"]), float(meta["elapsed"]), meta["scene"]
     except KeyError as err:
         what = str(err.args[0]).split(" is not a file in the archive")[0]
@@ -136,7 +141,7 @@ def load(path: str | os.PathLike, device=None, allow_changed_scene: bool = False
     from .options import RenderOptions
     try:
         r = Renderer(meta["scene"], RenderOptions(**values), device, state=state,
-                     sensor_state=meta.get("sensor_state") or None)
+                     sensor_state=meta.get("sensor_state") or None, guided_state=meta.get("guided_state") or None)
     except (SceneError, ResourceError):
         raise                                           # they name the scene file / the numbers
     except ValueError as err:

@@ -112,7 +112,12 @@ def refuse_unsplittable(o: RenderOptions) -> None:
     """The per-pixel radius schedule cannot be split into blocks: its radii at pass j depend on the
     photon counts of every pass before j, so pass j cannot start before pass j - 1 is merged.
     (The sensors always use the global schedule: they split like the image.) The adaptive radius
-    cannot either: each block's scale comes from the merged blocks before it."""
+    cannot either: each block's scale comes from the merged blocks before it; nor guided emission
+    (ppm_cl.guided), whose light selection is learnt from the block before."""
+    if o.guided_emission:
+        raise OptionError("--cluster with guided_emission = true: each block's light selection is learnt from the "
+                          "last pass of the block before it, so blocks cannot run ahead on the workers; render "
+                          "without --cluster or without guided_emission")
     if o.adaptive_radius:
         raise OptionError("--cluster with adaptive_radius = true: each block's radius scale comes from the merged "
                           "statistics of every block before it, so blocks cannot run ahead on the workers; render "

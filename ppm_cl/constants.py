@@ -110,3 +110,14 @@ ADAPTIVE_LAPLACIAN_T = 2.0
 #: On fail-caustic (64 x 64, 50k photons, 64 passes) the image's squared error was 0.98 / 0.78 /
 #: 0.71 / 0.77 of the non-adaptive render's for 1, 0.7, 0.5 and the photon floor (~1/4) there.
 ADAPTIVE_EDGE_SCALE = 0.5
+
+#: Guided emission (ppm_cl.guided, ``guided_emission``): this fraction of every block's photons is
+#: emitted in proportion to power whatever was learnt (the defensive floor: a light the learning
+#: rates useless keeps GUIDED_FLOOR of its power share, so its photon weight is at most
+#: 1 / GUIDED_FLOOR and nothing it lights is starved).
+GUIDED_FLOOR = 0.25
+#: Guided emission with ``relative``: a pixel's weight in the learnt error is 1 / max(L, floor)^2 with
+#: the floor this fraction of the image's mean radiance (dark pixels would otherwise dominate).
+GUIDED_RELATIVE_FLOOR = 0.05
+#: Guided emission: light groups learnt per gather of the learning pass (the flux planes' channels).
+GUIDED_GROUPS_PER_GATHER = 3

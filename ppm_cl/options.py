@@ -23,6 +23,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from typing import Any, Callable
 
 from . import smoothing
+from .constants import GUIDED_FLOOR
 from .errors import PpmClError
 from .estimate import CHANNELS, METRICS, SAMPLES
 from .progressive import SCHEDULE_ALIASES, SCHEDULES
@@ -208,6 +209,13 @@ class RenderOptions:
                                    "each block of block_passes passes from the pixel's estimated bias^2/variance "
                                    "balance (docs/error-framework.md, 'Adaptive radius'; global schedule only)",
                                    kind="bool")
+    guided_emission: bool = option(False, "learn each light's share of the photons from its photons' second moment "
+                                   "at the hitpoints, after each block of block_passes passes, frozen within the "
+                                   "next; each photon weighs power share / probability, so passes stay unbiased "
+                                   "(ppm_cl/guided.py; image only)", kind="bool")
+    guided_floor: float = option(GUIDED_FLOOR, "guided emission: this fraction of the photons is emitted by power "
+                                 "whatever was learnt (a light's photon weight is at most 1 / floor)", kind="float",
+                                 check=lambda v: None if 0 < v <= 1 else "must be in (0, 1]")
     radius_photons: float = option(32.0, "default initial radius: this many photons of one pass per disc on average",
                                    kind="float", unit="photons", check=_positive)
     # --- the error estimate --------------------------------------------------------------------
@@ -298,6 +306,10 @@ class RenderOptions:
                    else "estimate_error = false: the rule needs the Laplacian and the variance")
             raise OptionError(f"{source} adaptive_radius = true: {why}; it scales the global schedule from the error "
                               f"estimate")
+        if self.guided_emission and (self.no_image or self.target == SENSOR_TARGET):
+            raise OptionError(f"{source} guided_emission = true: it learns each light's share from the image's "
+                              f"hitpoints, and this render's target is its sensors (image = false or target = "
+                              f"'sensors'); leave guided_emission off")
         if self.error is not None and self.target == "mean-error" and self.metric != "mean":
             raise OptionError(f"{source} metric = {self.metric!r}: aggregates the per-pixel bounds, so it needs "
                               f"target = 'bound' (the mean-error target is the image's mean error)")

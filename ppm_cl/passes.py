@@ -23,7 +23,7 @@ import numpy as np
 import pyopencl as cl
 
 from . import smoothing
-from .constants import (F4, RADIX_CHUNKS, RADIX_MAX_BINS, RADIX_MAX_BITS, SEGMENT_MASK, laplacian_subset,
+from .constants import (F4, GUIDED_GROUPS_PER_GATHER, RADIX_CHUNKS, RADIX_MAX_BINS, RADIX_MAX_BITS, SEGMENT_MASK, laplacian_subset,
                         next_pow2, plane_stride)
 from .device import Device
 from .scene.buffers import DeviceScene
@@ -184,6 +184,7 @@ class PhotonGrid:
         if n_out:
             d.launch(self.k_permute, n_out, self.count, src_v, *_slot_source(src), self.params, np.uint32(self.stride),
                      self.pos, self.flux, self.dir)
+        self.order, self.n_out = src_v, n_out   # sorted position -> slot (valid until the scratch is reused)
 
     def read_count(self) -> int:
         return int(self.device.read(self.count, 1, np.uint32)[0])
@@ -302,7 +303,7 @@ class PassKernels:
             bufs += [g.pos, g.flux, g.dir, g.cell_start, g.count] + ([g._rows] if g._rows is not None else [])
         ds = self.dscene
         bufs += [ds.bvh_nodes, ds.bvh_prims, ds.tri_verts, ds.spheres, ds.tri_nrm, ds.materials, ds.prim_mat,
-                 ds.emitters, ds.emitter_cdf, ds.luminaires]
+                 ds.emitters, ds.emitter_cdf, ds.emitter_weight, ds.luminaires]
         for b in bufs:
             if id(b) not in seen:
                 seen.add(id(b))
@@ -343,7 +344,7 @@ class PassKernels:
         ray buffers after them."""
         ds = self.dscene
         return (*ds.scene_args, ds.materials, ds.prim_mat, ds.emitters, ds.emitter_cdf,
-                np.int32(ds.n_emitters), ds.luminaires, np.float32(self.total_scalar_power), np.float32(1.0 / n_total),
+                np.int32(ds.n_emitters), ds.emitter_weight, ds.luminaires, np.float32(self.total_scalar_power), np.float32(1.0 / n_total),
                 np.uint32(seed), np.uint32(pass_index), np.uint32(index_offset),
                 np.int32(self.photon_depth), np.int32(self.photon_slots), np.uint32(self.photons_per_pass),
                 np.uint32(self.lap_photons), self.eps,
@@ -352,8 +353,11 @@ class PassKernels:
                 *(self.sensor_kernels.photon_args() if self.sensor_kernels is not None else ()))
 
     def photons(self, seed: int, pass_index: int, n_photons: int | None = None, index_offset: int = 0,
-                n_total: int | None = None) -> int:
-        """Trace one pass of photons and build both grids. Returns the number of stored photons."""
+                n_total: int | None = None, learn=None) -> int:
+        """Trace one pass of photons and build both grids. Returns the number of stored photons.
+        ``learn`` (a ppm_cl.guided.GuidedEmission): also fill its learning planes from the
+        radiance grid (before the Laplacian grid's build reuses the sort's scratch), for
+        :meth:`learn_gather`."""
         n = self.photons_per_pass if n_photons is None else n_photons
         n_total = n if n_total is None else n_total
         t0 = clock()
@@ -368,6 +372,8 @@ class PassKernels:
             self.times.add("grid", t1)
             return 0
         self.grid.build_device(self.ph_key, n, self.ph, counts=self.seg_count, key_stride=N, slot_stride=N)
+        if learn is not None:
+            self._learning_planes(learn)
         if self.laplacian:
             L = self.laplacian_every
             base, n_lap = laplacian_subset(index_offset, n, L)   # the launch's subset paths: base, base + L, ...
@@ -395,6 +401,41 @@ class PassKernels:
         dr = d.read(rd, (n * self.photon_depth, 4), np.float32)
         used = dr[:, 3] > 0
         return np.ascontiguousarray(o[used, :3]), np.ascontiguousarray(dr[used, :3])
+
+    # --- guided emission's learning (ppm_cl/guided.py) --------------------------------------
+    def _learning_planes(self, learn) -> None:
+        """Per chunk of GUIDED_GROUPS_PER_GATHER light groups, three flux planes in the radiance
+        grid's sorted order holding each photon's luminance(flux)^2 in its group's plane."""
+        d, g = self.device, self.grid
+        chunks = learn.gather_chunks
+        if getattr(self, "_learn_planes", None) is None or len(self._learn_planes) != chunks:
+            self._learn_planes = [_zeros(d, 3 * 4 * g.stride) for _ in range(chunks)]
+            self._row_group = d.to_device(np.asarray(learn.row_group, np.int32))
+            self._k_learn = d.kernel("gather.cl", "guided_planes")
+        if g.n_out:
+            for c, planes in enumerate(self._learn_planes):
+                d.launch(self._k_learn, g.n_out, g.count, g.order, self.ph, self._row_group,
+                         np.int32(c * GUIDED_GROUPS_PER_GATHER), np.uint32(g.stride), planes)
+
+    def learn_gather(self, r2: np.ndarray, n_groups: int) -> np.ndarray:
+        """(P, n_groups) float32: per hitpoint and light group, sum K Phi_Y^2 over the group's
+        photons of the last pass within the radiance radius (that pass's hitpoints and grid, the
+        planes of :meth:`_learning_planes`)."""
+        t0 = clock()
+        d, g = self.device, self.grid
+        cl.enqueue_copy(d.queue, self.r2_buf, np.ascontiguousarray(r2, np.float32))
+        P = self.n_pixels
+        out = np.zeros((P, n_groups), np.float32)
+        for c, planes in enumerate(self._learn_planes):
+            d.launch(self.k_gather, self.gather_items, self.hp_pos, self.hp_nrm, self.r2_buf, self.rl2_buf,
+                     g.pos, planes, g.dir, g.cell_start, g.params, np.uint32(g.stride), *self.lgrid.args,
+                     np.float32(0.0), self.mask, self.out_flux, self.out_lap, local=64)
+            res = d.read(self.out_flux, (P, 4), np.float32)
+            lo = c * GUIDED_GROUPS_PER_GATHER
+            k = min(GUIDED_GROUPS_PER_GATHER, n_groups - lo)
+            out[:, lo:lo + k] = res[:, :k]
+        self.times.add("gather", t0)
+        return out
 
     # --- gather ------------------------------------------------------------------------
     def gather(self, r2: np.ndarray, rl2: np.ndarray) -> GatherResult:

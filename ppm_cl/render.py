@@ -23,7 +23,7 @@ from .estimate import ErrorEstimate, estimate
 from .limits import check_resources
 from .options import OptionError, RenderOptions, from_sources
 from .passes import EyeResult, GatherResult, PassKernels
-from .progressive import Progressive, ProgressiveState, schedule_factor
+from .progressive import LUMA, Progressive, ProgressiveState, schedule_factor
 from .scene.buffers import DeviceScene
 from .scene.format import load_scene
 from .scene.types import Scene
@@ -84,10 +84,20 @@ class PassGroup:
     def eye(self, seed: int, pass_index: int, jitter: bool) -> EyeResult:
         return self.each(lambda i, k: k.eye(seed, pass_index, jitter))[0]    # the same on every device
 
-    def photons(self, seed: int, pass_index: int) -> int:
-        """Trace pass ``pass_index``'s photons and build the grids; returns the photons stored."""
+    def photons(self, seed: int, pass_index: int, learn=None) -> int:
+        """Trace pass ``pass_index``'s photons and build the grids; returns the photons stored.
+        ``learn``: a ppm_cl.guided.GuidedEmission whose learning planes to fill (:meth:`learn_gather`)."""
         n = self.options.photons_per_pass
-        return sum(self.each(lambda i, k: k.photons(seed, pass_index, self.shares[i], self.offsets[i], n)))
+        return sum(self.each(lambda i, k: k.photons(seed, pass_index, self.shares[i], self.offsets[i], n, learn)))
+
+    def learn_gather(self, r2, n_groups: int) -> np.ndarray:
+        """(P, n_groups) float64: the learning gather of the last pass, summed over devices."""
+        return sum(np.asarray(x, np.float64) for x in self.each(lambda i, k: k.learn_gather(r2, n_groups)))
+
+    def set_emission(self, cdf, weight) -> None:
+        """The next passes' selection CDF and photon weights on every device (guided emission)."""
+        for k in self.kernels:
+            k.dscene.set_emission(cdf, weight)
 
     def place_grids(self, r2, rl2, valid):
         """Size the grids' cells for this pass's radii (before its photons are traced)."""
@@ -120,7 +130,7 @@ class Renderer:
 
     def __init__(self, scene: Scene | str | os.PathLike, options: RenderOptions | None = None,
                  device: Device | str | list | None = None, state: ProgressiveState | None = None,
-                 sensor_state: dict | None = None, **kw):
+                 sensor_state: dict | None = None, guided_state: dict | None = None, **kw):
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
         if options is None:
             o = from_sources(self.scene.render_settings, self.scene.path, **kw)
@@ -162,6 +172,11 @@ class Renderer:
             adapt = RadiusAdaptation(self.radiance_kernel.k2, o.block_passes, o.alpha, shape=(self.height, self.width),
                                      dilate=self.flag_dilation)
         self.progressive = Progressive(state, o.radius_schedule, o.alpha, o.alpha_laplacian, adapt)
+        self.guided = None
+        if o.guided_emission:               # ppm_cl/guided.py: after the pilot passes, which emit by power
+            from .guided import GuidedEmission
+            self.guided = GuidedEmission(self.scene, o.guided_floor, o.block_passes, o.relative, guided_state)
+            self.group.set_emission(*self.guided.tables())
         self.sensors = None
         if self.sensor_set is not None:       # ppm_cl/sensors.py: points, direct light, radii, sums
             from .sensors import SensorStats
@@ -274,7 +289,8 @@ class Renderer:
             self.group.place_grids(r2, rl2, eye.valid)
         if self.sensors is not None:
             self.sensors.place()
-        self.group.photons(o.seed, j)
+        learn = self.guided if self.guided is not None and self.guided.learns_after(j) else None
+        self.group.photons(o.seed, j, learn)
         if o.no_image:
             z = np.zeros_like(eye.weight)
             g = GatherResult(z, np.zeros(len(z), np.float32), z, np.zeros(len(z), np.float32))
@@ -290,6 +306,12 @@ class Renderer:
         self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap, o.photons_per_pass)
         if sg is not None:
             self.sensors.update(sg, j, o.photons_per_pass)
+        if learn is not None:               # the next block's light selection, from this pass's photons
+            g = self.guided
+            s = g.second_moments(self.group.learn_gather(r2, g.n_groups), eye.weight @ LUMA, r2,
+                                 self.progressive.radiance()[:, -1])
+            g.learn(s)
+            self.group.set_emission(*g.tables())
         return r2, rl2, time.perf_counter() - t1
 
     def step(self) -> dict:
@@ -341,7 +363,8 @@ class Renderer:
         """K(0) times the largest flux (scalar) one photon of a pass carries: each carries the
         total scalar power over the photons of its pass; RR and glass only lower it, except
         colour-normalised Russian roulette, which can raise a channel by 1/max(albedo)."""
-        return float(self.radiance_kernel.coeffs[0] * self.pass_kernels.total_scalar_power
+        w = self.guided.max_weight if self.guided is not None else 1.0     # guided: P_g / Q_g <= 1 / floor
+        return float(self.radiance_kernel.coeffs[0] * self.pass_kernels.total_scalar_power * w
                      / self.options.photons_per_pass)
 
     def current_error(self, est: ErrorEstimate) -> float:

@@ -16,7 +16,9 @@ the material and emitter tables ride along as attributes. Layouts:
 * ``materials`` (M,) :data:`ppm_cl.layouts.MATERIAL` structs (``Scene.material_table``; the
   kernels' ``Material`` is generated from that dtype), ``prim_mat`` (P,) int32,
 * ``emitters`` (E, 4, 4) float32, four float4 rows per emitter that the kernels index by hand
-  (not a struct), and ``emitter_cdf`` (E,) float32 (``Scene.emitters``);
+  (not a struct), ``emitter_cdf`` (E,) float32 (``Scene.emitters``; guided emission replaces it,
+  :meth:`DeviceScene.set_emission`) and ``emitter_weight`` (E,) float32, each row's power share
+  over its selection probability (1 until guided emission sets it);
 * ``luminaires``: every luminaire's sampling table in one flat float32 buffer, each emitter row of
   a luminaire holding its offset (``Scene.luminaire_table``; read by ``sample_luminaire_local`` in
   ``cl/sampling.h``).
@@ -99,8 +101,22 @@ class DeviceScene:
         self.n_emitters = int(len(table))
         self.emitters = up(np.asarray(table, np.float32))
         self.emitter_cdf = up(np.asarray(cdf, np.float32))
+        self.emitter_weight = up(np.ones(max(len(table), 1), np.float32))   # 1: picked by power
         self.total_power = np.asarray(total, np.float64)
         self.luminaires = up(np.asarray(scene.luminaire_table()[0], np.float32))
+
+    def set_emission(self, cdf: np.ndarray, weight: np.ndarray) -> None:
+        """Replace the selection CDF and the per-row photon weights (guided emission,
+        ppm_cl/guided.py: ``weight`` = power share / selection probability); the next photon pass
+        uses them."""
+        import pyopencl as cl
+        cdf, weight = np.asarray(cdf, np.float32), np.asarray(weight, np.float32)
+        if cdf.shape != (self.n_emitters,) or weight.shape != (self.n_emitters,):
+            raise ValueError(f"emission tables of shape {cdf.shape}, {weight.shape}; the scene has "
+                             f"{self.n_emitters} emitter rows")
+        if self.n_emitters:
+            cl.enqueue_copy(self.device.queue, self.emitter_cdf, cdf)
+            cl.enqueue_copy(self.device.queue, self.emitter_weight, weight)
 
     @property
     def scene_args(self) -> tuple:

@@ -307,6 +307,13 @@ class Scene:
     def total_power(self) -> np.ndarray:
         return self.emitters()[2]
 
+    def emitter_lights(self) -> np.ndarray:
+        """(E,) int32: the index in :attr:`lights` of each row of :meth:`emitters` (an area light has
+        one row per triangle; every other light one row), for guided emission (ppm_cl.guided)."""
+        counts = [len(np.asarray(light.triangles, float).reshape(-1, 3, 3)) if isinstance(light, AreaLight) else 1
+                  for light in self.lights]
+        return np.repeat(np.arange(len(self.lights), dtype=np.int32), counts).astype(np.int32)
+
     def diffuse_area(self) -> float:
         """Total area of the diffuse surfaces with a non-zero albedo (where photons are stored)."""
         kinds = np.array([m.kind == "diffuse" and float(np.max(m.color)) > 0 for m in self.materials] or [False])

@@ -1,0 +1,126 @@
+"""Guided emission: each light's share of the photons learnt from what the camera sees.
+
+With ``guided_emission`` the photon pass picks light group g (one of :attr:`Scene.lights`; an
+area light's triangles stay in proportion to their power within it) with probability ``Q_g``
+instead of its power share ``P_g``, and every photon of g carries ``P_g / Q_g`` times the flux it
+would carry when picked by power (cl/photons.cl, ``em_weight``): the expected flux of every light,
+and so every pass's estimate, is unchanged -- only the variance moves. ``Q`` is frozen over a
+block of ``block_passes`` passes (the project's one block notion, ppm_cl.progressive.block_last_pass)
+and relearnt after the block's last pass from that pass's photons, so the passes within a block are
+independent given the block's start (as with the adaptive radius, ppm_cl.adaptive).
+
+The rule (docs/error-framework.md, "Guided emission"). A pass's estimate at pixel p is a sum over
+photons of ``c_i = W_p K_i Phi_i / R_p^2``; group g's photons number ``N Q_g`` on average and carry
+``Phi ~ 1 / Q_g``, so its part of the pass's variance is ``m_g,p / Q_g`` with ``m_g,p`` not
+depending on Q. Summed over pixels with weights ``w_p`` (1, or ``1 / max(L_p, floor)^2`` with
+``relative``: the error the target measures), the image's variance is ``sum_g M_g / Q_g``, least at
+``Q_g ~ sqrt(M_g)``. The learning pass measures, per group, ``S_g = sum_p w_p W_p^2 / R_p^4 sum_i K_i
+Phi_i^2`` over the group's photons near each hitpoint (the gather run on planes of Phi_Y^2,
+cl/gather.cl ``guided_planes``; K stands in for K^2, the same factor for every group), whose
+expectation is ``M_g / (N Q_g)`` up to that constant: so ``Q_g S_g`` estimates ``M_g``, averaged over
+every learning pass so far. Then
+
+    Q_g = f P_g + (1 - f) sqrt(M_g) / sum_h sqrt(M_h)
+
+with ``f = guided_floor`` (default ppm_cl.constants.GUIDED_FLOOR): at least that fraction of the
+photons, by power, whatever was learnt, so no light's weight exceeds ``1 / f`` and nothing it
+lights (a sensor, a pixel the learning pass missed) is starved. Where nothing was learnt (no
+photon near a hitpoint yet) Q stays P.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .constants import GUIDED_GROUPS_PER_GATHER, GUIDED_RELATIVE_FLOOR
+from .progressive import block_last_pass
+
+
+class GuidedEmission:
+    """The learnt light selection of one render: ``GuidedEmission(scene, floor, block_passes,
+    relative, state=None)``; ``state`` from :meth:`arrays` (a checkpoint) continues it exactly."""
+
+    def __init__(self, scene, floor: float, block_passes: int, relative: bool = False, state: dict | None = None):
+        if not 0.0 < floor <= 1.0:
+            raise ValueError(f"guided_floor = {floor}: must be in (0, 1]")
+        self.floor, self.block_passes, self.relative = float(floor), int(block_passes), bool(relative)
+        table, _, _ = scene.emitters()
+        self.row_group = scene.emitter_lights()
+        self.n_groups = len(scene.lights)
+        power = np.asarray(table[:, 3, :3], np.float64).mean(axis=1)     # the rows' unfloored scalar power
+        self.row_share = power / max(power.sum(), 1e-300)                 # picked by power: Scene.emitters' CDF
+        self.share = np.bincount(self.row_group, weights=self.row_share, minlength=self.n_groups)
+        self.m_sum = np.zeros(self.n_groups)        # sum over learning passes of Q_g S_g (estimates of M_g)
+        self.n_learn = 0
+        self.q = self.share.copy()
+        if state:
+            self.m_sum = np.asarray(state["m_sum"], np.float64).copy()
+            self.n_learn = int(state["n_learn"])
+            self.q = np.asarray(state["q"], np.float64).copy()
+            if self.m_sum.shape != (self.n_groups,) or self.q.shape != (self.n_groups,):
+                raise ValueError(f"guided emission state for {len(self.q)} lights; the scene has {self.n_groups}")
+
+    @property
+    def gather_chunks(self) -> int:
+        """Learning gathers per learning pass (GUIDED_GROUPS_PER_GATHER groups each)."""
+        return max(1, -(-self.n_groups // GUIDED_GROUPS_PER_GATHER))
+
+    def arrays(self) -> dict:
+        return {"m_sum": self.m_sum, "n_learn": np.array(self.n_learn), "q": self.q}
+
+    def learns_after(self, j: int) -> bool:
+        """Whether pass ``j`` is the last of its block (its photons teach the next block's Q)."""
+        return self.n_groups > 1 and block_last_pass(j, self.block_passes) == j
+
+    # the distribution --------------------------------------------------------------------
+    def probabilities(self, m: np.ndarray | None = None) -> np.ndarray:
+        """(G,) Q from the second moments ``m`` (default: the mean of those learnt), with the floor."""
+        m = self.m_sum / max(self.n_learn, 1) if m is None else np.asarray(m, np.float64)
+        root = np.sqrt(np.maximum(m, 0.0)) * (self.share > 0)
+        if not np.isfinite(root).all() or root.sum() <= 0:
+            return self.share.copy()
+        q = self.floor * self.share + (1.0 - self.floor) * root / root.sum()
+        return q / q.sum()
+
+    def tables(self, q: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(cdf, weight) float32 per emitter row for group probabilities ``q`` (default: the
+        current): row e of group g is picked with Q_g P_e / P_g and weighs P_g / Q_g."""
+        q = self.q if q is None else np.asarray(q, np.float64)
+        g = self.row_group
+        with np.errstate(divide="ignore", invalid="ignore"):
+            row_q = np.where(self.share[g] > 0, q[g] * self.row_share / self.share[g], 0.0)
+            weight = np.where(q[g] > 0, self.share[g] / q[g], 0.0)
+        cdf = np.cumsum(row_q) / max(row_q.sum(), 1e-300)
+        if len(cdf):
+            cdf[-1] = 1.0
+        return cdf.astype(np.float32), weight.astype(np.float32)
+
+    @property
+    def max_weight(self) -> float:
+        """The largest photon weight any block can have: 1 / floor (the photon bound's factor)."""
+        return 1.0 / self.floor
+
+    # learning ------------------------------------------------------------------------------
+    def pixel_weights(self, radiance_y: np.ndarray) -> np.ndarray:
+        """w_p: 1, or with ``relative`` 1 / max(L_p, GUIDED_RELATIVE_FLOOR * mean L)^2."""
+        if not self.relative:
+            return np.ones(len(radiance_y))
+        L = np.asarray(radiance_y, np.float64)
+        lo = GUIDED_RELATIVE_FLOOR * max(float(np.mean(np.abs(L))), 1e-300)
+        return 1.0 / np.maximum(L, lo) ** 2
+
+    def second_moments(self, sums: np.ndarray, eye_weight_y: np.ndarray, r2: np.ndarray,
+                       radiance_y: np.ndarray) -> np.ndarray:
+        """(G,) S_g from the learning gather's ``sums`` (P, G) (sum K Phi_Y^2 per hitpoint and group),
+        the eye weights' luminance W_p, the radii^2 used and the current radiance."""
+        w = self.pixel_weights(radiance_y) * np.asarray(eye_weight_y, np.float64) ** 2 / np.maximum(r2, 1e-300) ** 2
+        return np.asarray(sums, np.float64).T @ w
+
+    def learn(self, s: np.ndarray) -> np.ndarray:
+        """Fold one learning pass's S_g (measured under the current Q) in; sets and returns the
+        next block's Q."""
+        s = np.asarray(s, np.float64)
+        if np.isfinite(s).all():
+            self.m_sum += self.q * s
+            self.n_learn += 1
+        self.q = self.probabilities()
+        return self.q
