@@ -6,6 +6,7 @@
     python scripts/speed_accuracy.py --quick --docs    # also docs/img/speed-accuracy*.png
     python scripts/speed_accuracy.py --termination --quick [--docs]   # both targets, every scene
     python scripts/speed_accuracy.py --adaptive --quick    # adaptive radius on/off: RMSE at equal time
+    python scripts/speed_accuracy.py --guided --quick      # guided emission on/off: RMSE at equal time
 
 Scene: ``cornell-diffuse`` (64 x 48) against the Mitsuba reference of ``scripts/reference.py``
 (``--ref``; default the one shipped in ``scenes/ref/cornell-diffuse-64x48.exr``, 16384 spp, so no
@@ -65,6 +66,11 @@ RMS 90 % bound is printed: it is part of every number measured against it). Pixe
 emission directly (or through mirrors and glass) are left out of every number: their error is the
 eye ray's, identical in both renders. Writes
 ``OUT/adaptive.{json,md}``.
+
+``--guided`` does the same for guided emission (``guided_emission``, issue 16 part 2) on
+``GUIDED_SCENES``, the shipped scenes with more than one light plus ``doorway`` (most of its light
+lands where nothing looks); each reference is a long render without it (``--ref-passes``), and the
+table gives the learnt light probabilities Q against the power shares. Writes ``OUT/guided.{json,md}``.
 """
 from __future__ import annotations
 
@@ -595,6 +601,17 @@ ADAPT_SCENES = {
 }
 
 
+#: guided emission (--guided): the scenes with several lights seen by the camera, and the doorway
+GUIDED_SCENES = {
+    "doorway": ((64, 48), {}, "long"),
+    "headlamp": ((64, 48), {}, "long"),
+    "luminaires": ((64, 48), {}, "long"),
+    "office": ((64, 48), {}, "long"),
+}
+#: the switch each comparison turns on
+SWITCH = {"adaptive": "adaptive_radius", "guided": "guided_emission"}
+
+
 def adapt_reference(name, res, extra, kind, photons, ref_passes):
     """(L, note): the closed form, the shipped Mitsuba EXR, or a long non-adaptive render."""
     if kind != "long":
@@ -607,16 +624,16 @@ def adapt_reference(name, res, extra, kind, photons, ref_passes):
     est = r.estimate()
     cov = est.covered
     own = float(np.sqrt(np.mean(est.bound[cov, 3] ** 2)))
-    return est.radiance[:, 3], f"non-adaptive, {ref_passes} passes, seed 999 (its RMS 90 % bound {own:.4f})"
+    return est.radiance[:, 3], f"default options, {ref_passes} passes, seed 999 (its RMS 90 % bound {own:.4f})"
 
 
-def adapt_run(name, res, extra, L, photons, passes, adaptive, seed):
+def adapt_run(name, res, extra, L, photons, passes, adaptive, seed, switch="adaptive_radius"):
     """Per pass: wall time and RMSE over the covered pixels that never see emission directly (or
     through mirrors and glass: their error is the eye ray's, the same in both renders, and the
     lamp's 80x radiance would swamp the RMSE); at the end the bound's coverage over the same pixels."""
     from ppm_cl.estimate import estimate
     r = Renderer(ROOT / "scenes" / f"{name}.toml", passes=passes, photons_per_pass=photons, resolution=res,
-                 seed=seed, adaptive_radius=adaptive, **extra)
+                 seed=seed, **{switch: adaptive}, **extra)
     t, e = [], []
     for _ in range(passes):
         r.step()
@@ -626,6 +643,8 @@ def adapt_run(name, res, extra, L, photons, passes, adaptive, seed):
         e.append(float(np.sqrt(np.mean((Y - L)[cov] ** 2))))
     out = {"time": t, "rmse": e, "scale": np.percentile(r.state.scale[cov], [5, 50, 95]).tolist(),
            "pixels": int(cov.sum())}
+    if getattr(r, "guided", None) is not None:
+        out["q"], out["share"] = r.guided.q.tolist(), r.guided.share.tolist()
     for c in (0.9, 0.95):
         est = estimate(r.progressive.view(luminance_only=True), r.radiance_kernel.k2, c, r.options.samples,
                        r.photon_bound)
@@ -641,40 +660,47 @@ def at_time(run, T):
     return float(np.exp(np.interp(np.log(T), t, e)))
 
 
-def main_adaptive(a) -> int:
+def main_adaptive(a, mode: str = "adaptive") -> int:
     a.out.mkdir(parents=True, exist_ok=True)
+    switch, table = SWITCH[mode], (ADAPT_SCENES if mode == "adaptive" else GUIDED_SCENES)
     passes = a.passes or (64 if a.quick else 256)
     ref_passes = a.ref_passes or (16 * passes)
     t0 = time.perf_counter()
     rows = []
-    for name in a.scenes or list(ADAPT_SCENES):
-        res, extra, kind = ADAPT_SCENES[name]
+    for name in a.scenes or list(table):
+        res, extra, kind = table[name]
         L, note = adapt_reference(name, res, extra, kind, a.photons, ref_passes)
-        off = adapt_run(name, res, extra, L, a.photons, passes, False, a.first_seed)
-        on = adapt_run(name, res, extra, L, a.photons, passes, True, a.first_seed)
+        off = adapt_run(name, res, extra, L, a.photons, passes, False, a.first_seed, switch)
+        on = adapt_run(name, res, extra, L, a.photons, passes, True, a.first_seed, switch)
         T = min(off["time"][-1], on["time"][-1])
         row = {"scene": name, "reference": note, "passes": passes, "T": T, "rmse_off": at_time(off, T),
                "rmse_on": at_time(on, T), "off": off, "on": on}
         row["change"] = row["rmse_on"] / row["rmse_off"] - 1.0
         rows.append(row)
+        what = (f"s 5/50/95 % {on['scale'][0]:.2f}/{on['scale'][1]:.2f}/{on['scale'][2]:.2f}" if mode == "adaptive"
+                else f"Q {'/'.join(f'{x:.2f}' for x in on['q'])} (power {'/'.join(f'{x:.2f}' for x in on['share'])})")
         print(f"{name}: at {T:.2f} s RMSE off {row['rmse_off']:.5f} on {row['rmse_on']:.5f} ({100 * row['change']:+.1f} %); "
-              f"s 5/50/95 % {on['scale'][0]:.2f}/{on['scale'][1]:.2f}/{on['scale'][2]:.2f}; reference: {note}", flush=True)
-    lines = [f"adaptive radius, {passes} passes of {a.photons} photons per render, seed {a.first_seed}; "
+              f"{what}; reference: {note}", flush=True)
+    title = "adaptive radius" if mode == "adaptive" else "guided emission"
+    col = "s (5/50/95 %)" if mode == "adaptive" else "Q learnt (power share)"
+    lines = [f"{title}, {passes} passes of {a.photons} photons per render, seed {a.first_seed}; "
              f"RMSE of the luminance at equal time (the faster render's end)", "",
-             "| scene | seconds | RMSE off | RMSE on | change | s (5/50/95 %) | 90 % bound off / on | 95 % bound off / on "
+             f"| scene | seconds | RMSE off | RMSE on | change | {col} | 90 % bound off / on | 95 % bound off / on "
              "| 90 % centred off / on | 95 % centred off / on | reference |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         f, n = r["off"], r["on"]
         cell = lambda k: f"{f[k]:.3f} / {n[k]:.3f}"  # noqa: E731
+        what = ('/'.join(f'{x:.2f}' for x in n['scale']) if mode == "adaptive" else
+                f"{'/'.join(f'{x:.2f}' for x in n['q'])} ({'/'.join(f'{x:.2f}' for x in n['share'])})")
         lines.append(f"| {r['scene']} | {r['T']:.1f} | {r['rmse_off']:.5f} | {r['rmse_on']:.5f} | "
-                     f"{100 * r['change']:+.1f} % | {'/'.join(f'{x:.2f}' for x in n['scale'])} | {cell('bound90')} | "
+                     f"{100 * r['change']:+.1f} % | {what} | {cell('bound90')} | "
                      f"{cell('bound95')} | {cell('centred90')} | {cell('centred95')} | {r['reference']} |")
     md = "\n".join(lines) + "\n"
     print(md)
-    (a.out / "adaptive.md").write_text(md)
-    (a.out / "adaptive.json").write_text(json.dumps(rows))
-    print(f"wrote {a.out}/adaptive.json, .md in {time.perf_counter() - t0:.0f} s")
+    (a.out / f"{mode}.md").write_text(md)
+    (a.out / f"{mode}.json").write_text(json.dumps(rows))
+    print(f"wrote {a.out}/{mode}.json, .md in {time.perf_counter() - t0:.0f} s")
     return 0
 
 
@@ -696,7 +722,8 @@ def main(argv=None) -> int:
     ap.add_argument("--from-json", type=Path, default=None, help="only redraw the chart from a saved .json")
     ap.add_argument("--termination", action="store_true",
                     help="the termination study: both targets on every scene with a reference")
-    ap.add_argument("--scenes", nargs="+", default=None, choices=sorted(set(TERM_SCENES) | set(ADAPT_SCENES)),
+    ap.add_argument("--scenes", nargs="+", default=None,
+                    choices=sorted(set(TERM_SCENES) | set(ADAPT_SCENES) | set(GUIDED_SCENES)),
                     help="--termination / --adaptive: these scenes (default all)")
     ap.add_argument("--seeds", type=int, default=None, help="--termination: seeds per scene (default 8; quick 3)")
     ap.add_argument("--first-seed", type=int, default=1, help="--termination: seeds from this one (default 1)")
@@ -707,8 +734,14 @@ def main(argv=None) -> int:
     ap.add_argument("--adaptive", action="store_true",
                     help="the adaptive radius against the default at equal time (ADAPT_SCENES)")
     ap.add_argument("--ref-passes", type=int, default=None,
-                    help="--adaptive: passes of the non-adaptive reference render of ring (default 16x --passes)")
+                    help="--adaptive / --guided: passes of the long reference renders (default 16x --passes)")
+    ap.add_argument("--guided", action="store_true",
+                    help="guided emission against the default at equal time (GUIDED_SCENES)")
     a = ap.parse_args(argv)
+    if a.guided:
+        if a.scenes and set(a.scenes) - set(GUIDED_SCENES):
+            raise SystemExit(f"--guided scenes: choose from {sorted(GUIDED_SCENES)}")
+        return main_adaptive(a, "guided")
     if a.adaptive:
         if a.scenes and set(a.scenes) - set(ADAPT_SCENES):
             raise SystemExit(f"--adaptive scenes: choose from {sorted(ADAPT_SCENES)}")
