@@ -101,6 +101,8 @@ def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
     valid = st.n_valid > 0
     base = {"pass": st.passes, "photons": st.emitted, "time": r.elapsed,
             "stage_seconds": {**r.group.stage_times(), "host": host}}
+    if getattr(r, "guided", None) is not None:     # guided emission: the light probabilities of the next pass
+        base["emission"] = {"q": r.guided.q.tolist(), "power_share": r.guided.share.tolist()}
     if est is None:
         return base
     summ = lambda w: est.summary(w, o.channel, o.relative)  # noqa: E731

@@ -308,6 +308,8 @@ class PassKernels:
             if id(b) not in seen:
                 seen.add(id(b))
                 total += int(b.size)
+        for b in getattr(self, "_learn_planes", None) or ():       # guided emission's learning planes
+            total += int(b.size)
         if self.sensor_kernels is not None:
             total += self.sensor_kernels.device_bytes
         return total
