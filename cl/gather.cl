@@ -20,7 +20,9 @@
  *
  * gather: for each hitpoint, the photons that arrived from the front side,
  *   flux.xyz = sum K(|x - x_p| / R) * Phi_p                  flux.w = count within R  (radiance grid)
- *   lap.xyz  = s * sum dK(|x - x_p| / R_lap) * Phi_p         lap.w  = count within R_lap (Laplacian grid)
+ *   lap.xyz  = s * sum dK(|x - x_p| / R_lap) * Phi_p         (Laplacian grid)
+ *   lap.w    = s * sum K(|x - x_p| / R_lap) * Y(Phi_p)       (the radiance kernel at the Laplacian
+ *              radius, luminance: the two-radius check of ppm_cl/estimate.py)
  * where K is the radiance kernel, dK the Laplacian of the Laplacian kernel (smoothing.h), and the
  * Laplacian grid holds one photon path in s (lap_scale), so s * Phi_p keeps the sum unbiased.
  * The search box [x - R, x + R] covers rows of cells (y, z); a row's cells are consecutive buckets,
@@ -231,7 +233,10 @@ inline float8 weight8(float8 u, int lap) {
     return KA0 + t * (KA1 + t * (KA2 + t * (KA3 + t * (KA4 + t * (KA5 + t * KA6)))));
 }
 
-typedef struct { float8 r, g, b; int8 n; } Acc8;
+/* r, g, b: the (Laplacian-)kernel-weighted flux; n: the count (radiance gather); m (Laplacian
+ * gather only): the *radiance* kernel K at the Laplacian radius times the flux's luminance, the
+ * plain estimate at R_lap that the two-radius check compares with the one at R (see gather). */
+typedef struct { float8 r, g, b, m; int8 n; } Acc8;
 
 /* Photons [i, end) of one row run: add those within S2 of x, from the front of n, whose tag says
  * row `row_tag` (y, z bits) with x cell in [lox, lox + span] (mod 2^11). */
@@ -248,10 +253,13 @@ inline void scan_run(uint i, const uint end, const float3 x, const float3 n, con
         const uint8 tag = LOADU8((__global const uint*)P + 3u * stride + i);
         const int8 ok = (d2 < S2) & (c > 0.0f) & as_int8((tag >> GRID_TAG_YZ_SHIFT) == (row_tag >> GRID_TAG_YZ_SHIFT))
                         & as_int8(((tag - lox) & GRID_TAG_X_MASK) <= span) & ((int8)((int)(end - i)) > lane);
-        const float8 w = ok ? weight8(d2 * inv_r2, lap) : (float8)(0.0f);
-        a->r += w * LOADF8(F + i);
-        a->g += w * LOADF8(F + stride + i);
-        a->b += w * LOADF8(F + 2u * stride + i);
+        const float8 u = d2 * inv_r2;
+        const float8 w = ok ? weight8(u, lap) : (float8)(0.0f);
+        const float8 fr = LOADF8(F + i), fg = LOADF8(F + stride + i), fb = LOADF8(F + 2u * stride + i);
+        a->r += w * fr;
+        a->g += w * fg;
+        a->b += w * fb;
+        if (lap) a->m += (ok ? weight8(u, 0) : (float8)(0.0f)) * (PPM_LUMA_R * fr + PPM_LUMA_G * fg + PPM_LUMA_B * fb);
         a->n -= ok;
     }
 }
@@ -280,7 +288,9 @@ inline float4 gather_cells(float3 x, float3 n, float S2, int lap, int4 lo, int4 
             acc.x += w * F[i];
             acc.y += w * F[i + stride];
             acc.z += w * F[i + 2u * stride];
-            acc.w += 1.0f;
+            acc.w += lap ? weight8((float8)(d2 * inv_r2), 0).s0
+                               * (PPM_LUMA_R * F[i] + PPM_LUMA_G * F[i + stride] + PPM_LUMA_B * F[i + 2u * stride])
+                         : 1.0f;
         }
     }
     return acc;
@@ -299,6 +309,7 @@ inline float4 gather_grid(float3 x, float3 n, float S2, int lap,
     const uint lox = (uint)lo.x & GRID_TAG_X_MASK;
     Acc8 a;
     a.r = a.g = a.b = (float8)(0.0f);
+    a.m = (float8)(0.0f);
     a.n = (int8)(0);
     for (int iz = lo.z; iz <= hi.z; ++iz)
     for (int iy = lo.y; iy <= hi.y; ++iy) {
@@ -315,6 +326,11 @@ inline float4 gather_grid(float3 x, float3 n, float S2, int lap,
     const int4 n4 = a.n.lo + a.n.hi;
     const float2 r2 = r4.lo + r4.hi, g2 = g4.lo + g4.hi, b2 = b4.lo + b4.hi;
     const int2 n2 = n4.lo + n4.hi;
+    if (lap) {
+        const float4 m4 = a.m.lo + a.m.hi;
+        const float2 m2 = m4.lo + m4.hi;
+        return (float4)(r2.x + r2.y, g2.x + g2.y, b2.x + b2.y, m2.x + m2.y);
+    }
     return (float4)(r2.x + r2.y, g2.x + g2.y, b2.x + b2.y, (float)(n2.x + n2.y));
 }
 
@@ -347,7 +363,7 @@ __kernel void gather(const int n, __global const float4* hp_pos, __global const 
         acc = gather_grid(x, nrm.xyz, r2[gid], 0, ph_pos, ph_flux, ph_dir, stride, cell_start, grid, mask);
         if (lap_scale > 0.0f) {   /* 0: no error estimation, radiance only */
             lacc = gather_grid(x, nrm.xyz, rl2[gid], 1, lp_pos, lp_flux, lp_dir, lstride, lcell_start, lgrid, mask);
-            lacc.xyz *= lap_scale;
+            lacc *= lap_scale;
         }
     }
     out_flux[gid] = acc;

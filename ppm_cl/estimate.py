@@ -30,6 +30,13 @@ METRICS = ("mean", "median", "p95", "max")
 CHANNELS = ("luminance", "rgb")
 
 
+#: The two-radius check (:meth:`ErrorEstimate.structure`): flag where |mean d| is above
+#: ``STRUCTURE_FRACTION`` of the bound at ``STRUCTURE_Z`` standard errors (about 1 in 10^4 by
+#: noise alone on one point).
+STRUCTURE_Z = 3.9
+STRUCTURE_FRACTION = 1.0
+
+
 @dataclass
 class ErrorEstimate:
     passes: int
@@ -43,6 +50,10 @@ class ErrorEstimate:
     bias_spread: np.ndarray  # (P, 4): the confidence half-width of the bias estimate itself
     covered: np.ndarray      # (P,) bool: pixels with a diffuse hitpoint in some pass
     curvature: np.ndarray | None = None   # (P, 4): relative bias the curvature implies at R_lap
+    #: the two-radius check (:meth:`structure`): (P,) mean of d_j = (L_j - M_j) - 1/2 k2 (R_j^2 -
+    #: R_lap,j^2) DL_j (luminance, photon part) and (P,) its standard error
+    two_radius: np.ndarray | None = None
+    two_radius_se: np.ndarray | None = None
 
     def per_pixel(self, which: str = "bound", channel: str = "luminance", relative: bool = False,
                   floor: float | None = None) -> np.ndarray:
@@ -102,6 +113,24 @@ class ErrorEstimate:
                 img = ndimage.binary_dilation(img, iterations=dilate)
             raw = self.covered & img.ravel()
         return raw
+
+    def structure(self, z: float = STRUCTURE_Z, fraction: float = STRUCTURE_FRACTION) -> np.ndarray:
+        """(P,) points whose radiance is **not** locally quadratic between the two radii, though
+        the Laplacian cannot see it: structure finer than the Laplacian's disc (docs/validation.md
+        section 6, the headlamp's rings).
+
+        Where radiance is quadratic over the Laplacian's disc, the radiance kernel's estimate at
+        R and at R_lap differ by their biases only: E[L_j - M_j] = 1/2 k2 (R_j^2 - R_lap,j^2) DL.
+        So the per-pass d_j = (L_j - M_j) - 1/2 k2 (R_j^2 - R_lap,j^2) DL_j have mean 0, and are
+        independent between passes (one set of photons each, both radii). A point is flagged when
+        the lower ``z``-sigma limit of |mean d| exceeds ``fraction`` of its bound: the radius
+        dependence that nothing in the bias model explains is then as large as the error bound
+        claims to be, so the bound does not know."""
+        if self.two_radius is None or self.two_radius_se is None or self.passes < 3:
+            return np.zeros_like(self.covered)
+        with np.errstate(invalid="ignore"):
+            lo = np.abs(self.two_radius) - z * self.two_radius_se
+            return self.covered & np.nan_to_num(lo > fraction * self.bound[:, -1], nan=False)
 
     def bias_uncertain(self) -> np.ndarray:
         """(P,) pixels whose bias estimate's own confidence half-width exceeds the whole bound
@@ -174,4 +203,8 @@ def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str
     lap_lo = np.maximum(np.abs(DL) - tq * se_d, 0.0)
     Lc = np.abs(L[covered, -1]).mean() if covered.any() else 1.0
     curvature = h * prog.radii()[1][:, None] * lap_lo / np.maximum(np.abs(L), 0.05 * Lc + 1e-300)
-    return ErrorEstimate(i, confidence, tq, L, DL, bias, noise, np.abs(bias) + noise, spread, covered, curvature)
+    d_mean = (s.s_a - h * s.s_b) / i
+    d_ss = s.s_aa - 2.0 * h * s.s_ab + h * h * s.s_bb - i * d_mean * d_mean
+    d_se = np.sqrt(np.maximum(d_ss, 0.0) / (i - 1) / i)
+    return ErrorEstimate(i, confidence, tq, L, DL, bias, noise, np.abs(bias) + noise, spread, covered, curvature,
+                         d_mean, d_se)

@@ -42,7 +42,7 @@ class GatherResult:
     flux: np.ndarray      # (P, 3) float32: sum K(t) Phi within R (no eye weight)
     count: np.ndarray     # (P,) float32: photons within R
     lap: np.ndarray       # (P, 3) float32: sum dK(t) Phi within R_lap
-    lap_count: np.ndarray # (P,)
+    lap_k: np.ndarray     # (P,) float32: sum K(t) Y(Phi) within R_lap (the radiance kernel there: two-radius check)
 
 
 @dataclass

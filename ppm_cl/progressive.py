@@ -39,7 +39,8 @@ LUMA = np.array(LUMINANCE_WEIGHTS)
 SCHEDULES = ("global", "per-pixel")
 SCHEDULE_ALIASES = {"pppm": "global", "ppm": "per-pixel"}
 #: State arrays newer than some checkpoints, and their values before any pass.
-OPTIONAL_ARRAYS = {"s_ir2": lambda P: np.zeros(P), "scale": lambda P: np.ones(P)}
+OPTIONAL_ARRAYS = {"s_ir2": lambda P: np.zeros(P), "scale": lambda P: np.ones(P),
+                   **{k: (lambda P: np.zeros(P)) for k in ("s_a", "s_aa", "s_b", "s_bb", "s_ab")}}
 
 
 def with_luminance(rgb: np.ndarray) -> np.ndarray:
@@ -90,6 +91,15 @@ class ProgressiveState:
     s_wy: np.ndarray             # (P,) sum of the eye weights' luminance (for the no-photon bound)
     s_ir2: np.ndarray            # (P,) sum 1 / R_j^2 of the radii actually used (the adaptive radius' variance model)
     scale: np.ndarray            # (P,) radius scale of the current block (adaptive_radius; 1 otherwise)
+    # the two-radius check (ppm_cl/estimate.py, two_radius): per pass, luminance, photon part only,
+    # a_j = L_j - M_j (M_j the radiance kernel's estimate at the Laplacian radius) and
+    # b_j = (R_j^2 - R_lap,j^2) DL_j, so that a_j - 1/2 k2 b_j has mean 0 where radiance is locally
+    # quadratic over the Laplacian's disc
+    s_a: np.ndarray              # (P,) sum a_j
+    s_aa: np.ndarray             # (P,) sum a_j^2
+    s_b: np.ndarray              # (P,) sum b_j
+    s_bb: np.ndarray             # (P,) sum b_j^2
+    s_ab: np.ndarray             # (P,) sum a_j b_j
 
     @classmethod
     def new(cls, r1_sq: np.ndarray, rl1_sq: np.ndarray) -> "ProgressiveState":
@@ -97,7 +107,7 @@ class ProgressiveState:
         z = lambda *s: np.zeros((P, *s))  # noqa: E731
         return cls(0, 0, np.asarray(r1_sq, float).copy(), np.asarray(rl1_sq, float).copy(),
                    np.asarray(r1_sq, float).copy(), z(), z(3), z(3), z(4), z(4), z(4), z(), z(), z(4), z(4), z(4), z(4), z(4), z(), z(), z(), z(),
-                   np.ones(P))
+                   np.ones(P), z(), z(), z(), z(), z())
 
     def arrays(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -160,9 +170,12 @@ class Progressive:
             r2 = s.r_sq
         return r2, s.rl1_sq * schedule_factor(j, self.alpha_laplacian)
 
-    def update(self, weight, valid, direct, flux, count, lap, n_emitted: int):
+    def update(self, weight, valid, direct, flux, count, lap, n_emitted: int, lap_k=None):
         """Fold one pass into the state. ``weight``/``direct``/``flux``/``lap`` are (P, 3) and
-        ``count`` (P,), as returned by the eye pass and the gather for this pass's radii."""
+        ``count`` (P,), as returned by the eye pass and the gather for this pass's radii;
+        ``lap_k`` (P,) the radiance kernel's luminance sum at the Laplacian radius (the two-radius
+        check; None: its sums stay 0). Its eye weight is the luminance of ``weight``, exact for the
+        sensors (weight 1) and for grey surfaces."""
         s = self.state
         r2, rl2 = self.radii()
         w = np.asarray(weight, np.float64)
@@ -184,6 +197,15 @@ class Progressive:
         s.s_lq += np.multiply(L, q, out=t)
         s.s_wy += w @ LUMA
         s.s_ir2 += 1.0 / r2
+        if lap_k is not None:
+            wy = w @ LUMA
+            a = (phi @ LUMA) / r2 - wy * np.asarray(lap_k, np.float64) / rl2
+            b = (r2 - rl2) * DL[:, 3] / r2          # DL was turned into q = R^2 DL in place above
+            s.s_a += a
+            s.s_aa += a * a
+            s.s_b += b
+            s.s_bb += b * b
+            s.s_ab += a * b
         s.s_count += count
         s.n_valid += valid
         s.direct_sum += direct

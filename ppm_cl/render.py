@@ -303,7 +303,8 @@ class Renderer:
             check_finite(j, np.ones_like(sg.flux), np.zeros_like(sg.flux), sg.flux, sg.count, sg.lap,
                          width=self.sensor_set.n_points)
         t1 = time.perf_counter()
-        self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap, o.photons_per_pass)
+        self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap, o.photons_per_pass,
+                                lap_k=g.lap_k)
         if sg is not None:
             self.sensors.update(sg, j, o.photons_per_pass)
         if learn is not None:               # the next block's light selection, from this pass's photons

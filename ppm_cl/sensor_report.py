@@ -8,8 +8,8 @@ For ``-o OUT`` and a sensor named ``NAME``: ``OUT.NAME.csv``, ``OUT.NAME.json``,
   position), ``E, bias, noise, bound`` in the sensor's unit (lux or W/m^2, maintenance factor
   applied; ``bound = |bias| + noise`` at the render's confidence, per point), ``bound_simultaneous``
   (at the level at which all of this sensor's points hold together), ``direct`` (the shadow-ray
-  part), ``photons`` (photons gathered within R over all passes) and ``flag`` (empty, ``curvature``,
-  ``cut`` or both, ``;``-separated: ppm_cl/sensors.py says what they mean).
+  part), ``photons`` (photons gathered within R over all passes) and ``flag`` (empty, or any of
+  ``curvature``, ``cut``, ``structure``, ``;``-separated: ppm_cl/sensors.py says what they mean).
 * **JSON**: :meth:`ppm_cl.sensors.SensorStats.summary` -- E_avg, E_min, E_max and U0 each with
   its interval, the flags, the grid, the radii, and ``I = E d^2`` at the test points.
 * **PNG**: the heat map (the grid's values as cells, isolux (iso-irradiance) contours labelled in
@@ -74,7 +74,9 @@ def csv_text(stats, k: int) -> str:
     for n in range(s.n_points):
         p = sl.start + n
         i, j = (n % s.nx, n // s.nx) if n < s.n_grid else ("", "")
-        flag = ";".join(f for f, on in (("curvature", pt.curvature[p]), ("cut", pt.cut[p])) if on)
+        flags = (("curvature", pt.curvature[p]), ("cut", pt.cut[p]),
+                 ("structure", pt.structure is not None and pt.structure[p]))
+        flag = ";".join(f for f, on in flags if on)
         w.writerow([names[n], i, j, *(_fmt(float(v)) for v in ss.local[p]), *(_fmt(float(v)) for v in ss.world[p]),
                     *(_fmt(float(getattr(pt, a)[p])) for a in ("E", "bias", "noise", "bound")),
                     _fmt(float(sim.bound[p])), _fmt(float(pt.direct[p])), int(pt.photons[p]), flag])

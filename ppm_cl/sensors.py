@@ -254,10 +254,12 @@ class PointTable:
     curvature: np.ndarray     # bool: the curvature flag
     cut: np.ndarray           # bool: the disc is cut by geometry in the plane
     relative_floor: np.ndarray  # per point: the floor of the relative error (1e-3 of its sensor's mean)
+    structure: np.ndarray | None = None  # bool: the two-radius check (ErrorEstimate.structure)
 
     @property
     def flagged(self) -> np.ndarray:
-        return self.curvature | self.cut
+        f = self.curvature | self.cut
+        return f if self.structure is None else f | self.structure
 
     def per_point(self, which: str, relative: bool) -> np.ndarray:
         v = np.abs(getattr(self, which))
@@ -379,7 +381,7 @@ class SensorStats:
         g = [k.gather(r2, rl2) for k in self.kernels]
         if len(g) == 1:
             return g[0]
-        return GatherResult(*(sum(getattr(x, f) for x in g) for f in ("flux", "count", "lap", "lap_count")))
+        return GatherResult(*(sum(getattr(x, f) for x in g) for f in ("flux", "count", "lap", "lap_k")))
 
     def gather(self) -> GatherResult:
         r2, rl2 = self.progressive.radii()
@@ -399,7 +401,7 @@ class SensorStats:
             xb = float(X[sl].mean())
             self.avg_x[k] += xb
             self.avg_xx[k] += xb * xb
-        self.progressive.update(ones, np.ones(P, bool), direct, g.flux, g.count, g.lap, n_emitted)
+        self.progressive.update(ones, np.ones(P, bool), direct, g.flux, g.count, g.lap, n_emitted, lap_k=g.lap_k)
         self.last_crossed = sum(k.crossed for k in self.kernels)
         self.last_stored = sum(k.stored for k in self.kernels)
 
@@ -472,7 +474,7 @@ class SensorStats:
         conf = o.confidence if confidence is None else confidence
         P = ss.n_points
         arrays = {k: np.zeros(P) for k in ("E", "bias", "noise", "bound", "direct", "photons", "floor")}
-        curv, cut = np.zeros(P, bool), np.zeros(P, bool)
+        curv, cut, struct = np.zeros(P, bool), np.zeros(P, bool), np.zeros(P, bool)
         rl = np.sqrt(self.progressive.radii()[1])
         i = max(self.state.passes, 1)
         for k, s in enumerate(ss.sensors):
@@ -498,8 +500,9 @@ class SensorStats:
                                                              dilate=int(round(k)) if k >= 1 else 0)
             curv[sl] = f
             cut[sl] = self.cut_distance[sl] < rl[sl]
+            struct[sl] = est.structure()
         return PointTable(arrays["E"], arrays["bias"], arrays["noise"], arrays["bound"], arrays["direct"],
-                          arrays["photons"], curv, cut, arrays["floor"])
+                          arrays["photons"], curv, cut, arrays["floor"], struct)
 
     def aggregates(self, pt: PointTable, sim: PointTable, relative: bool) -> dict:
         """mean / median / p95 / max of the per-point bound (and its bias and noise parts) over all
@@ -558,6 +561,7 @@ class SensorStats:
             "mean_radius": float(np.sqrt(st.r_sq).mean()), "laplacian_radius": float(np.sqrt(rl2).mean()),
             "error": agg["bound"], "bias": agg["bias"], "noise": agg["noise"],
             "flagged": float(pt.flagged.mean()), "cut": float(pt.cut.mean()),
+            "structure": float(pt.structure.mean()) if pt.structure is not None else 0.0,
             "confidence": o.confidence, "relative": o.relative, "simultaneous": o.simultaneous,
             "simultaneous_level": simultaneous_level(o.confidence, self.sset.n_points, o.simultaneous),
             "per_sensor": per,
@@ -613,6 +617,7 @@ class SensorStats:
                      "high": float(mhi / alo) if alo > 0 else float("inf")}
         out["flagged"] = int(pt.flagged[sl][:ng].sum())
         out["cut"] = int(pt.cut[sl][:ng].sum())
+        out["structure"] = int(pt.structure[sl][:ng].sum()) if pt.structure is not None else 0
         rel = pt.per_point("bound", True)[sl][:ng]
         sim_all = self.points(simultaneous=True)
         out["max_relative_bound"] = float(rel.max())

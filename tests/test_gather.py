@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from ppm_cl.constants import LUMINANCE_WEIGHTS
 from ppm_cl import smoothing
 from ppm_cl.constants import EMPTY_KEY, in_laplacian_subset, next_pow2
 from ppm_cl.passes import PhotonGrid
@@ -86,6 +87,8 @@ def oracle(pos, pw, dirs, used, in_lap, lap_scale, hp_pos, hp_nrm, r2, rl2, kern
     r2 = np.asarray(r2, np.float32).astype(np.float64)
     rl2 = np.asarray(rl2, np.float32).astype(np.float64)
     res = {k + s: np.zeros((P, 4)) for k in ("flux", "lap") for s in ("", "_slack", "_abs", "_floor")}
+    res.update({"lapk" + s: np.zeros(P) for s in ("", "_slack", "_abs", "_floor")})
+    lum = phi @ np.array(LUMINANCE_WEIGHTS)
     tt = np.linspace(0, 1, 2001)
     kmax = {"flux": np.abs(kernel.value(tt)).max(), "lap": np.abs(lap_kernel.laplacian(tt)).max()}
     lists = tree.query_ball_point(x, np.sqrt(np.maximum(r2, rl2)) + 2 * AMBIG)
@@ -113,15 +116,24 @@ def oracle(pos, pw, dirs, used, in_lap, lap_scale, hp_pos, hp_nrm, r2, rl2, kern
             res[name + "_slack"][h, 3] = amb.sum()
             res[name + "_abs"][h, :3] = np.abs(w[sure]).sum(axis=0)
             res[name + "_floor"][h, :3] = 1e-5 * scale * kmax[name] * phi[idx][sure | amb].sum(axis=0)
+            if name == "lap":       # lap.w: the radiance kernel at the Laplacian radius, luminance
+                wk = scale * kernel.value(np.minimum(d / R, 1.0)) * lum[idx]
+                res["lapk"][h] = wk[sure].sum()
+                res["lapk_slack"][h] = np.abs(wk[amb]).sum()
+                res["lapk_abs"][h] = np.abs(wk[sure]).sum()
+                res["lapk_floor"][h] = 1e-5 * scale * kmax["flux"] * lum[idx][sure | amb].sum()
     return res
 
 
 def check(dev_flux, dev_lap, ref, min_found=100):
     # counts: exact for the certain photons, plus at most the ambiguous ones
-    for name, got in (("flux", dev_flux), ("lap", dev_lap)):
-        c, s = ref[name][:, 3], ref[name + "_slack"][:, 3]
-        bad = (got[:, 3] < c) | (got[:, 3] > c + s)
-        assert not bad.any(), f"{name} counts differ at {np.flatnonzero(bad)[:10]}: {got[bad, 3][:10]} vs {c[bad][:10]}"
+    c, s = ref["flux"][:, 3], ref["flux_slack"][:, 3]
+    bad = (dev_flux[:, 3] < c) | (dev_flux[:, 3] > c + s)
+    assert not bad.any(), f"counts differ at {np.flatnonzero(bad)[:10]}: {dev_flux[bad, 3][:10]} vs {c[bad][:10]}"
+    # the Laplacian gather's w: sum of the radiance kernel at R_lap times the flux's luminance
+    tol = 1e-4 * ref["lapk_abs"] + ref["lapk_slack"] + ref["lapk_floor"] + 1e-30
+    bad = np.abs(dev_lap[:, 3] - ref["lapk"]) >= tol
+    assert not bad.any(), f"lap.w differs at {np.flatnonzero(bad)[:10]}: {dev_lap[bad, 3][:5]} vs {ref['lapk'][bad][:5]}"
     assert ref["flux"][:, 3].sum() >= min_found and ref["lap"][:, 3].sum() >= min_found  # the test has data
     # sums: 1e-4 of the sum of |terms| (float32 accumulation), plus the ambiguous photons, plus a
     # floor of 1e-5 max|K| per unit flux for the float32 evaluation of the polynomial itself (see
