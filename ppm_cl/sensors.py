@@ -48,6 +48,13 @@ Where the bias model fails (``flag`` per point):
   sensor's grid (neither on a grid coarser than the Laplacian's disc). Hard shadows of point and spot lights
   never trip it with shadow rays: the direct part is exact and has no kernel.
 
+* structure finer than the Laplacian's disc (``structure``): the two-radius check
+  (:meth:`ErrorEstimate.structure`) compares each pass's plain estimate at R with the radiance
+  kernel's at R_lap. Where radiance is quadratic over that disc they differ by
+  ``1/2 k2 (R^2 - R_lap^2) DL`` only. Where the unexplained difference is significant (3.9
+  sigma) and as large as the bound, the bound does not know. This is what fires on the headlamp's
+  1.2 cm rings (scenes/headlamp-line.toml), which the Laplacian averages away.
+
 The target counts as met only while at most ``max_flagged`` of the points are flagged, as for
 pixels.
 

@@ -189,9 +189,12 @@ def _gather_one_disc(device, n, R=0.05, seed=1):
 def test_float32_gather_sums_against_float64(device):
     n = 10**5
     flux, lap, ref, lref, labs = _gather_one_disc(device, n)
-    assert flux[3] == n and lap[3] == n                       # counts exact (float32 is exact to 2^24)
+    assert flux[3] == n                                       # the count is exact (float32 is exact to 2^24)
     rel = np.abs(flux[:3] - ref) / ref
     assert np.all(rel <= 1e-4), rel
+    # lap.w: the radiance kernel at the Laplacian radius (here the same radius) times luminance
+    y = ref @ np.array([0.2126, 0.7152, 0.0722])
+    assert abs(lap[3] - y) <= 1e-4 * y, (lap[3], y)
     assert np.all(np.abs(lap[:3] - lref) <= 1e-6 * labs), (lap[:3], lref, labs)
 
 
