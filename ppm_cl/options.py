@@ -267,7 +267,7 @@ class RenderOptions:
     checkpoint_seconds: float = option(120.0, "with --cluster: the least wall time between periodic checkpoints; a "
                                        "merged block that crosses a multiple of checkpoint_every writes one only "
                                        "if this long has passed since the last (or the start), since each rewrites "
-                                       "the whole state, 376 bytes a pixel (296 MB at 1024x768); the final "
+                                       "the whole state, 432 bytes a pixel (340 MB at 1024x768); the final "
                                        "checkpoint is always written; 0: every such block", kind="float", unit="s",
                                        resume=True, check=_at_least(0), group="cluster")
 
