@@ -131,7 +131,7 @@ def parse_sensors(top, builder) -> list[Sensor]:
     """The scene's ``[[sensors]]`` tables (``top``: the file's top-level table reader of
     :mod:`ppm_cl.scene.format`; ``builder`` records coordinates and sizes for its extent checks).
     Every problem is a SceneError naming the file, the table, the field and the value."""
-    from .format import MAX_COORD, _array_of_tables, _suggest
+    from .format import MAX_COORD, _array_of_tables
     out: list[Sensor] = []
     seen: dict[str, str] = {}
     for t in _array_of_tables(top, "sensors"):
