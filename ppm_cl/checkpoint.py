@@ -1,8 +1,8 @@
 """Checkpoints: the full progressive state and the options that shaped it, in one ``.npz``.
 
 :func:`save` writes atomically (a per-process temporary file next to the target, fsync, rename),
-so a save that dies mid-write leaves the previous checkpoint intact. The archive is compressed
-(zip deflate). :func:`load` rebuilds a :class:`~ppm_cl.render.Renderer` from it: the scene file
+so a save that dies mid-write leaves the previous checkpoint intact. The final checkpoint's
+archive deflates the arrays that compress (:func:`write_npz`); any ``.npz`` reader loads it. :func:`load` rebuilds a :class:`~ppm_cl.render.Renderer` from it: the scene file
 the checkpoint names, the options it recorded, the device set it ran on (unless another is asked
 for), and the state, so the render continues bit-identically on the same devices.
 
@@ -38,10 +38,45 @@ class CheckpointError(PpmClError, ValueError):
     """A checkpoint that cannot be read, or a resume that would change what shaped the estimate."""
 
 
+#: A member is deflated when a sample of it shrinks to less than this fraction (:func:`write_npz`).
+DEFLATE_BELOW = 0.8
+
+
+def _deflates(a: np.ndarray) -> bool:
+    """Whether deflating ``a`` pays: zlib (level 1) on 16 evenly spaced 4 KiB pieces of its bytes
+    shrinks them below :data:`DEFLATE_BELOW` of their size. Arrays of zeros, constant radii and
+    integer counts do (to a few per cent); the per-pass float64 sums of noisy data do not (about
+    0.94 at level 6, for ~40 ms per MB of compression)."""
+    b = np.ascontiguousarray(a).reshape(-1).view(np.uint8)
+    if b.size <= 64 << 10:
+        sample = b.tobytes()
+    else:
+        starts = np.linspace(0, b.size - 4096, 16).astype(np.int64)
+        sample = b"".join(b[s:s + 4096].tobytes() for s in starts)
+    return len(sample) > 0 and len(zlib.compress(sample, 1)) < DEFLATE_BELOW * len(sample)
+
+
+def write_npz(f, arrays: dict, compress: bool) -> None:
+    """``arrays`` as an ``.npz`` archive (what ``np.savez`` writes, readable by ``np.load``) on the
+    open binary file ``f``. With ``compress`` each member that :func:`_deflates` is zip-deflated
+    (zlib's default level, as ``np.savez_compressed``) and the others are stored: at 512x384 the
+    nine per-pass sums of noisy float64 shrink by 6 % for 2.1 s of compression
+    (docs/performance.md), while the zeros and constants, most of the gain, take milliseconds."""
+    import time
+    stamp = time.localtime(time.time())[:6]
+    with zipfile.ZipFile(f, mode="w", allowZip64=True) as zf:
+        for name, value in arrays.items():
+            a = np.asanyarray(value)
+            info = zipfile.ZipInfo(name + ".npy", date_time=stamp)
+            info.compress_type = zipfile.ZIP_DEFLATED if compress and _deflates(a) else zipfile.ZIP_STORED
+            with zf.open(info, "w", force_zip64=True) as out:
+                np.lib.format.write_array(out, a, allow_pickle=False)
+
+
 def save(r, path: str | os.PathLike, compress: bool = True) -> Path:
     """Write ``r``'s state to ``path`` atomically; returns the path. ``compress``: zip-deflate
-    the arrays (measured at 512x384 after 4 passes of cornell-caustics: 73.9 MB in 0.11 s plain,
-    32.3 MB in 1.3 s compressed; the zeros of the unused schedule's arrays are most of the gain).
+    the arrays that compress (:func:`write_npz`; at 512x384, 1 pass of smallppm: 77 MB plain,
+    47.8 MB in 2.2 s deflating every array, 57 MB in ~0.1 s deflating only those that compress).
     The run loop writes its periodic checkpoints plain and the final one compressed."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
@@ -54,8 +89,8 @@ def save(r, path: str | os.PathLike, compress: bool = True) -> Path:
         with open(tmp, "wb") as f:
             sensors = r.sensors                        # the sensors' own state, prefixed (ppm_cl/sensors.py)
             extra = {f"{SENSOR_PREFIX}{k}": v for k, v in sensors.arrays().items()} if sensors is not None else {}
-            (np.savez_compressed if compress else np.savez)(f, __meta__=np.array(json.dumps(meta, default=list)),
-                                                            **r.state.arrays(), **extra)
+            write_npz(f, {"__meta__": np.array(json.dumps(meta, default=list)), **r.state.arrays(), **extra},
+                      compress)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

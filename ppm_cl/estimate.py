@@ -22,8 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage, stats
-
+from . import lazy
 from .progressive import Progressive
 
 METRICS = ("mean", "median", "p95", "max")
@@ -96,10 +95,9 @@ class ErrorEstimate:
         if shape is not None:
             img = raw.reshape(shape)
             if min_neighbours > 0:
-                count = ndimage.uniform_filter(img.astype(float), size=3, mode="constant") * 9.0
-                img = img & (count >= min_neighbours + 1 - 1e-6)
+                img = img & (box3_count(img) >= min_neighbours + 1)
             if dilate > 0:
-                img = ndimage.binary_dilation(img, iterations=dilate)
+                img = dilate_cross(img, dilate)
             raw = self.covered & img.ravel()
         return raw
 
@@ -111,6 +109,24 @@ class ErrorEstimate:
 
 
 SAMPLES = ("paired", "pooled")
+
+
+def box3_count(img: np.ndarray) -> np.ndarray:
+    """(H, W) int: the True pixels of the 3x3 box around each pixel of the bool image (itself
+    included, outside the image False): ``9 * ndimage.uniform_filter(img, 3, mode="constant")``
+    in integers, without scipy.ndimage's 0.35 s import (tests/test_flagging.py compares them)."""
+    h, w = img.shape
+    p = np.pad(img.astype(np.int16), 1)
+    return sum(p[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3))
+
+
+def dilate_cross(img: np.ndarray, iterations: int) -> np.ndarray:
+    """``ndimage.binary_dilation(img, iterations=iterations)`` (the 4-neighbour cross, outside the
+    image False), ``iterations >= 1``."""
+    for _ in range(int(iterations)):
+        p = np.pad(img, 1)
+        img = p[1:-1, 1:-1] | p[:-2, 1:-1] | p[2:, 1:-1] | p[1:-1, :-2] | p[1:-1, 2:]
+    return img
 
 
 def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str = "paired",
@@ -160,7 +176,7 @@ def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str
         sx = s.s_l - c * s.s_r2[:, None]
         sxx = s.s_ll - 2.0 * c * s.s_rl + c * c * s.s_r4[:, None]
     var = np.maximum(sxx - sx * sx / i, 0.0) / (i - 1)
-    tq = float(stats.t.ppf(1.0 - (1.0 - confidence) / 2.0, i - 1))
+    tq = lazy.t_quantile(1.0 - (1.0 - confidence) / 2.0, i - 1)
     noise = tq * np.sqrt(var / i)
     if photon_bound is not None:
         blind = covered & (s.s_count == 0)

@@ -81,8 +81,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
-
+from . import lazy
 from .constants import COUNT_SHIFT, F4, SEGMENT_MASK, next_pow2
 from .direct import DirectLight
 from .errors import PpmClError
@@ -585,7 +584,7 @@ class SensorStats:
             return out
         # the average: its own paired per-pass samples
         def avg_interval(level):
-            t = float(stats.t.ppf(1.0 - (1.0 - level) / 2.0, i - 1))
+            t = lazy.t_quantile(1.0 - (1.0 - level) / 2.0, i - 1)
             var = max(self.avg_xx[k] - self.avg_x[k] ** 2 / i, 0.0) / (i - 1)
             bias = float(pt.bias[sl][:ng].mean())
             half = abs(bias) + t * math.sqrt(var / i) * sc

@@ -117,9 +117,12 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import optimize, special, stats
 
+from . import lazy
 from .estimate import ErrorEstimate
+
+# imported at first use: scipy.stats and scipy.optimize cost about 1 s of start-up (ppm_cl/lazy.py)
+optimize, special, stats = (lazy.module(f"scipy.{m}") for m in ("optimize", "special", "stats"))
 
 TARGETS = ("bound", "mean-error")
 SQRT_2_PI = math.sqrt(2.0 / math.pi)
@@ -249,7 +252,7 @@ def _as_estimate(x) -> ErrorEstimate:
         bias = bias[:, None]
     passes = int(d["passes"])
     conf = float(d.get("confidence", 0.9))
-    t = float(stats.t.ppf(1.0 - (1.0 - conf) / 2.0, passes - 1)) if passes >= 2 else float("nan")
+    t = lazy.t_quantile(1.0 - (1.0 - conf) / 2.0, passes - 1) if passes >= 2 else float("nan")
     col = lambda a: (lambda v: v[:, None] if v.ndim == 1 else v)(np.asarray(a, np.float64))  # noqa: E731
     if "sigma" in d:
         noise = col(d["sigma"]) * t
@@ -328,8 +331,8 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where(sp > 0, np.abs(b) / np.where(sp > 0, sp, 1.0), np.inf)
     cc = float(c4(nu))
-    var_m = (2.0 * stats.norm.pdf(r)) ** 2 * sp2 * (1.0 / cc ** 2 - 1.0) \
-        + (2.0 * stats.norm.cdf(r) - 1.0) ** 2 * tau * tau
+    var_m = (2.0 * lazy.norm_pdf(r)) ** 2 * sp2 * (1.0 / cc ** 2 - 1.0) \
+        + (2.0 * lazy.norm_cdf(r) - 1.0) ** 2 * tau * tau
     # E[B^2 + s^2 - k tau^2] = beta^2 + sigma_u^2 = E e^2, and E[m_hat^2] = m^2 + Var m_hat
     var_e = np.maximum(b * b + s * s - k * tau * tau - mhat * mhat + var_m, 0.0)
     var = var_e + var_m
@@ -368,7 +371,7 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
         bnd = est.per_pixel("bound", channel, relative)[fl]
         gap = np.where(np.isfinite(bnd), bnd - v[fl], 0.0)
         flag_extra = float(np.maximum(gap, 0.0).sum()) / n
-    upper = value + float(stats.norm.ppf(conf)) * se + extra + flag_extra
+    upper = value + lazy.norm_ppf(conf) * se + extra + flag_extra
     return MeanError(value, upper, se, conf, est.passes, n, relative, channel, v if keep_per_pixel else None,
                      int(bl.sum()), extra, int(fl.sum()), flag_extra)
 
@@ -502,7 +505,7 @@ class StopPredictor:
         """(F_i, sqrt(G_i), t_nu c4_nu) at passes i."""
         i = np.asarray(i, np.float64)
         F, G = schedule_sums(i, self.alpha)
-        tq = stats.t.ppf(1.0 - (1.0 - self.confidence) / 2.0, i - 1.0)
+        tq = lazy.t_quantile(1.0 - (1.0 - self.confidence) / 2.0, i - 1.0)
         return F, np.sqrt(G), tq * c4(i - 1.0)
 
     def _psi(self, i, A, C, C2=0.0, C3=0.0, D=0.0):
@@ -625,7 +628,7 @@ class StopPredictor:
             if i_star is None:
                 return Prediction(None, now_pass=i_now, amplitudes=fitted, reason=(
                     f"not within {self.max_passes} passes at the fitted rate"), **base)
-            z = float(stats.norm.ppf(0.5 + self.interval / 2.0))
+            z = lazy.norm_ppf(0.5 + self.interval / 2.0)
             width = math.exp(z * max(res, self.residual_floor))
             lo = self._cross(fitted, 1.0 / width, i_now + 1) or i_star
             hi = self._cross(fitted, width, i_now + 1) or self.max_passes

@@ -334,3 +334,40 @@ def test_curvature_flag_ignores_pure_noise_laplacians():
     e = estimate(sy.prog, K2, 0.9)
     assert e.flagged().mean() <= 0.1 + binom_tol(0.1, 4000)
     assert estimate(sy.prog, K2, 0.9, "pooled").bias_uncertain().mean() > 0.5
+
+
+# --- scipy.stats' functions without scipy.stats (ppm_cl/lazy.py: the start-up import) ---------
+def test_t_quantile_is_scipy_stats():
+    """lazy.t_quantile is stats.t.ppf bit for bit over the degrees of freedom and levels a render
+    uses (scalars and arrays, NaN where df <= 0); a version that computes the quantile another
+    way (a series, Cornish-Fisher) differs in the last bits and fails here."""
+    from ppm_cl import lazy
+    dfs = np.concatenate([np.arange(1, 3000), [0.5, 2.5, 1e4, 1e6, 1e9]])
+    for q in (0.5, 0.6827, 0.75, 0.9, 0.95, 0.975, 0.995, 0.9995, 1 - 1e-9):
+        want = stats.t.ppf(q, dfs)
+        assert np.array_equal(lazy.t_quantile(q, dfs), want)
+        assert all(lazy.t_quantile(q, int(d)) == float(stats.t.ppf(q, int(d))) for d in dfs[:50])
+    assert np.array_equal(lazy.t_quantile(0.95, np.array([-1.0, 0.0, 1.0])), stats.t.ppf(0.95, [-1.0, 0.0, 1.0]),
+                          equal_nan=True)
+
+
+def test_norm_functions_are_scipy_stats():
+    from ppm_cl import lazy
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.normal(size=20000) * 8, rng.exponential(size=2000) * 40,
+                        [np.inf, -np.inf, np.nan, 0.0, -0.0, 1e-300, 38.5, 1e10]])
+    for a in (x, x.reshape(-1, 4)):
+        assert np.array_equal(lazy.norm_pdf(a), stats.norm.pdf(a), equal_nan=True)
+        assert np.array_equal(lazy.norm_cdf(a), stats.norm.cdf(a), equal_nan=True)
+    q = rng.uniform(size=20000)
+    assert np.array_equal(lazy.norm_ppf(q), stats.norm.ppf(q))
+    assert all(lazy.norm_ppf(float(v)) == float(stats.norm.ppf(v)) for v in q[:200])
+
+
+def test_lazy_module_imports_at_first_use():
+    import subprocess
+    import sys
+    code = ("import sys; from ppm_cl import lazy; m = lazy.module('json.tool'); a = 'json.tool' in sys.modules; "
+            "m.main; print(a, 'json.tool' in sys.modules, lazy.module('json.tool') is sys.modules['json.tool'])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "True", "True"]

@@ -78,3 +78,20 @@ def test_flagged_concentrates_at_the_shadow_edge(shadow):
     f = r.flagged(e)
     assert f[band & e.covered].mean() > 0.2
     assert f[band & e.covered].mean() > 5 * f[far & e.covered].mean()
+
+
+def test_flag_filters_are_scipy_ndimage():
+    """estimate.box3_count / dilate_cross (numpy, so a render need not import scipy.ndimage) give
+    exactly the neighbour count and the dilation the flag was calibrated with; an off-by-one in
+    the box, a border that wraps (np.roll) or an 8-neighbour dilation fails here."""
+    import numpy as np
+    from ppm_cl.estimate import box3_count, dilate_cross
+    rng = np.random.default_rng(5)
+    for shape, p in (((37, 53), 0.05), ((8, 8), 0.3), ((1, 9), 0.5), ((64, 48), 0.01)):
+        img = rng.random(shape) < p
+        want = ndimage.uniform_filter(img.astype(float), size=3, mode="constant") * 9.0
+        assert np.array_equal(box3_count(img), np.rint(want).astype(int))
+        for m in (1, 2):
+            assert np.array_equal(box3_count(img) >= m + 1, want >= m + 1 - 1e-6)
+        for it in (1, 2, 3):
+            assert np.array_equal(dilate_cross(img, it), ndimage.binary_dilation(img, iterations=it))

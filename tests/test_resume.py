@@ -134,7 +134,7 @@ def test_checkpoint_crash_mid_write_keeps_previous(tmp_path, small_renderer, mon
     saved = {k: np.copy(v) for k, v in r.state.arrays().items()}
     r.step()
 
-    real = np.savez_compressed
+    real = checkpoint.write_npz
 
     def dying_savez(f, *a, **kw):        # writes a real partial archive, then "crashes"
         buf = io.BytesIO()
@@ -142,7 +142,7 @@ def test_checkpoint_crash_mid_write_keeps_previous(tmp_path, small_renderer, mon
         f.write(buf.getvalue()[: len(buf.getvalue()) // 2])
         raise OSError(28, "No space left on device (simulated)")
 
-    monkeypatch.setattr(np, "savez_compressed", dying_savez)
+    monkeypatch.setattr(checkpoint, "write_npz", dying_savez)
     with pytest.raises(OSError, match="simulated"):
         checkpoint.save(r, ck)
     monkeypatch.undo()
@@ -158,7 +158,7 @@ def test_checkpoint_crash_mid_write_keeps_previous(tmp_path, small_renderer, mon
 
 
 def test_checkpoint_killed_mid_write_keeps_previous(tmp_path):
-    """A process killed (SIGKILL) inside np.savez_compressed: the real thing, not a monkeypatch."""
+    """A process killed (SIGKILL) inside the archive write: the real thing, not a monkeypatch."""
     ck = tmp_path / "c.ckpt.npz"
     script = f"""
 import os, signal, numpy as np
@@ -171,7 +171,7 @@ def savez(f, *a, **kw):
     f.write(b"PK\\x03\\x04 partial")
     f.flush()
     os.kill(os.getpid(), signal.SIGKILL)
-np.savez_compressed = savez
+checkpoint.write_npz = savez
 r.step()
 checkpoint.save(r, {str(ck)!r})
 """
