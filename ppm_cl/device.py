@@ -8,7 +8,12 @@ Everything that touches ``pyopencl.Platform``/``Device``/``Program`` lives here:
   build options in one place (:data:`BUILD_OPTIONS`, the shared constants of
   :func:`ppm_cl.constants.defines` and the struct declarations of :mod:`ppm_cl.layouts`) and
   launches kernels with an explicit local size and a padded global size (PoCL recompiles for
-  every new local size).
+  every new local size);
+* :class:`ProgramCache` keeps the built programs' binaries across runs (``~/.cache/ppm-cl/kernels``,
+  ``PPM_CL_CACHE_DIR``; ``PPM_CL_NO_CACHE=1`` turns it off), keyed on everything that shapes a
+  binary: the source with every file it includes, the build options and the device, driver and
+  platform (PoCL, LLVM) versions. A hit skips the compiler (PoCL's own cache still runs its
+  preprocessor and hashes the result: 30-40 ms a program here, against 4 ms from a binary).
 
 The default device is PoCL's CPU device, chosen explicitly by platform name, because two PoCL
 platforms (a system one and the one from ``pocl-binary-distribution``) can be visible at once.
@@ -17,6 +22,8 @@ from __future__ import annotations
 
 from .errors import PpmClError
 
+import hashlib
+import logging
 import os
 import re
 from dataclasses import dataclass, field
@@ -32,6 +39,9 @@ BUILD_OPTIONS = ["-cl-std=CL1.2"]
 
 #: Default work-group size. Every launch passes it explicitly and pads the global size.
 LOCAL_SIZE = 64
+
+
+log = logging.getLogger(__name__)
 
 
 class DeviceError(PpmClError, RuntimeError):
@@ -156,6 +166,137 @@ def _select_one(part: str, devs) -> tuple[cl.Platform, cl.Device]:
                       f"`ppm-cl devices` lists {[d.name for _, _, _, d in devs]}")
 
 
+# --- the program binary cache ------------------------------------------------------------------
+#: Bumped when the entry format or the key's recipe changes: old entries are then never read.
+CACHE_FORMAT = 1
+_MAGIC = b"ppm-cl program binary\n"
+_INCLUDE = re.compile(r'^\s*#\s*include\s*[<"]([^>"]+)[>"]', re.M)
+
+
+def cache_dir() -> Path | None:
+    """Where program binaries are kept: ``$PPM_CL_CACHE_DIR``, else ``$XDG_CACHE_HOME/ppm-cl/kernels``
+    (``~/.cache/ppm-cl/kernels``); None when ``PPM_CL_NO_CACHE`` is set to anything but 0/empty."""
+    if os.environ.get("PPM_CL_NO_CACHE", "").strip() not in ("", "0"):
+        return None
+    if os.environ.get("PPM_CL_CACHE_DIR"):
+        return Path(os.environ["PPM_CL_CACHE_DIR"]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "ppm-cl" / "kernels"
+
+
+def device_identity(platform: cl.Platform, device: cl.Device) -> dict:
+    """What tells one device's binaries from another's: the platform (name, vendor, version, which
+    for PoCL names its own and LLVM's versions), the device (name, vendor, vendor id, type, OpenCL
+    and driver versions, compute units) and pyopencl's version (it adds build options). A binary
+    is never loaded on a device whose identity differs in any of them."""
+    return {"platform": platform.name.strip(), "platform_vendor": platform.vendor.strip(),
+            "platform_version": platform.version.strip(), "device": device.name.strip(),
+            "vendor": device.vendor.strip(), "vendor_id": int(device.vendor_id), "type": int(device.type),
+            "version": device.version.strip(), "driver": device.driver_version.strip(),
+            "compute_units": int(device.max_compute_units), "pyopencl": cl.VERSION_TEXT}
+
+
+def source_closure(src: str, include_dirs: list[Path]) -> list[tuple[str, str]]:
+    """(include name, file content) of every file ``src`` includes, recursively, in the order
+    found, each once; a name found in no include folder (a system header, or one behind an
+    ``#if`` that is never on) is recorded as missing. Every ``#include`` line counts, active or
+    not, so the list covers at least what the compiler reads."""
+    out, seen, todo = [], set(), [(src, None)]
+    while todo:
+        text, here = todo.pop(0)
+        for name in _INCLUDE.findall(text):
+            dirs = ([here] if here is not None else []) + list(include_dirs)
+            found = next((d / name for d in dirs if (d / name).is_file()), None)
+            key = str(found.resolve()) if found is not None else f"<missing>{name}"
+            if key in seen:
+                continue
+            seen.add(key)
+            body = found.read_text() if found is not None else ""
+            out.append((name, body))
+            if found is not None:
+                todo.append((body, found.parent))
+    return out
+
+
+def cache_key(src: str, options: list[str], identity: dict, include_dirs: list[Path]) -> str:
+    """SHA-256 over everything that shapes a program binary: :data:`CACHE_FORMAT`, the source and
+    the content of every file it includes (:func:`source_closure`), the build options (with the
+    ``PYOPENCL_BUILD_OPTIONS`` pyopencl appends), every ``POCL_*`` setting of the environment
+    (they may change how PoCL compiles) and the :func:`device_identity`."""
+    h = hashlib.sha256()
+
+    def put(tag: str, value: str):
+        b = value.encode()
+        h.update(f"{tag}:{len(b)}:".encode() + b)
+    put("format", str(CACHE_FORMAT))
+    put("source", src)
+    for name, body in source_closure(src, include_dirs):
+        put("include", name)
+        put("body", body)
+    for o in options:
+        put("option", o)
+    put("pyopencl_options", os.environ.get("PYOPENCL_BUILD_OPTIONS", ""))
+    for k in sorted(k for k in os.environ if k.startswith("POCL_")):
+        put("env", f"{k}={os.environ[k]}")
+    for k, v in sorted(identity.items()):
+        put("device", f"{k}={v}")
+    return h.hexdigest()
+
+
+class ProgramCache:
+    """Program binaries on disk, one file per :func:`cache_key`: ``<dir>/<key[:2]>/<key>.bin``
+    holding a magic line, the SHA-256 of the binary and the binary. :meth:`load` returns None for
+    a missing entry and for one that is unreadable, truncated or fails its checksum (counted in
+    ``stats["corrupt"]``); the caller then builds from source and stores the result (:meth:`store`)
+    (atomically: a temporary file renamed into place, so readers never see half an entry). A
+    binary that the driver refuses although its checksum holds (``Device`` counts it as
+    ``stale``) is rebuilt and replaced the same way. Failing to write (a read-only or full disk)
+    only loses the saving: it is logged, never raised."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self.stats = {"hit": 0, "miss": 0, "corrupt": 0, "stale": 0, "stored": 0, "write_failed": 0}
+
+    def path(self, key: str) -> Path:
+        return self.root / key[:2] / f"{key}.bin"
+
+    def load(self, key: str) -> bytes | None:
+        p = self.path(key)
+        try:
+            data = p.read_bytes()
+        except FileNotFoundError:
+            self.stats["miss"] += 1
+            return None
+        except OSError as err:
+            log.debug("program cache: cannot read %s (%s)", p, err)
+            self.stats["miss"] += 1
+            return None
+        n = len(_MAGIC)
+        body = data[n + 32:]
+        if data[:n] != _MAGIC or len(data) <= n + 32 or hashlib.sha256(body).digest() != data[n:n + 32]:
+            log.debug("program cache: %s is corrupt; rebuilding", p)
+            self.stats["corrupt"] += 1
+            return None
+        self.stats["hit"] += 1
+        return body
+
+    def store(self, key: str, binary: bytes) -> None:
+        p = self.path(key)
+        tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            tmp.write_bytes(_MAGIC + hashlib.sha256(binary).digest() + binary)
+            os.replace(tmp, p)
+            self.stats["stored"] += 1
+        except OSError as err:
+            log.debug("program cache: cannot write %s (%s)", p, err)
+            self.stats["write_failed"] += 1
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:
+                pass
+
+
 @dataclass
 class Device:
     """One OpenCL device with its context, queue and program cache."""
@@ -166,10 +307,15 @@ class Device:
     queue: cl.CommandQueue = field(init=False)
     _programs: dict = field(init=False, default_factory=dict)
     _layout_header: str | None = field(init=False, default=None)
+    #: The on-disk binary cache (:class:`ProgramCache`; None: :func:`cache_dir` is off).
+    binary_cache: ProgramCache | None = field(init=False, default=None)
 
     def __post_init__(self):
         self.ctx = cl.Context([self.device])
         self.queue = cl.CommandQueue(self.ctx)
+        root = cache_dir()
+        self.binary_cache = ProgramCache(root) if root is not None else None
+        self._identity = None
 
     @property
     def info(self) -> dict:
@@ -207,11 +353,32 @@ class Device:
             opts += [f"-I{src_dir}", f"-I{_pyopencl_include()}"]
             for k, v in sorted(_build_defines(defines).items()):
                 opts.append(f"-D{k}={v}")
-            try:
-                prog = cl.Program(self.ctx, src).build(options=opts)
-            except cl.RuntimeError as err:  # the build log names the file and line
-                raise DeviceError(f"OpenCL build of {path} failed on {self.device.name.strip()}:\n{err}") from None
+            prog = self._build(path, src, opts, [path.parent, src_dir, _pyopencl_include()])
             self._programs[key] = prog
+        return prog
+
+    def _build(self, path: Path, src: str, opts: list[str], include_dirs: list[Path]) -> cl.Program:
+        """The program from the binary cache, else built from source (and then stored there)."""
+        cache, ckey = self.binary_cache, None
+        if cache is not None:
+            if self._identity is None:
+                self._identity = device_identity(self.platform, self.device)
+            ckey = cache_key(src, opts, self._identity, include_dirs)
+            binary = cache.load(ckey)
+            if binary is not None:
+                try:
+                    return cl.Program(self.ctx, [self.device], [binary]).build(options=opts)
+                except (cl.Error, ValueError) as err:    # refused by the driver: rebuild from source
+                    log.debug("program cache: the driver refused %s (%s); rebuilding", cache.path(ckey), err)
+                    cache.stats["stale"] += 1
+        try:
+            prog = cl.Program(self.ctx, src).build(options=opts)
+        except cl.RuntimeError as err:  # the build log names the file and line
+            raise DeviceError(f"OpenCL build of {path} failed on {self.device.name.strip()}:\n{err}") from None
+        if cache is not None:
+            binaries = prog.binaries
+            if len(binaries) == 1 and binaries[0]:
+                cache.store(ckey, bytes(binaries[0]))
         return prog
 
     def kernel(self, source: str | os.PathLike, name: str, defines: dict | None = None) -> cl.Kernel:

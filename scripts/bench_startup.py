@@ -87,8 +87,9 @@ def child(argv: list[str]) -> None:
     T = Timers()
     t0 = time.perf_counter()
     import ppm_cl.cli as cli
-    import ppm_cl.run  # noqa: F401  (cmd_render imports it)
+    import ppm_cl.run as run_module  # (cmd_render imports it)
     T.acc["import"] = time.perf_counter() - t0
+    assert run_module.render is not None
     import importlib
     device, render, run, buffers = (importlib.import_module(f"ppm_cl.{m}")   # (ppm_cl.render is also a function)
                                     for m in ("device", "render", "run", "scene.buffers"))
