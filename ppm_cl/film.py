@@ -46,7 +46,10 @@ from pathlib import Path
 from typing import IO, Any, Iterator
 
 import numpy as np
-import OpenImageIO as oiio
+
+from . import lazy
+
+oiio = lazy.module("OpenImageIO")     # imported at the first image read or write (start-up, ppm_cl/lazy.py)
 
 #: Prefix of the EXR header attributes that carry our metadata.
 META_PREFIX = "ppmcl:"

@@ -48,13 +48,27 @@ def _cl_dtype(name: str, dtype: np.dtype) -> np.dtype:
     return np.dtype(fields)
 
 
-def c_declarations(device) -> str:
+def c_declarations(device, cache=None, identity: dict | None = None) -> str:
     """The C typedefs of :data:`STRUCTS` for ``device`` (a ``pyopencl.Device``), checked on it
-    (once per device and process: pyopencl memoizes the check)."""
+    (once per device and process: pyopencl memoizes the check). With ``cache`` (a
+    :class:`ppm_cl.device.ProgramCache`) and the device's ``identity``
+    (:func:`ppm_cl.device.device_identity`), a declaration already checked on a device of that
+    identity, for the same dtype and pyopencl, is taken from the cache instead of compiling and
+    running the check kernel again (50-110 ms of start-up here); a damaged entry is checked anew."""
+    import hashlib
+
     import pyopencl.tools as cltools
 
     out = []
     for name, dtype in STRUCTS.items():
+        key = None
+        if cache is not None and identity is not None:
+            key = hashlib.sha256(repr(("layout", 1, name, dtype.descr, sorted(identity.items()))).encode()).hexdigest()
+            hit = cache.load(key)
+            if hit is not None:
+                cltools.get_or_register_dtype(name, _cl_dtype(name, dtype))
+                out.append(hit.decode())
+                continue
         matched, decl = cltools.match_dtype_to_c_struct(device, name, _cl_dtype(name, dtype))
         offsets = [matched.fields[f][1] for f in dtype.names]
         if matched.itemsize != dtype.itemsize or offsets != [dtype.fields[f][1] for f in dtype.names]:
@@ -63,4 +77,6 @@ def c_declarations(device) -> str:
                                f"{[dtype.fields[f][1] for f in dtype.names]}")
         cltools.get_or_register_dtype(name, matched)
         out.append(decl)
+        if key is not None:
+            cache.store(key, decl.encode())
     return "".join(out)

@@ -22,6 +22,7 @@ import math
 import os
 import signal
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -222,11 +223,15 @@ def _open_log(r: Renderer, path: Path, append: bool) -> JsonlLog:
 
 
 def _progress_bar(r: Renderer, enabled: bool):
-    """A tqdm bar; with an error target each record also gets the predicted stop (``prediction``)."""
-    from tqdm import tqdm
+    """A tqdm bar (a stand-in that shows nothing when not ``enabled``, sparing tqdm's import); with
+    an error target each record also gets the predicted stop (``prediction``)."""
     o = r.options
-    bar = tqdm(total=o.pass_cap if math.isfinite(o.pass_cap) else None, initial=r.state.passes, unit="pass",
-               disable=not enabled, dynamic_ncols=True)
+    if enabled:
+        from tqdm import tqdm
+        bar = tqdm(total=o.pass_cap if math.isfinite(o.pass_cap) else None, initial=r.state.passes, unit="pass",
+                   dynamic_ncols=True)
+    else:
+        bar = _NoBar(r.state.passes)
     level = r.sensors.record_level if r.sensors is not None else None
     predictor = outputs.stop_predictor(o, level) if o.error is not None else None
 
@@ -250,10 +255,30 @@ def _progress_bar(r: Renderer, enabled: bool):
     return bar, update
 
 
+class _NoBar:
+    """What a disabled tqdm bar does: nothing (its ``n`` stays at ``initial``, as tqdm's does)."""
+
+    def __init__(self, initial: int):
+        self.n = initial
+
+    def update(self, n=1):
+        pass
+
+    def set_postfix(self, *a, **kw):
+        pass
+
+    def close(self):
+        pass
+
+
 def write_outputs(r: Renderer, files: OutputSet, reason: str) -> tuple[dict, dict]:
     """EXR (+ JSON sidecar), PNG and checkpoint, each on its own, and every sensor's CSV, JSON and
     PNG (:mod:`.sensor_report`); without the image (``no_image``) the JSON holds the metadata and
-    the sensors' summaries, and there is no EXR or image PNG. Returns (written, failed)."""
+    the sensors' summaries, and there is no EXR or image PNG. Returns (written, failed).
+
+    The EXR, PNG and checkpoint are written concurrently, one thread each (zlib, OpenImageIO and
+    the file writes release the GIL: 0.45 -> 0.25 s at 512x384 on 2 cores, docs/performance.md);
+    each still succeeds or fails on its own, and the result lists them in the same order."""
     meta = {**outputs.metadata(r), "stop_reason": reason}
     if r.sensors is not None:
         meta["sensor_summaries"] = {s.name: r.sensors.summary(k) for k, s in enumerate(r.sensor_set.sensors)}
@@ -267,20 +292,23 @@ def write_outputs(r: Renderer, files: OutputSet, reason: str) -> tuple[dict, dic
                 "png": lambda: write_png(files.png, r.image(est), exposure=r.options.exposure),
                 "checkpoint": lambda: ckpt.save(r, files.checkpoint)}
     written, failed = {}, {}
-    for name, job in jobs.items():
-        try:
-            job()
-            written[name] = getattr(files, name)
-        except (FilmError, OSError, ValueError, OverflowError) as err:
-            failed[name] = f"{getattr(files, name)}: {getattr(err, 'strerror', None) or err}"
+    w2, f2 = {}, {}
+    with ThreadPoolExecutor(len(jobs)) as pool:
+        futures = {name: pool.submit(job) for name, job in jobs.items()}
+        if r.sensors is not None:            # meanwhile, here: the sensors' reports (matplotlib holds the GIL)
+            from . import sensor_report
+            w2, f2 = sensor_report.write(r.sensors, sensor_report.sensor_paths(sensor_report.stem_of(files),
+                                                                              r.sensor_set.names()))
+        for name, fut in futures.items():
+            try:
+                fut.result()
+                written[name] = getattr(files, name)
+            except (FilmError, OSError, ValueError, OverflowError) as err:
+                failed[name] = f"{getattr(files, name)}: {getattr(err, 'strerror', None) or err}"
     if "exr" in written:
         written["json"] = files.json
-    if r.sensors is not None:
-        from . import sensor_report
-        w2, f2 = sensor_report.write(r.sensors, sensor_report.sensor_paths(sensor_report.stem_of(files),
-                                                                          r.sensor_set.names()))
-        written.update(w2)
-        failed.update(f2)
+    written.update(w2)
+    failed.update(f2)
     return written, failed
 
 

@@ -170,3 +170,19 @@ def test_no_cache_writes_nothing_and_unwritable_is_not_fatal(tmp_path, monkeypat
     d = fresh(device)
     assert d.program("eye.cl").eye_pass is not None
     assert d.binary_cache.stats["write_failed"] == 1
+
+
+def test_the_layout_check_is_cached_per_device(cache, device, monkeypatch):
+    """The struct declarations checked on the device once are reused by the next Device (no check
+    kernel) and are the same text; a damaged entry is checked on the device again."""
+    import pyopencl.tools as cltools
+    a = fresh(device)
+    header = a.layout_header
+    (entry,) = sorted((cache / "layouts").glob("*/*.bin"))
+    calls = []
+    real = cltools.match_dtype_to_c_struct
+    monkeypatch.setattr(cltools, "match_dtype_to_c_struct", lambda *a, **k: calls.append(1) or real(*a, **k))
+    assert fresh(device).layout_header == header and not calls
+    entry.write_bytes(entry.read_bytes()[:-3])
+    assert fresh(device).layout_header == header and calls == [1]
+    assert fresh(device).layout_header == header and calls == [1]        # and the entry was replaced
