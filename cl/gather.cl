@@ -188,6 +188,30 @@ __kernel void planes_to_rows(const int n, __global const float* planes, const ui
     rows[i] = r;
 }
 
+/* The keys of photons already traced (ph, ph_info as trace_photons left them, cl/photons.cl) for
+ * other grid placements: what trace_photons would write into ph_key and ph_lkey with `grid`,
+ * `lgrid`, from the same stored positions and the same functions (grid.h), so the same bits --
+ * without tracing the paths again. The pilot passes that choose the initial radius trace pass 0
+ * once and re-key it for each trial radius (Renderer.default_radius). */
+__kernel void rekey_photons(const int n, const uint index_offset, const uint slot_stride, const uint lap_stride,
+                            const float4 grid, const float4 lgrid, const uint mask, const int lap_every,
+                            __global const float4* ph, __global const uint* ph_info,
+                            __global uint* ph_key, __global uint* ph_lkey)
+{
+    const int gid = get_global_id(0);
+    if (gid >= n) return;
+    const uint g = index_offset + (uint)gid;
+    const int in_lap = in_laplacian_subset(g, (uint)lap_every);
+    const uint lap_c = laplacian_column(g, index_offset, (uint)lap_every);
+    const int stored = (int)(ph_info[gid] >> PPM_COUNT_SHIFT);
+    for (int k = 0; k < stored; ++k) {
+        const uint s = (uint)k * slot_stride + (uint)gid;
+        const float3 p = ph[3u * s].xyz;
+        ph_key[s] = grid_hash(grid_cell(p, grid), mask);
+        if (in_lap) ph_lkey[(uint)k * lap_stride + lap_c] = grid_hash(grid_cell(p, lgrid), mask);
+    }
+}
+
 /* ---- gather ---------------------------------------------------------------------------------- */
 #ifdef KA0
 

@@ -278,6 +278,8 @@ class PassKernels:
             self.sensor_kernels = SensorKernels(self, self.sensor_set, self.sensor_slots)
         self.photon_defines = {"PPM_SENSORS": 1} if self.sensor_set is not None else None
         self.k_photons = dev.kernel("photons.cl", "trace_photons", self.photon_defines)
+        self.k_rekey = dev.kernel("gather.cl", "rekey_photons")
+        self._traced = None                    # (seed, pass, n, offset, n_total) of the photons in self.ph
         # the gather walks the image in 8 x 8 tiles (better cache reuse than rows; same sums)
         self.k_gather = dev.kernel("gather.cl", "gather", {**sdef, "GATHER_TILE_W": self.width,
                                                            "GATHER_TILE_H": self.height})
@@ -352,13 +354,25 @@ class PassKernels:
                 *(self.sensor_kernels.photon_args() if self.sensor_kernels is not None else ()))
 
     def photons(self, seed: int, pass_index: int, n_photons: int | None = None, index_offset: int = 0,
-                n_total: int | None = None) -> int:
-        """Trace one pass of photons and build both grids. Returns the number of stored photons."""
+                n_total: int | None = None, reuse: bool = False) -> int:
+        """Trace one pass of photons and build both grids. Returns the number of stored photons.
+
+        ``reuse``: when the buffers still hold this very pass (same seed, pass, photons and offset:
+        the previous call traced it), re-key its stored photons for the grids' current placement
+        (``rekey_photons``, the keys the trace would write) instead of tracing it again; the grids
+        come out the same. The sensor planes' crossings are kept as traced."""
         n = self.photons_per_pass if n_photons is None else n_photons
         n_total = n if n_total is None else n_total
         t0 = clock()
         d = self.device
-        d.launch(self.k_photons, n, *self._photon_args(seed, pass_index, index_offset, n_total))
+        traced = (int(seed), int(pass_index), int(n), int(index_offset), int(n_total))
+        if reuse and self._traced == traced:
+            d.launch(self.k_rekey, n, np.uint32(index_offset), np.uint32(self.photons_per_pass),
+                     np.uint32(self.lap_photons), self.grid.params, self.lgrid.params, self.mask,
+                     np.int32(self.laplacian_every), self.ph, self.seg_count, self.ph_key, self.ph_lkey)
+        else:
+            d.launch(self.k_photons, n, *self._photon_args(seed, pass_index, index_offset, n_total))
+        self._traced = traced
         self._sync()
         t1 = self.times.add("photons", t0)
         N, NL = self.photons_per_pass, self.lap_photons
@@ -388,6 +402,7 @@ class PassKernels:
         n = int(min(n_photons, self.photons_per_pass))
         d = self.device
         k = d.kernel("photons.cl", "trace_photons", {"PPM_DUMP_RAYS": 1, **(self.photon_defines or {})})
+        self._traced = None                    # it overwrites the photon buffers
         ro, rd = d.empty(n * self.photon_depth * F4), d.empty(n * self.photon_depth * F4)
         cl.enqueue_fill_buffer(d.queue, rd, np.float32(0), 0, n * self.photon_depth * F4)
         d.launch(k, n, *self._photon_args(seed, pass_index, 0, self.photons_per_pass), ro, rd)

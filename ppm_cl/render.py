@@ -84,10 +84,12 @@ class PassGroup:
     def eye(self, seed: int, pass_index: int, jitter: bool) -> EyeResult:
         return self.each(lambda i, k: k.eye(seed, pass_index, jitter))[0]    # the same on every device
 
-    def photons(self, seed: int, pass_index: int) -> int:
-        """Trace pass ``pass_index``'s photons and build the grids; returns the photons stored."""
+    def photons(self, seed: int, pass_index: int, reuse: bool = False) -> int:
+        """Trace pass ``pass_index``'s photons and build the grids; returns the photons stored.
+        ``reuse``: re-key the photons instead where the devices still hold that pass
+        (:meth:`PassKernels.photons`)."""
         n = self.options.photons_per_pass
-        return sum(self.each(lambda i, k: k.photons(seed, pass_index, self.shares[i], self.offsets[i], n)))
+        return sum(self.each(lambda i, k: k.photons(seed, pass_index, self.shares[i], self.offsets[i], n, reuse)))
 
     def place_grids(self, r2, rl2, valid):
         """Size the grids' cells for this pass's radii (before its photons are traced)."""
@@ -216,7 +218,7 @@ class Renderer:
             return 0.0
         disc = np.full(self.width * self.height, r2)
         g.place_grids(disc, disc, eye.valid)
-        g.photons(o.seed, 0)
+        g.photons(o.seed, 0, reuse=True)      # pass 0 is usually in the buffers already: re-keyed, not traced
         return float(g.gather(disc, disc).count[eye.valid].mean())
 
     def default_radius(self, iterations: int = 4) -> float:

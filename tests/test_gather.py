@@ -340,3 +340,51 @@ def test_gather_adaptive_radius_scales(device):
     case = (pos, pw, dirs, used, hp, nrm, (r2 * s * s).astype(np.float32), rl2)
     flux, lap, ref, grid, lgrid = _run(device, case, "biweight", "biweight")
     check(flux, lap, ref)
+
+
+@pytest.mark.parametrize("devices", [1, 2])
+def test_rekeyed_pilot_equals_a_traced_one(device, devices):
+    """PassKernels.photons(reuse=True) re-keys the pass in the buffers (rekey_photons) instead of
+    tracing it again: the keys, both grids and the pilot's radius are the same bits as a trace for
+    the new placement gives, also with the pass split over two devices (offsets, Laplacian
+    columns). A rekey that used another cell size, skipped the Laplacian keys or miscounted the
+    stored slots fails here; so does one that re-keyed a pass that is not in the buffers."""
+    from ppm_cl.render import Renderer
+    scene = Path(__file__).resolve().parent.parent / "scenes" / "cornell-caustics.toml"
+    r = Renderer(scene, None, [device] * devices, resolution=(32, 24), photons_per_pass=20001, seed=3)
+    g, o = r.group, r.options
+    eye = g.eye(o.seed, 0, jitter=False)
+    for r2 in (1e-3, 4e-2):                             # two placements, neither the one traced with
+        g.photons(o.seed, 0)                             # traced with the previous placement
+        disc = np.full(r.width * r.height, r2)
+        g.place_grids(disc, 9.0 * disc, eye.valid)       # the Laplacian grid's cells differ
+        g.photons(o.seed, 0, reuse=True)
+        rekeyed = [(k.device.read(k.ph_key, k.photons_per_pass * k.photon_slots, np.uint32), k.grid.read(),
+                    k.lgrid.read()) for k in g.kernels]
+        assert all(k._traced is not None for k in g.kernels)
+        for k in g.kernels:
+            k._traced = None
+        g.photons(o.seed, 0, reuse=True)                 # not in the buffers (forgotten): traced
+        for k, (keys, grid, lgrid) in zip(g.kernels, rekeyed):
+            n = k.grid.read_count()
+            counts = k.device.read(k.seg_count, k.photons_per_pass, np.uint32) >> 16
+            used = np.concatenate([np.arange(c) * k.photons_per_pass + i for i, c in enumerate(counts) if c])
+            now = k.device.read(k.ph_key, k.photons_per_pass * k.photon_slots, np.uint32)
+            assert n > 0 and np.array_equal(keys[used], now[used])
+            for a, b in ((grid, k.grid.read()), (lgrid, k.lgrid.read())):
+                for name in a:
+                    assert np.array_equal(a[name], b[name]), name
+    g.photons(o.seed, 0)
+    want = [k.grid.read() for k in g.kernels]
+    g.photons(o.seed, 1)                                 # another pass in the buffers: reuse must trace
+    g.photons(o.seed, 0, reuse=True)
+    for k, w in zip(g.kernels, want):
+        assert all(np.array_equal(w[name], v) for name, v in k.grid.read().items())
+    radius = r.default_radius()
+    real = type(g.kernels[0]).photons
+    try:
+        type(g.kernels[0]).photons = lambda self, seed, j, n=None, off=0, total=None, reuse=False: \
+            real(self, seed, j, n, off, total, False)
+        assert r.default_radius() == radius
+    finally:
+        type(g.kernels[0]).photons = real
