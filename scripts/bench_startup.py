@@ -9,10 +9,13 @@ For each scene it runs ``ppm-cl render SCENE -o TMP --passes 1 -q [ARGS]`` in fr
 * **warm**: the same run again with those folders kept, i.e. what a user sees from the second
   render on;
 * **no-cache**: ``PPM_CL_NO_CACHE=1`` with PoCL's own cache warm (``POCL_CACHE_DIR`` kept): what
-  PoCL's cache alone gives.
+  PoCL's cache alone gives;
+* **baseline** (with ``--baseline TREE``): another source tree of ppm-cl (say ``git worktree add
+  /tmp/base <commit>``), its caches warm, run the same way: before and after in one run.
 
 Each variant runs ``--repeat`` times, interleaved, and the table gives the median of the whole
-process's wall time (spawn to exit) and the per-phase breakdown of the median run. The breakdown
+process's wall time (spawn to exit), its CPU time (user + system, all threads), and the per-phase
+breakdown of the median run. The breakdown
 comes from the process itself: it wraps the functions named below with timers that charge each
 phase its *exclusive* time (a program build inside the pilot pass counts as build, not pilot), so
 the phases add up to the total:
@@ -117,19 +120,23 @@ def child(argv: list[str]) -> None:
 
 # --- the parent: fresh processes, variants interleaved ---------------------------------------------
 def run_once(scene: str, args: str, env: dict, tmp: Path) -> dict:
+    import resource
     rec = tmp / "child.json"
     rec.unlink(missing_ok=True)
     cmd = [sys.executable, __file__, "--child", str(rec), "render", scene, "-o", str(tmp / "out"), "--passes", "1",
            "-q", *args.split()]
+    u0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.time()
     p = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True)
     t1 = time.time()
+    u1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if p.returncode != 0 or not rec.is_file():
         raise SystemExit(f"{' '.join(cmd)} failed ({p.returncode}):\n{p.stderr}")
     r = json.loads(rec.read_text())
     r["phases"]["start"] = r["t_start"] - t0
     r["phases"]["exit"] = t1 - r["t_end"]
     r["wall"] = t1 - t0
+    r["cpu"] = (u1.ru_utime - u0.ru_utime) + (u1.ru_stime - u0.ru_stime)
     return r
 
 
@@ -141,6 +148,7 @@ def main() -> None:
     ap.add_argument("--args", action="append", help="extra render flags, one string per --scene")
     ap.add_argument("--repeat", type=int, default=3, help="runs per variant (default 3)")
     ap.add_argument("--variants", default=",".join(VARIANTS), help=f"subset of {','.join(VARIANTS)}")
+    ap.add_argument("--baseline", metavar="TREE", help="also run this source tree of ppm-cl (variant 'baseline')")
     ap.add_argument("--json", help="write every run's record here")
     a = ap.parse_args()
     sets = DEFAULT_SETS if not a.scene else list(zip(a.scene, (a.args or []) + [""] * len(a.scene)))
@@ -148,6 +156,10 @@ def main() -> None:
     for v in variants:
         if v not in VARIANTS:
             ap.error(f"--variants: {v!r} is not one of {VARIANTS}")
+    if a.baseline:
+        if not (Path(a.baseline) / "ppm_cl" / "__init__.py").is_file():
+            ap.error(f"--baseline {a.baseline}: no ppm_cl/ there")
+        variants = ["baseline", *variants]
     env0 = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
     for k in ("PPM_CL_NO_CACHE", "PPM_CL_CACHE_DIR", "POCL_CACHE_DIR", "POCL_KERNEL_CACHE"):
         env0.pop(k, None)
@@ -157,6 +169,11 @@ def main() -> None:
         for scene, args in sets:
             warm_dirs = {"PPM_CL_CACHE_DIR": str(tmp / "warm-ppm"), "POCL_CACHE_DIR": str(tmp / "warm-pocl")}
             run_once(scene, args, {**env0, **warm_dirs}, tmp)          # fill the warm caches
+            base_env = None
+            if a.baseline:
+                base_env = {**env0, "PYTHONPATH": str(Path(a.baseline).resolve()),
+                            "POCL_CACHE_DIR": str(tmp / "base-pocl"), "PPM_CL_CACHE_DIR": str(tmp / "base-ppm")}
+                run_once(scene, args, base_env, tmp)
             runs = {v: [] for v in variants}
             for i in range(a.repeat):
                 for v in variants:
@@ -165,6 +182,8 @@ def main() -> None:
                         env = {**env0, "PPM_CL_CACHE_DIR": str(cold / "ppm"), "POCL_CACHE_DIR": str(cold / "pocl")}
                     elif v == "warm":
                         env = {**env0, **warm_dirs}
+                    elif v == "baseline":
+                        env = base_env
                     else:
                         env = {**env0, "POCL_CACHE_DIR": warm_dirs["POCL_CACHE_DIR"], "PPM_CL_NO_CACHE": "1"}
                     r = run_once(scene, args, env, tmp)
@@ -173,13 +192,13 @@ def main() -> None:
                     if v == "cold":
                         shutil.rmtree(tmp / f"cold-{i}", ignore_errors=True)
             print(f"\n{scene} {args} --passes 1   (wall s, median of {a.repeat}; phases of the median run)")
-            print("| variant | wall (all runs) | " + " | ".join(PHASES) + " |")
-            print("|---|---|" + "---|" * len(PHASES))
+            print("| variant | wall (all runs) | CPU | " + " | ".join(PHASES) + " |")
+            print("|---|---|---|" + "---|" * len(PHASES))
             for v in variants:
                 rs = sorted(runs[v], key=lambda r: r["wall"])
                 med = rs[len(rs) // 2]
                 walls = ", ".join(f"{r['wall']:.2f}" for r in runs[v])
-                print(f"| {v} | **{med['wall']:.2f}** ({walls}) | "
+                print(f"| {v} | **{med['wall']:.2f}** ({walls}) | {med['cpu']:.2f} | "
                       + " | ".join(f"{med['phases'][p]:.2f}" for p in PHASES) + " |")
             for v in variants:
                 rs = sorted(runs[v], key=lambda r: r["wall"])
