@@ -8,6 +8,7 @@ metadata and log records in :mod:`.outputs`, checkpoints in :mod:`.checkpoint`.
 """
 from __future__ import annotations
 
+import importlib
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -168,6 +169,10 @@ class Renderer:
         if self.sensor_set is not None:       # ppm_cl/sensors.py: points, direct light, radii, sums
             from .sensors import SensorStats
             self.sensors = SensorStats(self, sensor_state)
+        if o.estimate_error and o.pass_cap >= 2:
+            # the bound from pass 2 on needs scipy.special (ppm_cl/lazy.py, ~0.25 s to import): here,
+            # so that no pass's time (and no --max-time budget) includes the import; a 1-pass render skips it
+            importlib.import_module("scipy.special")
         self.elapsed = 0.0
         self._eye: EyeResult | None = None
         self.log: list[dict] = []
