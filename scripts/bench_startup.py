@@ -36,6 +36,7 @@ the phases add up to the total:
     python scripts/bench_startup.py                          # smallppm 512x384, office --no-image
     python scripts/bench_startup.py --repeat 5 --variants warm
     python scripts/bench_startup.py --scene scenes/cornell-caustics.toml --args "--resolution 256x192"
+    python scripts/bench_startup.py --scene scenes/office.toml --args "--no-image --max-time 2" --passes 0
 
 Timings are wall-clock on a possibly shared machine: compare variants of one run, not runs.
 """
@@ -119,12 +120,12 @@ def child(argv: list[str]) -> None:
 
 
 # --- the parent: fresh processes, variants interleaved ---------------------------------------------
-def run_once(scene: str, args: str, env: dict, tmp: Path) -> dict:
+def run_once(scene: str, args: str, env: dict, tmp: Path, passes: int = 1) -> dict:
     import resource
     rec = tmp / "child.json"
     rec.unlink(missing_ok=True)
-    cmd = [sys.executable, __file__, "--child", str(rec), "render", scene, "-o", str(tmp / "out"), "--passes", "1",
-           "-q", *args.split()]
+    cmd = [sys.executable, __file__, "--child", str(rec), "render", scene, "-o", str(tmp / "out"),
+           *(["--passes", str(passes)] if passes else []), "-q", *args.split()]
     u0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.time()
     p = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True)
@@ -147,6 +148,8 @@ def main() -> None:
     ap.add_argument("--scene", action="append", help="scene .toml (repeatable; default smallppm and office)")
     ap.add_argument("--args", action="append", help="extra render flags, one string per --scene")
     ap.add_argument("--repeat", type=int, default=3, help="runs per variant (default 3)")
+    ap.add_argument("--passes", type=int, default=1, help="passes per render (default 1; 0: none given, the stop "
+                                                            "comes from --args, e.g. --args '--max-time 2')")
     ap.add_argument("--variants", default=",".join(VARIANTS), help=f"subset of {','.join(VARIANTS)}")
     ap.add_argument("--baseline", metavar="TREE", help="also run this source tree of ppm-cl (variant 'baseline')")
     ap.add_argument("--json", help="write every run's record here")
@@ -168,12 +171,12 @@ def main() -> None:
         tmp = Path(td)
         for scene, args in sets:
             warm_dirs = {"PPM_CL_CACHE_DIR": str(tmp / "warm-ppm"), "POCL_CACHE_DIR": str(tmp / "warm-pocl")}
-            run_once(scene, args, {**env0, **warm_dirs}, tmp)          # fill the warm caches
+            run_once(scene, args, {**env0, **warm_dirs}, tmp, a.passes)          # fill the warm caches
             base_env = None
             if a.baseline:
                 base_env = {**env0, "PYTHONPATH": str(Path(a.baseline).resolve()),
                             "POCL_CACHE_DIR": str(tmp / "base-pocl"), "PPM_CL_CACHE_DIR": str(tmp / "base-ppm")}
-                run_once(scene, args, base_env, tmp)
+                run_once(scene, args, base_env, tmp, a.passes)
             runs = {v: [] for v in variants}
             for i in range(a.repeat):
                 for v in variants:
@@ -186,12 +189,13 @@ def main() -> None:
                         env = base_env
                     else:
                         env = {**env0, "POCL_CACHE_DIR": warm_dirs["POCL_CACHE_DIR"], "PPM_CL_NO_CACHE": "1"}
-                    r = run_once(scene, args, env, tmp)
+                    r = run_once(scene, args, env, tmp, a.passes)
                     runs[v].append(r)
                     records.append({"scene": scene, "args": args, "variant": v, **r})
                     if v == "cold":
                         shutil.rmtree(tmp / f"cold-{i}", ignore_errors=True)
-            print(f"\n{scene} {args} --passes 1   (wall s, median of {a.repeat}; phases of the median run)")
+            stop = f" --passes {a.passes}" if a.passes else ""
+            print(f"\n{scene} {args}{stop}   (wall s, median of {a.repeat}; phases of the median run)")
             print("| variant | wall (all runs) | CPU | " + " | ".join(PHASES) + " |")
             print("|---|---|---|" + "---|" * len(PHASES))
             for v in variants:
