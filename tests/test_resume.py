@@ -341,3 +341,28 @@ def test_resume_multi_device_render_without_device_flag(tmp_path):
     assert len(meta.get("devices", [None, None])) == 2
     for name in ("rgb", "error"):
         assert np.array_equal(a[name], b[name], equal_nan=True), name
+
+
+def test_final_checkpoint_deflates_what_compresses(tmp_path):
+    """checkpoint.write_npz: np.load reads back every array exactly; zeros and constants are
+    deflated, noise (which deflate shrinks by a few per cent for most of the write time) is stored.
+    A writer that deflates everything (the old np.savez_compressed) or nothing fails here."""
+    rng = np.random.default_rng(2)
+    arrays = {"__meta__": np.array(json.dumps({"a": 1})), "zeros": np.zeros((300, 4)), "radii": np.full(5000, 0.25),
+              "noise": rng.normal(size=(40000, 4)), "counts": rng.integers(0, 30, 20000).astype(np.float64),
+              "scalar": np.int64(7), "tiny": np.arange(3.0)}
+    path = tmp_path / "c.npz"
+    with open(path, "wb") as f:
+        checkpoint.write_npz(f, arrays, compress=True)
+    with np.load(path) as z:
+        assert set(z.files) == set(arrays)
+        for k, v in arrays.items():
+            assert np.array_equal(z[k], v) and z[k].dtype == np.asarray(v).dtype, k
+    with zipfile.ZipFile(path) as zf:
+        how = {i.filename[:-4]: i.compress_type for i in zf.infolist()}
+    assert how["noise"] == zipfile.ZIP_STORED
+    assert all(how[k] == zipfile.ZIP_DEFLATED for k in ("zeros", "radii", "counts")), how
+    with open(tmp_path / "plain.npz", "wb") as f:
+        checkpoint.write_npz(f, arrays, compress=False)
+    with zipfile.ZipFile(tmp_path / "plain.npz") as zf:
+        assert {i.compress_type for i in zf.infolist()} == {zipfile.ZIP_STORED}
