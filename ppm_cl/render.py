@@ -8,6 +8,7 @@ metadata and log records in :mod:`.outputs`, checkpoints in :mod:`.checkpoint`.
 """
 from __future__ import annotations
 
+import importlib
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -84,11 +85,14 @@ class PassGroup:
     def eye(self, seed: int, pass_index: int, jitter: bool) -> EyeResult:
         return self.each(lambda i, k: k.eye(seed, pass_index, jitter))[0]    # the same on every device
 
-    def photons(self, seed: int, pass_index: int, learn=None) -> int:
+    def photons(self, seed: int, pass_index: int, learn=None, reuse: bool = False) -> int:
         """Trace pass ``pass_index``'s photons and build the grids; returns the photons stored.
-        ``learn``: a ppm_cl.guided.GuidedEmission whose learning planes to fill (:meth:`learn_gather`)."""
+        ``learn``: a ppm_cl.guided.GuidedEmission whose learning planes to fill (:meth:`learn_gather`);
+        ``reuse``: re-key the photons instead where the devices still hold that pass
+        (:meth:`PassKernels.photons`)."""
         n = self.options.photons_per_pass
-        return sum(self.each(lambda i, k: k.photons(seed, pass_index, self.shares[i], self.offsets[i], n, learn)))
+        return sum(self.each(lambda i, k: k.photons(seed, pass_index, self.shares[i], self.offsets[i], n, learn,
+                                                    reuse)))
 
     def learn_gather(self, r2, n_groups: int) -> np.ndarray:
         """(P, n_groups) float64: the learning gather of the last pass, summed over devices."""
@@ -181,6 +185,10 @@ class Renderer:
         if self.sensor_set is not None:       # ppm_cl/sensors.py: points, direct light, radii, sums
             from .sensors import SensorStats
             self.sensors = SensorStats(self, sensor_state)
+        if o.estimate_error and o.pass_cap >= 2:
+            # the bound from pass 2 on needs scipy.special (ppm_cl/lazy.py, ~0.25 s to import): here,
+            # so that no pass's time (and no --max-time budget) includes the import; a 1-pass render skips it
+            importlib.import_module("scipy.special")
         self.elapsed = 0.0
         self._eye: EyeResult | None = None
         self.log: list[dict] = []
@@ -231,7 +239,7 @@ class Renderer:
             return 0.0
         disc = np.full(self.width * self.height, r2)
         g.place_grids(disc, disc, eye.valid)
-        g.photons(o.seed, 0)
+        g.photons(o.seed, 0, reuse=True)      # pass 0 is usually in the buffers already: re-keyed, not traced
         return float(g.gather(disc, disc).count[eye.valid].mean())
 
     def default_radius(self, iterations: int = 4) -> float:

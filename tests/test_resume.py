@@ -134,7 +134,7 @@ def test_checkpoint_crash_mid_write_keeps_previous(tmp_path, small_renderer, mon
     saved = {k: np.copy(v) for k, v in r.state.arrays().items()}
     r.step()
 
-    real = np.savez_compressed
+    real = checkpoint.write_npz
 
     def dying_savez(f, *a, **kw):        # writes a real partial archive, then "crashes"
         buf = io.BytesIO()
@@ -142,7 +142,7 @@ def test_checkpoint_crash_mid_write_keeps_previous(tmp_path, small_renderer, mon
         f.write(buf.getvalue()[: len(buf.getvalue()) // 2])
         raise OSError(28, "No space left on device (simulated)")
 
-    monkeypatch.setattr(np, "savez_compressed", dying_savez)
+    monkeypatch.setattr(checkpoint, "write_npz", dying_savez)
     with pytest.raises(OSError, match="simulated"):
         checkpoint.save(r, ck)
     monkeypatch.undo()
@@ -158,7 +158,7 @@ def test_checkpoint_crash_mid_write_keeps_previous(tmp_path, small_renderer, mon
 
 
 def test_checkpoint_killed_mid_write_keeps_previous(tmp_path):
-    """A process killed (SIGKILL) inside np.savez_compressed: the real thing, not a monkeypatch."""
+    """A process killed (SIGKILL) inside the archive write: the real thing, not a monkeypatch."""
     ck = tmp_path / "c.ckpt.npz"
     script = f"""
 import os, signal, numpy as np
@@ -171,7 +171,7 @@ def savez(f, *a, **kw):
     f.write(b"PK\\x03\\x04 partial")
     f.flush()
     os.kill(os.getpid(), signal.SIGKILL)
-np.savez_compressed = savez
+checkpoint.write_npz = savez
 r.step()
 checkpoint.save(r, {str(ck)!r})
 """
@@ -344,3 +344,28 @@ def test_resume_multi_device_render_without_device_flag(tmp_path):
     assert len(meta.get("devices", [None, None])) == 2
     for name in ("rgb", "error"):
         assert np.array_equal(a[name], b[name], equal_nan=True), name
+
+
+def test_final_checkpoint_deflates_what_compresses(tmp_path):
+    """checkpoint.write_npz: np.load reads back every array exactly; zeros and constants are
+    deflated, noise (which deflate shrinks by a few per cent for most of the write time) is stored.
+    A writer that deflates everything (the old np.savez_compressed) or nothing fails here."""
+    rng = np.random.default_rng(2)
+    arrays = {"__meta__": np.array(json.dumps({"a": 1})), "zeros": np.zeros((300, 4)), "radii": np.full(5000, 0.25),
+              "noise": rng.normal(size=(40000, 4)), "counts": rng.integers(0, 30, 20000).astype(np.float64),
+              "scalar": np.int64(7), "tiny": np.arange(3.0)}
+    path = tmp_path / "c.npz"
+    with open(path, "wb") as f:
+        checkpoint.write_npz(f, arrays, compress=True)
+    with np.load(path) as z:
+        assert set(z.files) == set(arrays)
+        for k, v in arrays.items():
+            assert np.array_equal(z[k], v) and z[k].dtype == np.asarray(v).dtype, k
+    with zipfile.ZipFile(path) as zf:
+        how = {i.filename[:-4]: i.compress_type for i in zf.infolist()}
+    assert how["noise"] == zipfile.ZIP_STORED
+    assert all(how[k] == zipfile.ZIP_DEFLATED for k in ("zeros", "radii", "counts")), how
+    with open(tmp_path / "plain.npz", "wb") as f:
+        checkpoint.write_npz(f, arrays, compress=False)
+    with zipfile.ZipFile(tmp_path / "plain.npz") as zf:
+        assert {i.compress_type for i in zf.infolist()} == {zipfile.ZIP_STORED}
