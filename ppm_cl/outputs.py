@@ -10,7 +10,6 @@ pure functions of a :class:`~ppm_cl.render.Renderer` and its :class:`~ppm_cl.est
 from __future__ import annotations
 
 import json
-import math
 import os
 import tempfile
 from dataclasses import asdict, dataclass

@@ -395,8 +395,8 @@ def test_rekeyed_pilot_equals_a_traced_one(device, devices):
     radius = r.default_radius()
     real = type(g.kernels[0]).photons
     try:
-        type(g.kernels[0]).photons = lambda self, seed, j, n=None, off=0, total=None, reuse=False: \
-            real(self, seed, j, n, off, total, False)
+        type(g.kernels[0]).photons = lambda self, seed, j, n=None, off=0, total=None, learn=None, reuse=False: \
+            real(self, seed, j, n, off, total, learn, False)
         assert r.default_radius() == radius
     finally:
         type(g.kernels[0]).photons = real
