@@ -114,7 +114,7 @@ def run_ppm(scene_path: Path, out: Path, seconds: float, confidence: float, seed
     return Rung("ppm-cl", f"--max-time {seconds:g}", wall, lux, bound, flag)
 
 
-def run_radiance(export, scene, s: RtraceSettings, system: str, threads: int, repeats: int = 1,
+def radiance_rung(export, scene, s: RtraceSettings, system: str, threads: int, repeats: int = 1,
                  surface: bool = False):
     """One rtrace process per sensor (mkpmap once per rung, its time counted once per sensor);
     lux, and with repeats the standard error of the mean. Repeated points get independent samples
@@ -240,7 +240,7 @@ def main(argv=None) -> int:
             top = QUICK_REFERENCE if quick else REFERENCE
         print(f"reference: ppm-cl {ref_time:g} s and Radiance {top.label()} x {repeats} repeats ...", flush=True)
         ppm_long = run_ppm(scene_path, out / "ppm-ref", ref_time, a.confidence, seed=1000, threads=a.threads)
-        rad_long, (rad_se, rad_dof) = run_radiance(export, scene, top, "Radiance", a.threads, repeats,
+        rad_long, (rad_se, rad_dof) = radiance_rung(export, scene, top, "Radiance", a.threads, repeats,
                                                    surface=a.caustic)
         agree_share, ref, ref_se, ppm_weight = [], {}, {}, []
         for k in ppm_long.lux:
@@ -276,13 +276,13 @@ def main(argv=None) -> int:
     # --- the ladders ------------------------------------------------------------------------------
     rungs: list[Rung] = []
     for s in diffuse:
-        rungs.append(run_radiance(export, scene, s, "Radiance -aa 0", a.threads)[0])
+        rungs.append(radiance_rung(export, scene, s, "Radiance -aa 0", a.threads)[0])
         print(f"  {rungs[-1].system:18s} {rungs[-1].label:32s} {rungs[-1].seconds:7.2f} s", flush=True)
     for s in cached:
-        rungs.append(run_radiance(export, scene, s, "Radiance cached", a.threads)[0])
+        rungs.append(radiance_rung(export, scene, s, "Radiance cached", a.threads)[0])
         print(f"  {rungs[-1].system:18s} {rungs[-1].label:32s} {rungs[-1].seconds:7.2f} s", flush=True)
     for s in caustic:
-        rungs.append(run_radiance(export, scene, s, "Radiance pmap", a.threads, surface=True)[0])
+        rungs.append(radiance_rung(export, scene, s, "Radiance pmap", a.threads, surface=True)[0])
         print(f"  {rungs[-1].system:18s} {rungs[-1].label:32s} {rungs[-1].seconds:7.2f} s", flush=True)
     for i, t in enumerate(ppm_times):
         rungs.append(run_ppm(scene_path, out / f"ppm-{t:g}", t, a.confidence, seed=1 + i, threads=a.threads))
