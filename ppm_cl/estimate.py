@@ -128,7 +128,7 @@ class ErrorEstimate:
             return np.zeros_like(self.covered)
         with np.errstate(invalid="ignore"):
             lo = np.abs(self.two_radius) - z * self.two_radius_se
-            return self.covered & np.nan_to_num(lo > fraction * self.bound[:, -1], nan=False)
+            return self.covered & (lo > fraction * self.bound[:, -1])       # NaN compares False
 
     def bias_uncertain(self) -> np.ndarray:
         """(P,) pixels whose bias estimate's own confidence half-width exceeds the whole bound

@@ -311,8 +311,8 @@ class Renderer:
             check_finite(j, np.ones_like(sg.flux), np.zeros_like(sg.flux), sg.flux, sg.count, sg.lap,
                          width=self.sensor_set.n_points)
         t1 = time.perf_counter()
-        self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap, o.photons_per_pass,
-                                lap_k=g.lap_k)
+        # no lap_k: the two-radius check adds nothing to the image's flags (docs/error-framework.md)
+        self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap, o.photons_per_pass)
         if sg is not None:
             self.sensors.update(sg, j, o.photons_per_pass)
         if learn is not None:               # the next block's light selection, from this pass's photons

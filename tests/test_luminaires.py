@@ -401,12 +401,11 @@ def test_luminaire_over_a_plane_matches_the_direct_closed_form(device, tmp_path)
 # --- the parser against Radiance's ies2rad ------------------------------------------------------
 
 def _ies2rad() -> str | None:
+    from ppm_cl.scene.radiance import RadianceError, radiance_bin
     try:
-        import pyradiance
-    except ImportError:
+        return radiance_bin("ies2rad")
+    except RadianceError:
         return None
-    exe = Path(pyradiance.__file__).parent / "bin" / "ies2rad"
-    return str(exe) if exe.is_file() else None
 
 
 IES_FILES = sorted(DATA.glob("*.ies")) + sorted(EXAMPLES.glob("*.ies"))

@@ -9,7 +9,6 @@ is not installed these tests skip and say so.
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -217,7 +216,6 @@ def test_missing_binary_is_a_clear_error(monkeypatch):
     monkeypatch.setattr(shutil, "which", lambda name: None)
     with pytest.raises(RadianceError, match="'rtrace' is not installed: pip install pyradiance"):
         radiance_bin("rtrace")
-    assert math.isfinite(1.0)
 
 
 @needs_radiance

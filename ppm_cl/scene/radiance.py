@@ -74,7 +74,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PpmClError
-from ..photometry import LUMINOUS_EFFICACY, read_photometry
+from ..photometry import read_photometry
 from .types import AreaLight, LuminaireLight, PointLight, Scene, SpotLight
 
 #: Radius (scene units, metres) of the sphere that stands in for a point light or a luminaire.
@@ -93,16 +93,21 @@ class RadianceError(PpmClError, RuntimeError):
     """Radiance's binaries are missing or one of them failed (the message says which and why)."""
 
 
+def _pyradiance_root() -> Path | None:
+    """The folder of the ``pyradiance`` wheel (its ``bin`` and ``lib``), or None."""
+    try:
+        import pyradiance
+    except ImportError:
+        return None
+    return Path(pyradiance.__file__).parent
+
+
 def radiance_bin(name: str) -> str:
     """The path of Radiance's program ``name``: pyradiance's bundled binary if installed, else
     ``PATH``; :class:`RadianceError` if neither has it."""
-    try:
-        import pyradiance
-        exe = Path(pyradiance.__file__).parent / "bin" / name
-        if exe.is_file():
-            return str(exe)
-    except ImportError:
-        pass
+    root = _pyradiance_root()
+    if root is not None and (root / "bin" / name).is_file():
+        return str(root / "bin" / name)
     found = shutil.which(name)
     if found:
         return found
@@ -114,13 +119,10 @@ def radiance_env() -> dict:
     """The environment for Radiance's programs: ``RAYPATH`` includes its library (``source.cal``) and
     ``PATH`` its programs (for any ``!`` command that ``oconv`` runs)."""
     env = dict(os.environ)
-    try:
-        import pyradiance
-        root = Path(pyradiance.__file__).parent
+    root = _pyradiance_root()
+    if root is not None:
         env["RAYPATH"] = os.pathsep.join([".", str(root / "lib")] + ([env["RAYPATH"]] if env.get("RAYPATH") else []))
         env["PATH"] = os.pathsep.join([str(root / "bin"), env.get("PATH", "")])
-    except ImportError:
-        pass
     return env
 
 
@@ -370,7 +372,6 @@ def to_radiance(scene: Scene, folder, *, point_radius: float = POINT_RADIUS, oct
 
 #: Radiance's own luminance weights for its RGB (``bright()`` in color.h), for its own lux.
 RADIANCE_WEIGHTS = (0.265, 0.670, 0.065)
-RADIANCE_EFFICACY = LUMINOUS_EFFICACY     # 179 lm/W, WHTEFFICACY
 
 __all__ = ["to_radiance", "RadianceExport", "RadianceError", "radiance_bin", "run_radiance", "POINT_RADIUS",
-           "RADIANCE_WEIGHTS", "RADIANCE_EFFICACY"]
+           "RADIANCE_WEIGHTS"]

@@ -93,13 +93,18 @@ def make_photon_maps(export: RadianceExport, s: RtraceSettings, *, threads: int 
     return use, time.perf_counter() - t0
 
 
+def _maps(export: RadianceExport, settings: RtraceSettings, threads: int, seed: int, timeout) -> tuple[list, float]:
+    """Both measurements' start: the export must have its octree; the rung's photon maps."""
+    if export.octree is None:
+        raise RadianceError(f"{export.folder}: no octree (export with octree=True)")
+    return make_photon_maps(export, settings, threads=threads, seed=seed, timeout=timeout)
+
+
 def rtrace_irradiance(export: RadianceExport, sensor: str, settings: RtraceSettings = RtraceSettings(), *,
                       threads: int = 1, seed: int = 1, timeout: float | None = None) -> RadianceResult:
     """Radiance's irradiance (RGB, W/m^2) at ``sensor``'s points, by ``rtrace -I`` (``seed``: the
     photon maps', if the settings have any)."""
-    if export.octree is None:
-        raise RadianceError(f"{export.folder}: no octree (export with octree=True)")
-    pm, t_pm = make_photon_maps(export, settings, threads=threads, seed=seed, timeout=timeout)
+    pm, t_pm = _maps(export, settings, threads, seed, timeout)
     pts = export.sensor_input(sensor)
     t0 = time.perf_counter()
     out = run_radiance(["rtrace", "-h", "-I+", "-ov", "-n", str(threads), *settings.args(), *pm,
@@ -130,9 +135,7 @@ def rtrace_surface_irradiance(export: RadianceExport, sensor: str, settings: Rtr
     0.2 M caustic photons: ``-I`` at HV gives 71 lux, the wall's luminance gives 716 lux.
     ppm-cl's virtual screen 1 cm in front of the wall sees the same light as the wall, except for
     the light that crosses the 1 cm gap at a grazing angle."""
-    if export.octree is None:
-        raise RadianceError(f"{export.folder}: no octree (export with octree=True)")
-    pm, t_pm = make_photon_maps(export, settings, threads=threads, seed=seed, timeout=timeout)
+    pm, t_pm = _maps(export, settings, threads, seed, timeout)
     p = np.loadtxt(export.sensors[sensor], ndmin=2)
     rays = np.hstack([p[:, :3], -p[:, 3:]])
     t0 = time.perf_counter()

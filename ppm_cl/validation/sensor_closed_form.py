@@ -94,7 +94,8 @@ def scene_sensor_lux(scene, sensor) -> np.ndarray | None:
     """(P,) lux (or W/m^2 x 179 for an irradiance sensor) at every point of ``sensor`` from the
     closed forms above, times the sensor's maintenance factor; ``None`` where the scene has
     geometry (nothing then is closed-form) or an area light that is not one parallel rectangle
-    facing the sensor. White lights only need no colour: the luminance of each light's RGB is used."""
+    facing the sensor. Each light counts by the luminance of its RGB (so a coloured light
+    gives the lux ppm-cl reports, with its Rec. 709 weights)."""
     from ..constants import LUMINANCE_WEIGHTS
     from ..photometry import LUMINOUS_EFFICACY
     from ..scene.types import AreaLight, LuminaireLight, PointLight, SpotLight
