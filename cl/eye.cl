@@ -3,7 +3,8 @@
  *
  * Camera: dir = normalize(fwd + sx * right + sy * up) with sx, sy in [-1, 1] over the image
  * (right and up are pre-scaled by the host by tan(fov/2) and the aspect ratio).
- * jitter = 0: pixel centres (classic PPM); 1: a new uniform position in the pixel every pass (SPPM).
+ * jitter = 0: pixel centres (classic PPM); 1: a new uniform position in the pixel every pass (SPPM);
+ * 2: the pixel's scrambled Sobol point of this pass (rng.h, pixel_sobol: stratified across passes).
  */
 #include "types.h"
 #include "rng.h"
@@ -23,7 +24,8 @@ __kernel void eye_pass(const int n, SCENE_PARAMS,
     const int px = gid % width, py = gid / width;
     Rng rng = rng_init(seed, pass, STREAM_EYE, (uint)gid);
     float jx = 0.5f, jy = 0.5f;
-    if (jitter) { jx = rng_next(&rng); jy = rng_next(&rng); }
+    if (jitter == 1) { jx = rng_next(&rng); jy = rng_next(&rng); }
+    else if (jitter == 2) { const float2 u = pixel_sobol(seed, pass, (uint)gid); jx = u.x; jy = u.y; }
     const float sx = 2.0f * ((float)px + jx) / (float)width - 1.0f;
     const float sy = 1.0f - 2.0f * ((float)py + jy) / (float)height;
     float3 o = cam_pos.xyz;

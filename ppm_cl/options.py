@@ -36,6 +36,10 @@ SIMULTANEOUS = ("sidak", "bonferroni")
 SENSOR_DIRECT = ("shadow-rays", "photons")
 
 MODES = ("sppm", "ppm")
+#: Where in its pixel each pass's eye ray starts (sppm): "independent" (a new uniform point every
+#: pass) or "sobol" (the pixel's Owen-scrambled Sobol (0,2)-sequence, point j - 1 at pass j: each
+#: point uniform, the passes stratified; cl/rng.h, pixel_sobol).
+PIXEL_SAMPLINGS = ("independent", "sobol")
 KERNELS = tuple(smoothing.KERNELS)
 MAX_SIDE = 16384
 
@@ -189,6 +193,9 @@ class RenderOptions:
                                                 unit="WxH pixels")
     mode: str = option("sppm", "sppm: a new jittered eye ray every pass (pixel average); ppm: fixed hitpoints "
                        "at the pixel centres", kind="str", choices=MODES)
+    pixel_sampling: str = option("independent", "sppm: where each pass's eye ray starts in its pixel: independent "
+                                 "(uniform, new every pass) or sobol (the pixel's scrambled Sobol sequence across "
+                                 "passes: stratified, each point still uniform)", kind="str", choices=PIXEL_SAMPLINGS)
     seed: int = option(1, "random seed (the kernels' counter-based RNG key)", kind="int",
                        check=lambda v: None if 0 <= v < 2**32 else
                        "must be an integer in [0, 2**32 - 1] (the kernels' RNG key is 32-bit)")
@@ -444,4 +451,4 @@ def _arg_type(kind: str, name: str):
 
 
 __all__ = ["RenderOptions", "OPTIONS", "OptionError", "from_sources", "check_value", "canonical_names",
-           "resume_conflicts", "add_arguments", "MODES", "SCHEDULES", "KERNELS", "METRICS", "CHANNELS", "SAMPLES"]
+           "resume_conflicts", "add_arguments", "MODES", "PIXEL_SAMPLINGS", "SCHEDULES", "KERNELS", "METRICS", "CHANNELS", "SAMPLES"]

@@ -321,7 +321,8 @@ class PassKernels:
         return self.width * self.height
 
     # --- eye pass --------------------------------------------------------------------
-    def eye(self, seed: int, pass_index: int, jitter: bool) -> EyeResult:
+    def eye(self, seed: int, pass_index: int, jitter: int) -> EyeResult:
+        """``jitter``: 0 pixel centres, 1 uniform in the pixel, 2 the pixel's Sobol point of the pass."""
         t0 = clock()
         d, ds = self.device, self.dscene
         d.launch(self.k_eye, self.n_pixels, *ds.scene_args, ds.materials, ds.prim_mat, *self.cam,

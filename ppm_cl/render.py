@@ -82,7 +82,7 @@ class PassGroup:
             return [fn(0, self.kernels[0])]
         return list(self._pool.map(lambda ik: fn(*ik), enumerate(self.kernels)))
 
-    def eye(self, seed: int, pass_index: int, jitter: bool) -> EyeResult:
+    def eye(self, seed: int, pass_index: int, jitter: int) -> EyeResult:
         return self.each(lambda i, k: k.eye(seed, pass_index, jitter))[0]    # the same on every device
 
     def photons(self, seed: int, pass_index: int, learn=None, reuse: bool = False) -> int:
@@ -234,7 +234,7 @@ class Renderer:
         """The mean photon count of the pilot pass within radius sqrt(r2) of the pixel-centre
         hitpoints (0 where the camera sees no diffuse surface)."""
         o, g = self.options, self.group
-        eye = g.eye(o.seed, 0, jitter=False)
+        eye = g.eye(o.seed, 0, jitter=0)
         if not eye.valid.any():
             return 0.0
         disc = np.full(self.width * self.height, r2)
@@ -290,7 +290,8 @@ class Renderer:
             self._eye = EyeResult(np.zeros((P, 3), np.float32), np.zeros(P, bool), np.zeros((P, 3), np.float32))
         elif o.mode == "sppm" or self._eye is None:
             # ppm: the fixed hitpoints come from pass 0's random numbers, so a resume recomputes them
-            self._eye = self.group.eye(o.seed, j if o.mode == "sppm" else 0, jitter=(o.mode == "sppm"))
+            jitter = 0 if o.mode != "sppm" else (2 if o.pixel_sampling == "sobol" else 1)
+            self._eye = self.group.eye(o.seed, j if o.mode == "sppm" else 0, jitter=jitter)
         eye = self._eye
         r2, rl2 = self.progressive.radii()
         if not o.no_image:

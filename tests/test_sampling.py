@@ -93,6 +93,58 @@ def test_rng_determinism(device):
     assert np.mean(a[:, :5] == a[:, 1:]) < 1e-3
 
 
+# --- pixel samples across passes (pixel_sampling = "sobol") ------------------------------------------
+def pixel_sobol(device, n, k, seed=SEED):
+    kern = device.kernel(F, "t_pixel_sobol")
+    buf = device.empty(8 * n * k)
+    device.launch(kern, n, np.uint32(seed), np.int32(k), buf)
+    return device.read(buf, (n, k, 2), np.float32).astype(np.float64)
+
+
+def test_pixel_sobol_nets(device):
+    """Every pixel's first 2^m passes form a (0,m,2)-net for m = 1..6: for each split
+    m = a + b, every elementary box [i/2^a, (i+1)/2^a) x [j/2^b, (j+1)/2^b) holds exactly one point
+    (the property the stratification rests on; an unscrambled or wrongly scrambled second
+    dimension breaks it at some shape)."""
+    u = pixel_sobol(device, 256, 64)
+    for m in range(1, 7):
+        pts = u[:, : 2 ** m]
+        for a in range(m + 1):
+            b = m - a
+            cell = np.floor(pts[..., 0] * 2 ** a).astype(int) * 2 ** b + np.floor(pts[..., 1] * 2 ** b).astype(int)
+            cell.sort(axis=1)
+            assert np.array_equal(cell, np.broadcast_to(np.arange(2 ** m), cell.shape)), (m, a, b)
+
+
+def test_pixel_sobol_uniform_and_independent(device):
+    """Each pass's point is uniform over the pixel across pixels (chi-square on 16 x 16 cells, at
+    passes 1, 2, 7 and 64), the scrambles of neighbouring pixels are uncorrelated (|r| < 4/sqrt(n)),
+    the seed changes them, and a launch of another size gives the same numbers."""
+    n = 65536
+    u = pixel_sobol(device, n, 64)
+    assert u.min() >= 0.0 and u.max() < 1.0
+    for j in (0, 1, 6, 63):
+        cells = np.floor(u[:, j, 0] * 16).astype(int) * 16 + np.floor(u[:, j, 1] * 16).astype(int)
+        chi2_ok(np.bincount(cells, minlength=256), np.full(256, 1 / 256))
+    assert abs(np.corrcoef(u[:-1, 0, 0], u[1:, 0, 0])[0, 1]) < 4 / np.sqrt(n)
+    assert abs(np.corrcoef(u[:, 0, 0], u[:, 0, 1])[0, 1]) < 4 / np.sqrt(n)
+    np.testing.assert_array_equal(pixel_sobol(device, 37, 64), u[:37])
+    assert np.mean(pixel_sobol(device, 1000, 4, seed=SEED + 1) == u[:1000, :4]) < 1e-3
+
+
+def test_pixel_sobol_integrates_an_edge_faster(device):
+    """The point of it: the mean over 64 passes of a pixel cut by an edge (the indicator of
+    x + 0.3 y < 0.6) has a much smaller spread across pixels than 64 independent uniform points
+    (whose standard deviation is sqrt(p (1 - p) / 64) = 0.062 here). Measured 0.0153 (4x less);
+    asserted below 0.03, and the mean unbiased within 4 standard errors."""
+    u = pixel_sobol(device, 20000, 64)
+    f = (u[..., 0] + 0.3 * u[..., 1] < 0.6).astype(float).mean(axis=1)
+    exact = 0.6 - 0.15                       # area under x < 0.6 - 0.3 y over the unit square
+    sd = f.std()
+    assert sd < 0.03
+    assert abs(f.mean() - exact) < 4 * sd / np.sqrt(len(f))
+
+
 # --- directions ------------------------------------------------------------------------------------
 def test_sample_sphere(device):
     d = directions(device, 0)

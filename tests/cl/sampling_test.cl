@@ -142,3 +142,11 @@ __kernel void t_luminaire(const int n, const uint seed, const uint pass, __globa
     const float3 d = sample_luminaire_local(lum, off, u1, u2, &w);
     out[gid] = (float4)(d, w);
 }
+
+/* pixel_sobol(seed, pass, pixel) for passes 1..k of pixel `gid` (rng.h). */
+__kernel void t_pixel_sobol(const int n, const uint seed, const int k, __global float2* out)
+{
+    const int gid = get_global_id(0);
+    if (gid >= n) return;
+    for (int j = 0; j < k; ++j) out[gid * k + j] = pixel_sobol(seed, (uint)(j + 1), (uint)gid);
+}
