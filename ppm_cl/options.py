@@ -193,7 +193,7 @@ class RenderOptions:
                                                 unit="WxH pixels")
     mode: str = option("sppm", "sppm: a new jittered eye ray every pass (pixel average); ppm: fixed hitpoints "
                        "at the pixel centres", kind="str", choices=MODES)
-    pixel_sampling: str = option("independent", "sppm: where each pass's eye ray starts in its pixel: independent "
+    pixel_sampling: str = option("sobol", "sppm: where each pass's eye ray starts in its pixel: independent "
                                  "(uniform, new every pass) or sobol (the pixel's scrambled Sobol sequence across "
                                  "passes: stratified, each point still uniform)", kind="str", choices=PIXEL_SAMPLINGS)
     seed: int = option(1, "random seed (the kernels' counter-based RNG key)", kind="int",

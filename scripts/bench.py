@@ -30,6 +30,7 @@ cores), the OpenCL device and the PoCL version.
 
     python scripts/bench.py            # 2 scenes x 512x384, 1024x768 x 200k, 500k, 1M, 2M photons
     python scripts/bench.py --quick    # 2 scenes x 512x384 x 200k, 1M; about 2 minutes
+    python scripts/bench.py --vs-pbrt [--quick]   # error against time next to pbrt-v4 (scripts/vs_pbrt.py)
 
 The machine may be shared: wall-clock rates fall when other work runs, CPU-second rates much less
 (the process CPU includes PoCL's worker threads while they wait, so those understate efficiency).
@@ -207,7 +208,13 @@ def print_tables(rows, file=sys.stdout):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if "--vs-pbrt" in argv:          # the error-against-time comparison: scripts/vs_pbrt.py
+        import vs_pbrt
+        return vs_pbrt.main([x for x in argv if x != "--vs-pbrt"])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 epilog="--vs-pbrt [its options]: ppm-cl's error against time next to pbrt-v4's "
+                                        "(scripts/vs_pbrt.py --help)")
     ap.add_argument("--quick", action="store_true", help="512x384, 200k and 1M photons, 2 timed passes")
     ap.add_argument("--scenes", default="scenes/smallppm.toml,scenes/cornell-caustics.toml")
     ap.add_argument("--res", default=None, help="comma-separated WxH (default 512x384,1024x768)")

@@ -166,8 +166,9 @@ def test_sphere_point_six_slots_truncate_the_series():
     """With photon_slots = 6 (the default before this was measured) a photon is stored at most 6
     times, so the image is the 6-bounce series, rho^6 = 1.6 % below the full closed form: a bias
     the error bound does not see. The test checks the renderer computes exactly that series and
-    that it can tell the two apart."""
-    r, est, m = _render("sppm", seed=22, photon_slots=6)
+    that it can tell the two apart (the difference is 0.005; 48 passes make 8 standard errors
+    about 0.0045: the per-pass spread's standard error measured 0.00056-0.00076 over seeds at 24)."""
+    r, est, m = _render("sppm", seed=22, passes=48, photon_slots=6)
     Y = est.radiance[:, 3].mean()
     se = m.std(ddof=1) / np.sqrt(len(m))
     L6 = A.sphere_point_radiance(0.5, 1.0, 1.0, bounces=6)
