@@ -65,7 +65,7 @@ from .render import NonFiniteError, Renderer
 
 #: Fields of :class:`ProgressiveState` that are not sums over passes (the radii constants, the
 #: per-pixel schedule's accumulators, the counters merged on their own).
-NOT_SUMMED = ("passes", "emitted", "r1_sq", "rl1_sq", "r_sq", "n_acc", "tau", "scale")
+NOT_SUMMED = ("passes", "emitted", "r1_sq", "rl1_sq", "r_sq", "n_acc", "tau", "scale", "edge")
 #: The per-pass sums a block returns and the host adds, in this order.
 SUMMED = tuple(f.name for f in fields(ProgressiveState) if f.name not in NOT_SUMMED)
 #: Tries of one block before the render gives up on it (worker deaths the scheduler itself
@@ -122,6 +122,10 @@ def refuse_unsplittable(o: RenderOptions) -> None:
         raise OptionError("--cluster with adaptive_radius = true: each block's radius scale comes from the merged "
                           "statistics of every block before it, so blocks cannot run ahead on the workers; render "
                           "without --cluster or without adaptive_radius")
+    if o.edge_rays and o.mode == "sppm":
+        raise OptionError(f"--cluster with edge_rays = {o.edge_rays}: each block's edge-ray pixels come from the merged "
+                          "statistics of every block before it, so blocks cannot run ahead on the workers; render "
+                          "without --cluster or with edge_rays = 0")
     if SCHEDULE_ALIASES.get(o.radius_schedule, o.radius_schedule) == "per-pixel":
         raise OptionError("--cluster with radius_schedule = per-pixel: that schedule shrinks each pixel's radius "
                           "by the photons it gathered in every earlier pass, so pass j needs pass j - 1's result "

@@ -196,6 +196,11 @@ class RenderOptions:
     pixel_sampling: str = option("sobol", "sppm: where each pass's eye ray starts in its pixel: independent "
                                  "(uniform, new every pass) or sobol (the pixel's scrambled Sobol sequence across "
                                  "passes: stratified, each point still uniform)", kind="str", choices=PIXEL_SAMPLINGS)
+    edge_rays: int = option(0, "sppm: extra eye rays per pass, for the emission they see only, in the pixels where "
+                            "the emission seen (an emitter's outline, directly or through mirror and glass) is "
+                            "at least a quarter of the pixel's per-pass variance, chosen after each block of "
+                            "block_passes passes (ppm_cl/footprint.py); 0: off", kind="int", unit="rays",
+                            check=_at_least(0))
     seed: int = option(1, "random seed (the kernels' counter-based RNG key)", kind="int",
                        check=lambda v: None if 0 <= v < 2**32 else
                        "must be an integer in [0, 2**32 - 1] (the kernels' RNG key is 32-bit)")

@@ -249,6 +249,7 @@ class PassKernels:
     sensor_set: object = None          # ppm_cl.sensors.SensorSet: also record sensor-plane crossings
     sensor_slots: int = 8              # crossings stored per path (with sensor_set)
     surface_grids: bool = True         # False (no image): the surface photons' grids are not built
+    edge_rays: int = 0                 # extra emission-only eye rays per pass in the marked pixels (ppm_cl/footprint.py)
 
     def __post_init__(self):
         dev = self.device
@@ -264,6 +265,7 @@ class PassKernels:
         table = next_pow2(2 * N)
         self.mask = np.uint32(table - 1)
         self.hp_pos, self.hp_nrm, self.hp_wgt, self.direct = (dev.empty(P * F4) for _ in range(4))
+        self.edge_px = _zeros(dev, max(P, 1))    # uchar per pixel: 1 = edge rays there (set_edge_pixels)
         self.ph = dev.empty(3 * S * F4)          # slot s (k-th photon of path i: k N + i): float4 3s .. 3s + 2
         self.lap_photons = -(-N // self.laplacian_every)               # paths of the Laplacian subset
         SL = self.lap_photons * self.photon_slots
@@ -327,7 +329,7 @@ class PassKernels:
         d, ds = self.device, self.dscene
         d.launch(self.k_eye, self.n_pixels, *ds.scene_args, ds.materials, ds.prim_mat, *self.cam,
                  np.int32(self.width), np.int32(self.height), np.uint32(seed), np.uint32(pass_index),
-                 np.int32(jitter), np.int32(self.eye_depth), self.eps,
+                 np.int32(jitter), np.int32(self.eye_depth), self.eps, np.int32(self.edge_rays), self.edge_px,
                  self.hp_pos, self.hp_nrm, self.hp_wgt, self.direct)
         P = self.n_pixels
         wgt = d.read(self.hp_wgt, (P, 4), np.float32)
@@ -335,6 +337,10 @@ class PassKernels:
         direct = d.read(self.direct, (P, 4), np.float32)
         self.times.add("eye", t0)
         return EyeResult(wgt[:, :3], nrm[:, 3] > 0, direct[:, :3])
+
+    def set_edge_pixels(self, mask: np.ndarray) -> None:
+        """The pixels whose eye pass adds ``edge_rays`` emission-only rays from the next pass on."""
+        cl.enqueue_copy(self.device.queue, self.edge_px, np.ascontiguousarray(mask, np.uint8))
 
     # --- photon pass and grids -----------------------------------------------------------
     def set_grid(self, r2: np.ndarray, rl2: np.ndarray, valid: np.ndarray):

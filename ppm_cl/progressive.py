@@ -40,7 +40,7 @@ SCHEDULES = ("global", "per-pixel")
 SCHEDULE_ALIASES = {"pppm": "global", "ppm": "per-pixel"}
 #: State arrays newer than some checkpoints, and their values before any pass.
 OPTIONAL_ARRAYS = {"s_ir2": lambda P: np.zeros(P), "scale": lambda P: np.ones(P),
-                   **{k: (lambda P: np.zeros(P)) for k in ("s_a", "s_aa", "s_b", "s_bb", "s_ab")}}
+                   **{k: (lambda P: np.zeros(P)) for k in ("s_a", "s_aa", "s_b", "s_bb", "s_ab", "s_e", "s_ee", "edge")}}
 
 
 def with_luminance(rgb: np.ndarray) -> np.ndarray:
@@ -100,6 +100,10 @@ class ProgressiveState:
     s_b: np.ndarray              # (P,) sum b_j
     s_bb: np.ndarray             # (P,) sum b_j^2
     s_ab: np.ndarray             # (P,) sum a_j b_j
+    # edge rays (ppm_cl/footprint.py): the emission seen, E_j (luminance), and the current block's marks
+    s_e: np.ndarray              # (P,) sum E_j
+    s_ee: np.ndarray             # (P,) sum E_j^2
+    edge: np.ndarray             # (P,) 1 where the current block's eye passes add edge rays
 
     @classmethod
     def new(cls, r1_sq: np.ndarray, rl1_sq: np.ndarray) -> "ProgressiveState":
@@ -107,7 +111,7 @@ class ProgressiveState:
         z = lambda *s: np.zeros((P, *s))  # noqa: E731
         return cls(0, 0, np.asarray(r1_sq, float).copy(), np.asarray(rl1_sq, float).copy(),
                    np.asarray(r1_sq, float).copy(), z(), z(3), z(3), z(4), z(4), z(4), z(), z(), z(4), z(4), z(4), z(4), z(4), z(), z(), z(), z(),
-                   np.ones(P), z(), z(), z(), z(), z())
+                   np.ones(P), z(), z(), z(), z(), z(), z(), z(), z())
 
     def arrays(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -209,6 +213,9 @@ class Progressive:
         s.s_count += count
         s.n_valid += valid
         s.direct_sum += direct
+        e = np.asarray(direct, np.float64) @ LUMA
+        s.s_e += e
+        s.s_ee += e * e
         if self.schedule == "per-pixel":
             M = np.asarray(count, np.float64)
             n_new = s.n_acc + self.alpha * M

@@ -73,7 +73,8 @@ class PassGroup:
                 radiance_kernel=radiance_kernel, laplacian_kernel=laplacian_kernel, photon_slots=o.photon_slots,
                 eye_depth=o.eye_depth, photon_depth=o.photon_depth, laplacian_every=o.laplacian_every,
                 laplacian=o.estimate_error, dscene=DeviceScene(dev, scene, bvh=bvh),
-                sensor_set=sensor_set, sensor_slots=o.sensor_slots, surface_grids=not o.no_image))
+                sensor_set=sensor_set, sensor_slots=o.sensor_slots, surface_grids=not o.no_image,
+                edge_rays=o.edge_rays if o.mode == "sppm" else 0))
         self._pool = ThreadPoolExecutor(len(self.kernels)) if len(self.kernels) > 1 else None
 
     def each(self, fn) -> list:
@@ -97,6 +98,11 @@ class PassGroup:
     def learn_gather(self, r2, n_groups: int) -> np.ndarray:
         """(P, n_groups) float64: the learning gather of the last pass, summed over devices."""
         return sum(np.asarray(x, np.float64) for x in self.each(lambda i, k: k.learn_gather(r2, n_groups)))
+
+    def set_edge_pixels(self, mask) -> None:
+        """The pixels that get edge rays in the next passes' eye pass (ppm_cl/footprint.py)."""
+        for k in self.kernels:
+            k.set_edge_pixels(mask)
 
     def set_emission(self, cdf, weight) -> None:
         """The next passes' selection CDF and photon weights on every device (guided emission)."""
@@ -176,6 +182,9 @@ class Renderer:
             adapt = RadiusAdaptation(self.radiance_kernel.k2, o.block_passes, o.alpha, shape=(self.height, self.width),
                                      dilate=self.flag_dilation)
         self.progressive = Progressive(state, o.radius_schedule, o.alpha, o.alpha_laplacian, adapt)
+        self.edge_rays = o.edge_rays > 0 and o.mode == "sppm" and not o.no_image
+        if self.edge_rays and state.edge.any():     # a resumed render: the current block's marks
+            self.group.set_edge_pixels(state.edge > 0)
         self.guided = None
         if o.guided_emission:               # ppm_cl/guided.py: after the pilot passes, which emit by power
             from .guided import GuidedEmission
@@ -316,6 +325,10 @@ class Renderer:
         self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap, o.photons_per_pass)
         if sg is not None:
             self.sensors.update(sg, j, o.photons_per_pass)
+        if self.edge_rays and j % o.block_passes == 0:     # the next block's edge-ray pixels
+            from .footprint import edge_pixels
+            st.edge = edge_pixels(st).astype(np.float64)
+            self.group.set_edge_pixels(st.edge > 0)
         if learn is not None:               # the next block's light selection, from this pass's photons
             g = self.guided
             s = g.second_moments(self.group.learn_gather(r2, g.n_groups), eye.weight @ LUMA, r2,
