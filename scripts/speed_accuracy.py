@@ -67,6 +67,11 @@ emission directly (or through mirrors and glass) are left out of every number: t
 eye ray's, identical in both renders. Writes
 ``OUT/adaptive.{json,md}``.
 
+``--pixels`` and ``--edges`` do the same for the pixel samples (``pixel_sampling`` independent
+against sobol, issue 15) and the edge rays (``edge_rays`` 0 against 4, issue 16 part 3) on
+``ADAPT_SCENES``, but over every pixel, those that see emission included: the eye ray is what they
+change. Write ``OUT/pixels.{json,md}``, ``OUT/edges.{json,md}``.
+
 ``--guided`` does the same for guided emission (``guided_emission``, issue 16 part 2) on
 ``GUIDED_SCENES``, the shipped scenes with more than one light plus ``doorway`` (most of its light
 lands where nothing looks); each reference is a long render without it (``--ref-passes``), and the
@@ -608,8 +613,10 @@ GUIDED_SCENES = {
     "luminaires": ((64, 48), {}, "long"),
     "office": ((64, 48), {}, "long"),
 }
-#: the switch each comparison turns on
-SWITCH = {"adaptive": "adaptive_radius", "guided": "guided_emission"}
+#: mode: (the option each comparison switches, its value off, on; whether pixels that see emission count)
+SWITCH = {"adaptive": ("adaptive_radius", False, True, False), "guided": ("guided_emission", False, True, False),
+          "pixels": ("pixel_sampling", "independent", "sobol", True), "edges": ("edge_rays", 0, 4, True)}
+#: --pixels / --edges compare on ADAPT_SCENES at the other default (edges: with sobol pixel samples)
 
 
 def adapt_reference(name, res, extra, kind, photons, ref_passes):
@@ -627,20 +634,24 @@ def adapt_reference(name, res, extra, kind, photons, ref_passes):
     return est.radiance[:, 3], f"default options, {ref_passes} passes, seed 999 (its RMS 90 % bound {own:.4f})"
 
 
-def adapt_run(name, res, extra, L, photons, passes, adaptive, seed, switch="adaptive_radius"):
+def adapt_run(name, res, extra, L, photons, passes, value, seed, switch="adaptive_radius", emission=False):
     """Per pass: wall time and RMSE over the covered pixels that never see emission directly (or
     through mirrors and glass: their error is the eye ray's, the same in both renders, and the
-    lamp's 80x radiance would swamp the RMSE); at the end the bound's coverage over the same pixels."""
+    lamp's 80x radiance would swamp the RMSE) or, with ``emission``, over every pixel (the pixel
+    sampling's comparisons, whose point is the eye ray); at the end the bound's coverage over the
+    covered pixels (those).  ``switch = value`` is the option compared."""
     from ppm_cl.estimate import estimate
     r = Renderer(ROOT / "scenes" / f"{name}.toml", passes=passes, photons_per_pass=photons, resolution=res,
-                 seed=seed, **{switch: adaptive}, **extra)
+                 seed=seed, **{switch: value}, **extra)
     t, e = [], []
     for _ in range(passes):
         r.step()
         Y = r.progressive.radiance()[:, 3]
         cov = (r.state.n_valid > 0) & ~(r.state.direct_sum > 0).any(axis=1)
         t.append(r.elapsed)
-        e.append(float(np.sqrt(np.mean((Y - L)[cov] ** 2))))
+        e.append(float(np.sqrt(np.mean(((Y - L) if emission else (Y - L)[cov]) ** 2))))
+    if emission:
+        cov = r.state.n_valid > 0
     out = {"time": t, "rmse": e, "scale": np.percentile(r.state.scale[cov], [5, 50, 95]).tolist(),
            "pixels": int(cov.sum())}
     if getattr(r, "guided", None) is not None:
@@ -662,7 +673,8 @@ def at_time(run, T):
 
 def main_adaptive(a, mode: str = "adaptive") -> int:
     a.out.mkdir(parents=True, exist_ok=True)
-    switch, table = SWITCH[mode], (ADAPT_SCENES if mode == "adaptive" else GUIDED_SCENES)
+    switch, v_off, v_on, emission = SWITCH[mode]
+    table = GUIDED_SCENES if mode == "guided" else ADAPT_SCENES
     passes = a.passes or (64 if a.quick else 256)
     ref_passes = a.ref_passes or (16 * passes)
     t0 = time.perf_counter()
@@ -670,31 +682,34 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
     for name in a.scenes or list(table):
         res, extra, kind = table[name]
         L, note = adapt_reference(name, res, extra, kind, a.photons, ref_passes)
-        off = adapt_run(name, res, extra, L, a.photons, passes, False, a.first_seed, switch)
-        on = adapt_run(name, res, extra, L, a.photons, passes, True, a.first_seed, switch)
+        off = adapt_run(name, res, extra, L, a.photons, passes, v_off, a.first_seed, switch, emission)
+        on = adapt_run(name, res, extra, L, a.photons, passes, v_on, a.first_seed, switch, emission)
         T = min(off["time"][-1], on["time"][-1])
         row = {"scene": name, "reference": note, "passes": passes, "T": T, "rmse_off": at_time(off, T),
                "rmse_on": at_time(on, T), "off": off, "on": on}
         row["change"] = row["rmse_on"] / row["rmse_off"] - 1.0
+        row["change_passes"] = on["rmse"][-1] / off["rmse"][-1] - 1.0     # equal passes: immune to the machine's load
         rows.append(row)
-        what = (f"s 5/50/95 % {on['scale'][0]:.2f}/{on['scale'][1]:.2f}/{on['scale'][2]:.2f}" if mode == "adaptive"
-                else f"Q {'/'.join(f'{x:.2f}' for x in on['q'])} (power {'/'.join(f'{x:.2f}' for x in on['share'])})")
+        what = (f"Q {'/'.join(f'{x:.2f}' for x in on['q'])} (power {'/'.join(f'{x:.2f}' for x in on['share'])})"
+                if mode == "guided" else f"s 5/50/95 % {on['scale'][0]:.2f}/{on['scale'][1]:.2f}/{on['scale'][2]:.2f}")
         print(f"{name}: at {T:.2f} s RMSE off {row['rmse_off']:.5f} on {row['rmse_on']:.5f} ({100 * row['change']:+.1f} %); "
               f"{what}; reference: {note}", flush=True)
-    title = "adaptive radius" if mode == "adaptive" else "guided emission"
-    col = "s (5/50/95 %)" if mode == "adaptive" else "Q learnt (power share)"
+    title = {"adaptive": "adaptive radius", "guided": "guided emission",
+             "pixels": "pixel samples: independent (off) / sobol (on), every pixel",
+             "edges": "edge rays: 0 (off) / 4 (on), every pixel"}[mode]
+    col = "Q learnt (power share)" if mode == "guided" else "s (5/50/95 %)"
     lines = [f"{title}, {passes} passes of {a.photons} photons per render, seed {a.first_seed}; "
              f"RMSE of the luminance at equal time (the faster render's end)", "",
-             f"| scene | seconds | RMSE off | RMSE on | change | {col} | 90 % bound off / on | 95 % bound off / on "
+             f"| scene | seconds | RMSE off | RMSE on | change | change at equal passes | {col} | 90 % bound off / on | 95 % bound off / on "
              "| 90 % centred off / on | 95 % centred off / on | reference |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         f, n = r["off"], r["on"]
         cell = lambda k: f"{f[k]:.3f} / {n[k]:.3f}"  # noqa: E731
-        what = ('/'.join(f'{x:.2f}' for x in n['scale']) if mode == "adaptive" else
-                f"{'/'.join(f'{x:.2f}' for x in n['q'])} ({'/'.join(f'{x:.2f}' for x in n['share'])})")
+        what = (f"{'/'.join(f'{x:.2f}' for x in n['q'])} ({'/'.join(f'{x:.2f}' for x in n['share'])})"
+                if mode == "guided" else '/'.join(f'{x:.2f}' for x in n['scale']))
         lines.append(f"| {r['scene']} | {r['T']:.1f} | {r['rmse_off']:.5f} | {r['rmse_on']:.5f} | "
-                     f"{100 * r['change']:+.1f} % | {what} | {cell('bound90')} | "
+                     f"{100 * r['change']:+.1f} % | {100 * r['change_passes']:+.1f} % | {what} | {cell('bound90')} | "
                      f"{cell('bound95')} | {cell('centred90')} | {cell('centred95')} | {r['reference']} |")
     md = "\n".join(lines) + "\n"
     print(md)
@@ -737,7 +752,16 @@ def main(argv=None) -> int:
                     help="--adaptive / --guided: passes of the long reference renders (default 16x --passes)")
     ap.add_argument("--guided", action="store_true",
                     help="guided emission against the default at equal time (GUIDED_SCENES)")
+    ap.add_argument("--pixels", action="store_true",
+                    help="Sobol pixel samples against independent ones at equal time (ADAPT_SCENES, every pixel)")
+    ap.add_argument("--edges", action="store_true",
+                    help="edge_rays = 4 against 0 at equal time (ADAPT_SCENES, every pixel)")
     a = ap.parse_args(argv)
+    for mode in ("pixels", "edges"):
+        if getattr(a, mode):
+            if a.scenes and set(a.scenes) - set(ADAPT_SCENES):
+                raise SystemExit(f"--{mode} scenes: choose from {sorted(ADAPT_SCENES)}")
+            return main_adaptive(a, mode)
     if a.guided:
         if a.scenes and set(a.scenes) - set(GUIDED_SCENES):
             raise SystemExit(f"--guided scenes: choose from {sorted(GUIDED_SCENES)}")
