@@ -671,6 +671,26 @@ def at_time(run, T):
     return float(np.exp(np.interp(np.log(T), t, e)))
 
 
+def switch_chart(rows, title: str, path: Path) -> None:
+    """RMSE against wall time (log-log), the switch off and on, one panel per scene."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, len(rows), figsize=(3.2 * len(rows), 3.0), squeeze=False)
+    for ax, r in zip(axes[0], rows):
+        for key, style in (("off", "o-"), ("on", "s-")):
+            ax.loglog(r[key]["time"], r[key]["rmse"], style, ms=2, lw=1, label=key)
+        ax.set_title(r["scene"], fontsize=9)
+        ax.set_xlabel("wall s")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("RMSE (luminance)")
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def main_adaptive(a, mode: str = "adaptive") -> int:
     a.out.mkdir(parents=True, exist_ok=True)
     switch, v_off, v_on, emission = SWITCH[mode]
@@ -715,7 +735,10 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
     print(md)
     (a.out / f"{mode}.md").write_text(md)
     (a.out / f"{mode}.json").write_text(json.dumps(rows))
-    print(f"wrote {a.out}/{mode}.json, .md in {time.perf_counter() - t0:.0f} s")
+    switch_chart(rows, title, a.out / f"{mode}.png")
+    if a.docs:
+        shutil.copy(a.out / f"{mode}.png", ROOT / "docs" / "img" / f"switch-{mode}{'-quick' if a.quick else ''}.png")
+    print(f"wrote {a.out}/{mode}.json, .md, .png in {time.perf_counter() - t0:.0f} s")
     return 0
 
 
