@@ -97,7 +97,7 @@ def ray_ceiling(runner: Runner, n_photons: int, repeat: int = 3) -> dict:
 
     from ppm_cl.intersect import intersect
     r = runner.r
-    k = r.kernels[0]
+    k = r.group.kernels[0]
     o, d = k.dump_rays(r.options.seed, r.state.passes + 1, n_photons)
     mesh = scene_mesh(r.scene)
     t0 = time.perf_counter()
@@ -115,9 +115,21 @@ def ray_ceiling(runner: Runner, n_photons: int, repeat: int = 3) -> dict:
         best_o, cpu_o = min(best_o, time.perf_counter() - t0), min(cpu_o, cpu_seconds() - c0)
     agree = float(np.mean((tri >= 0) == hits.hit))
     n = len(o)
+    # Embree with as many threads as the device has compute units (embreex releases the GIL while
+    # it traces): each thread one contiguous share of the rays, the best of `repeat` wall times
+    from concurrent.futures import ThreadPoolExecutor
+    threads = int(k.device.info.get("compute_units") or os.cpu_count() or 1)
+    parts = np.array_split(np.arange(n), threads)
+    best_t = np.inf
+    with ThreadPoolExecutor(threads) as pool:
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            list(pool.map(lambda ix: emb.intersects_first(o[ix], d[ix]), parts))
+            best_t = min(best_t, time.perf_counter() - t0)
     return {"rays": n, "mesh_triangles": int(len(mesh.faces)), "embree_build_seconds": build,
             "embree_rays_per_second": n / best_e, "embree_rays_per_cpu_second": n / cpu_e,
             "ours_rays_per_second": n / best_o, "ours_rays_per_cpu_second": n / cpu_o,
+            "embree_threads": threads, "embree_rays_per_second_threads": n / best_t,
             "hit_agreement": agree, "hit_fraction": float(np.mean(hits.hit))}
 
 
@@ -165,6 +177,9 @@ def run_config(scene, res, photons, passes, variants, device=None, ceiling_photo
         c = out["ray_ceiling"]
         out["of_embree_1_thread"] = seg / c["embree_rays_per_second"]
         out["of_embree_all_cores"] = seg / (c["embree_rays_per_second"] * (os.cpu_count() or 1))
+        trace = est.get("trace_segments_per_second")
+        if trace:      # the goal: the photon trace at >= 90 % of Embree's rate with the same threads
+            out["trace_of_embree_same_threads"] = trace / c["embree_rays_per_second_threads"]
     del runners
     return out
 
@@ -188,8 +203,9 @@ def print_tables(rows, file=sys.stdout):
                     f"{s['device_bytes'] / 2**20:.0f}", ov]
             print("| " + " | ".join(v.rjust(len(c)) for v, c in zip(vals, cols)) + " |", file=file)
     print(file=file)
-    cols = ["scene", "res", "photons", "seg/path", "rays", "embree Mray/s (1 thr)", "ours Mray/s", "ours e2e Mseg/s",
-            "of embree 1 thr", "hit agree %", "peak RSS MB", "RSS growth MB"]
+    cols = ["scene", "res", "photons", "seg/path", "rays", "embree Mray/s (1 thr)", "embree Mray/s (N thr)",
+            "ours Mray/s", "ours trace Mseg/s", "ours e2e Mseg/s", "of embree 1 thr", "trace of embree N thr",
+            "hit agree %", "peak RSS MB", "RSS growth MB"]
     print("| " + " | ".join(cols) + " |", file=file)
     print("|" + "|".join("-" * (len(c) + 2) for c in cols) + "|", file=file)
     for row in rows:
@@ -199,9 +215,13 @@ def print_tables(rows, file=sys.stdout):
                  "hit_agreement": float("nan")}
         vals = [row["scene"], "x".join(map(str, row["resolution"])), fmt_count(row["photons_per_pass"]),
                 "-" if e["segments_per_path"] is None else f"{e['segments_per_path']:.2f}", str(c["rays"]),
-                f"{c['embree_rays_per_second'] / 1e6:.2f}", f"{c['ours_rays_per_second'] / 1e6:.2f}",
+                f"{c['embree_rays_per_second'] / 1e6:.2f}",
+                f"{c.get('embree_rays_per_second_threads', float('nan')) / 1e6:.2f} ({c.get('embree_threads', '-')})",
+                f"{c['ours_rays_per_second'] / 1e6:.2f}",
+                "-" if not e.get("trace_segments_per_second") else f"{e['trace_segments_per_second'] / 1e6:.2f}",
                 "-" if not e["segments_per_second"] else f"{e['segments_per_second'] / 1e6:.2f}",
                 "-" if "of_embree_1_thread" not in row else f"{row['of_embree_1_thread']:.2f}",
+                "-" if "trace_of_embree_same_threads" not in row else f"{row['trace_of_embree_same_threads']:.2f}",
                 f"{100 * c['hit_agreement']:.2f}", f"{row['rss_peak_bytes'] / 2**20:.0f}",
                 f"{row['rss_growth_bytes'] / 2**20:+.1f}"]
         print("| " + " | ".join(v.rjust(len(c)) for v, c in zip(vals, cols)) + " |", file=file)
