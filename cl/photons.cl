@@ -1,5 +1,6 @@
 /* Photon pass: photons leave the lights in proportion to power, bounce through diffuse (cosine,
- * Russian roulette on the albedo), mirror and glass surfaces, and are stored at every diffuse hit.
+ * Russian roulette on the albedo), mirror and glass surfaces, and are stored at every diffuse hit
+ * (but a first hit straight from a light whose direct part shadow rays compute: em_shadow below).
  *
  * Photon i owns a fixed slot in each of `slots` planes: its k-th stored photon is slot
  * k * slot_stride + i (no atomics, so a seed reproduces a pass exactly; slot-major, so the photons
@@ -17,7 +18,9 @@
  * unbiased flux) times em_weight[e] (its row's power share over its selection probability in `cdf`:
  * 1 when `cdf` is the power CDF; guided emission, ppm_cl/guided.py, learns another CDF per block
  * of passes), a luminaire's photon that times I / (Phi pdf) (expectation 1); index_offset lets
- * several devices share one pass. A stored photon's position w is its emitter row e (exact in
+ * several devices share one pass. em_shadow[e] (bits PPM_SHADOW_*): shadow rays compute row e's
+ * direct light, so the first segment's sensor crossings (PPM_SHADOW_SENSORS) or its first diffuse
+ * hit's photon (PPM_SHADOW_SURFACES) are not recorded; the path is traced on as before. A stored photon's position w is its emitter row e (exact in
  * float32; the grid build does not read it; guided emission's learning pass does). `lum` holds every luminaire's sampling table (Scene.luminaire_table).
  * The low PPM_COUNT_SHIFT bits of ph_info[i]: the ray segments (closest-hit queries) photon i
  * traced, for throughput figures (one uint per photon with the stored count, no atomics). Built
@@ -78,7 +81,7 @@ inline void emit(__global const float4* emitters, __global const float* lum, int
 __kernel void trace_photons(const int n, SCENE_PARAMS,
                             __global const Material* mats, __global const int* prim_mat,
                             __global const float4* emitters, __global const float* cdf, const int n_emitters,
-                            __global const float* em_weight,
+                            __global const float* em_weight, __global const int* em_shadow,
                             __global const float* lum,
                             const float total_scalar, const float inv_n_total,
                             const uint seed, const uint pass, const uint index_offset,
@@ -120,8 +123,8 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
         const int hit_any = trace_closest(SCENE_ARGS, o, d, 0.0f, INFINITY, &hit);
 #ifdef PPM_SENSORS
         /* sensor planes (cl/sensors.h): record this segment's crossings, the path unchanged; the
-         * first segment only for lights whose direct part shadow rays compute (em_shadow) */
-        if (depth > 0 || !em_shadow[e])
+         * first segment only for lights whose direct part shadow rays compute there (em_shadow) */
+        if (depth > 0 || !(em_shadow[e] & PPM_SHADOW_SENSORS))
             sensor_crossings(sensors, n_sensors, o, d, hit_any ? hit.t : INFINITY, eps, flux, sensor_slots,
                              slot_stride, (uint)gid, &s_stored, &s_crossed, sgrid, slgrid, smask,
                              sph, sph_key, sph_lkey);
@@ -133,13 +136,17 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
         const int kind = (int)m.color.w;
         const float3 nf = dot(ng, d) < 0.0f ? ng : -ng;
         if (kind == MAT_DIFFUSE) {
-            const uint s = (uint)stored * slot_stride + (uint)gid;
-            ph[3 * s] = (float4)(p, (float)e);
-            ph[3 * s + 1] = (float4)(flux, 0.0f);
-            ph[3 * s + 2] = (float4)(-d, 0.0f);
-            ph_key[s] = grid_hash(grid_cell(p, grid), mask);
-            if (in_lap) ph_lkey[(uint)stored * lap_stride + lap_c] = grid_hash(grid_cell(p, lgrid), mask);
-            stored += 1;
+            /* a first hit straight from a light whose direct part the eye's shadow rays compute
+             * (em_shadow, direct_light = "rays") is not stored; the path goes on (indirect light) */
+            if (depth > 0 || !(em_shadow[e] & PPM_SHADOW_SURFACES)) {
+                const uint s = (uint)stored * slot_stride + (uint)gid;
+                ph[3 * s] = (float4)(p, (float)e);
+                ph[3 * s + 1] = (float4)(flux, 0.0f);
+                ph[3 * s + 2] = (float4)(-d, 0.0f);
+                ph_key[s] = grid_hash(grid_cell(p, grid), mask);
+                if (in_lap) ph_lkey[(uint)stored * lap_stride + lap_c] = grid_hash(grid_cell(p, lgrid), mask);
+                stored += 1;
+            }
             const float q = fmin(1.0f, max3(m.color.xyz));
             if (rng_next(&rng) >= q) break;             /* Russian roulette */
             flux *= m.color.xyz / q;

@@ -24,7 +24,7 @@
 #include "grid.h"
 
 #define SENSOR_PARAMS __global const float4* sensors, const int n_sensors, const int sensor_slots, \
-                      __global const int* em_shadow, const float4 sgrid, const float4 slgrid, const uint smask, \
+                      const float4 sgrid, const float4 slgrid, const uint smask, \
                       __global float4* sph, __global uint* sph_key, __global uint* sph_lkey, __global uint* sph_info
 
 inline void sensor_crossings(__global const float4* sensors, const int n_sensors, const float3 o, const float3 d,

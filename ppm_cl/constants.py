@@ -17,6 +17,13 @@ LUMINANCE_WEIGHTS = (0.2126, 0.7152, 0.0722)
 MATERIAL_KINDS = {"diffuse": 0, "mirror": 1, "glass": 2}
 #: Emitter types (row 0, w of an emitter in the kernels: EMITTER_POINT, ...).
 EMITTER_POINT, EMITTER_SPOT, EMITTER_AREA, EMITTER_LUMINAIRE = 0, 1, 2, 3
+#: Per emitter row, the bits of ``DeviceScene.emitter_shadow`` (``em_shadow`` in cl/photons.cl):
+#: shadow rays compute that light's direct part (``ppm_cl.direct.DirectLight.shadowed_rows``), so
+#: its photons' first segment is not recorded where the direct part is computed instead:
+#: SHADOW_SENSORS, the sensor-plane crossings of the first segment (``sensor_direct =
+#: "shadow-rays"``); SHADOW_SURFACES, the photon stored at a first diffuse hit straight from the
+#: light (``direct_light = "rays"``; photons that went through mirrors or glass first are kept).
+SHADOW_SENSORS, SHADOW_SURFACES = 1, 2
 #: Floats before a luminaire's arrays in the luminaire table buffer (nC, nG); see
 #: ``ppm_cl.scene.types.luminaire_table``.
 LUMINAIRE_HEADER = 2
@@ -87,6 +94,7 @@ def defines() -> dict[str, str]:
         "PPM_COUNT_SHIFT": str(COUNT_SHIFT),
         "RADIX_MAX_BINS": str(RADIX_MAX_BINS),
         "PPM_PLANE_PAD": str(PLANE_PAD),
+        "PPM_SHADOW_SENSORS": str(SHADOW_SENSORS), "PPM_SHADOW_SURFACES": str(SHADOW_SURFACES),
     }
 
 #: The adaptive radius (``adaptive_radius``; ``ppm_cl.adaptive``, docs/error-framework.md, "Adaptive

@@ -1,4 +1,9 @@
-"""Direct light at sensor points by shadow rays: exact for point-like lights, sampled for area lights.
+"""Direct light by shadow rays: exact for point-like lights, sampled for area lights.
+
+Two users, one place for the light math: the sensors (fixed points, :class:`DirectLight` built
+with them, :meth:`DirectLight.sample` per pass) and the image with ``direct_light = "rays"``
+(the eye pass's diffuse hitpoints, which move every pass: :meth:`DirectLight.at` with the pass's
+positions, normals and index; ``ppm_cl.render.Renderer.direct_term`` multiplies by the eye weight).
 
 At a point x with unit normal n (the side it measures), a point-like light at p with radiant
 intensity I(w) towards the unit direction w = (x - p) / d gives
@@ -6,7 +11,8 @@ intensity I(w) towards the unit direction w = (x - p) / d gives
     E = I(w) cos(eps) / d^2,        cos(eps) = n . (p - x) / d,
 
 if nothing lies between (one shadow ray, ``ppm_cl.intersect.occluded`` on the render's device
-BVH, ``t`` in ``(eps, d - eps)``). This is computed once, in float64 on the host (the shadow ray
+BVH, ``t`` in ``(eps, d - eps)``), and 0 within ``eps`` of the light (where no shadow ray can
+be tested and ``1/d^2`` has no useful float32 value: a hitpoint at a light gives 0, never inf). This is computed once, in float64 on the host (the shadow ray
 is the only float32 step and it only says yes or no), so on an unoccluded plane it equals the
 closed form to float64 precision. An area light (uniform radiance L on triangles, emitting on
 their winding side) is sampled each pass: ``m`` points y uniform over its area A (the triangle by
@@ -15,8 +21,9 @@ a stratified draw over the area CDF, the point uniform in it),
     E_pass = (A / m) sum_k L cos(theta_x) cos(theta_y) / |x - y|^2 V(x, y),
 
 an unbiased estimate whose pass-to-pass spread enters the sensor bound like the photons' noise
-(the per-pass sample is ``L_j = photon part + E_pass``). The random numbers come from numpy's
-Philox keyed by (seed, pass), so a seed reproduces a pass.
+(the per-pass sample is ``L_j = photon part + E_pass``; samples closer than ``eps`` to x add 0).
+The random numbers come from numpy's Philox keyed by (stream, seed, pass), so a seed reproduces a
+pass; the sensors and the image use different streams (:data:`AREA_STREAM`, :data:`IMAGE_STREAM`).
 
 **The light interface.** Every light kind plugs in through :func:`point_source`: a function of the
 light that returns a :class:`PointSource` -- a position and ``intensity(w) -> (n, 3)`` W/sr
@@ -25,8 +32,8 @@ towards unit directions ``w`` leaving the light -- or ``None`` for lights that a
 any light object) plugs in by either having a ``radiant_intensity(w)`` method (W/sr, RGB) or the
 ``intensity(w)`` (cd) and ``watts_per_lumen()`` pair of ``ppm_cl.scene.types.LuminaireLight``.
 A light none of these recognises gets its direct light from photons instead (its emitter rows
-keep their first-segment plane crossings, :meth:`DirectLight.shadowed_rows`): never counted
-twice, never dropped.
+keep their first-segment plane crossings and first-hit photons, :meth:`DirectLight.shadowed_rows`,
+``DeviceScene.set_shadowed``): never counted twice, never dropped.
 """
 from __future__ import annotations
 
@@ -37,8 +44,10 @@ import numpy as np
 
 from .scene.types import AreaLight, PointLight, SpotLight
 
-#: The numpy Philox stream of the area-light samples (keyed with the seed and the pass).
+#: The numpy Philox streams of the area-light samples (keyed with the seed and the pass): at the
+#: sensor points, and at the image's hitpoints.
 AREA_STREAM = 0x5E4
+IMAGE_STREAM = 0x5E5
 
 Intensity = Callable[[np.ndarray], np.ndarray]
 
@@ -50,11 +59,12 @@ class PointSource:
 
     position: np.ndarray
     intensity: Intensity
+    isotropic: np.ndarray | None = None    # (3,) the same intensity towards every direction (a point light)
 
 
 def _point(light: PointLight) -> PointSource:
     I = np.asarray(light.intensity, float)
-    return PointSource(np.asarray(light.position, float), lambda w: np.broadcast_to(I, (len(w), 3)).copy())
+    return PointSource(np.asarray(light.position, float), lambda w: np.broadcast_to(I, (len(w), 3)).copy(), I)
 
 
 def _spot(light: SpotLight) -> PointSource:
@@ -101,21 +111,19 @@ def emitter_rows(light) -> int:
 
 
 class DirectLight:
-    """The direct light at ``points`` (P, 3) with unit ``normals`` (P, 3) from every light of
-    ``scene``, with shadow rays on ``dscene`` (a DeviceScene); ``eps`` is the rays' offset."""
+    """The direct light from every light of ``scene``, with shadow rays on ``dscene`` (a
+    DeviceScene); ``eps`` is the rays' offset, ``area_samples`` the samples per point, area light
+    and pass. ``points`` (P, 3) with unit ``normals`` (P, 3), or None: fixed points (the sensors),
+    whose exact part is computed once (:attr:`exact`, :meth:`sample`); any points per pass:
+    :meth:`at`."""
 
-    def __init__(self, scene, dscene, points: np.ndarray, normals: np.ndarray, eps: float, area_samples: int):
+    def __init__(self, scene, dscene, points: np.ndarray | None, normals: np.ndarray | None, eps: float,
+                 area_samples: int):
         self.scene, self.dscene = scene, dscene
-        self.points = np.asarray(points, float)
-        self.normals = np.asarray(normals, float)
         self.eps = float(eps)
         self.area_samples = int(area_samples)
         self.sources = [point_source(li) for li in scene.lights]
         self.areas = [area_source(li) for li in scene.lights]
-        self.exact = np.zeros((len(self.points), 3))
-        for s in self.sources:
-            if s is not None:
-                self.exact += self.from_point(s)
         self._tables = []
         for a in self.areas:
             if a is not None:
@@ -123,6 +131,9 @@ class DirectLight:
                 areas = a.areas()
                 self._tables.append((t, np.asarray(a.radiance, float), areas, np.cumsum(areas) / areas.sum(),
                                      float(areas.sum())))
+        self.points = None if points is None else np.asarray(points, float)
+        self.normals = None if normals is None else np.asarray(normals, float)
+        self.exact = None if points is None else self.exact_at(self.points, self.normals)
 
     @property
     def has_area(self) -> bool:
@@ -130,7 +141,8 @@ class DirectLight:
 
     def shadowed_rows(self) -> np.ndarray:
         """(E,) int32 per emitter row of ``Scene.emitters()``: 1 where this class computes the
-        light's direct part (so photons leaving that row skip their first segment's crossings)."""
+        light's direct part (so photons leaving that row skip their first segment's crossings,
+        or their first diffuse hit: ``DeviceScene.set_shadowed``)."""
         flags = []
         for li, s, a in zip(self.scene.lights, self.sources, self.areas):
             flags += [int(s is not None or a is not None)] * emitter_rows(li)
@@ -146,14 +158,34 @@ class DirectLight:
         rel = self.eps / np.maximum(r, 1e-300)
         return ~occluded(self.dscene, x, d, tmin=rel, tmax=np.maximum(1.0 - rel, 0.0))
 
-    def from_point(self, s: PointSource) -> np.ndarray:
-        """(P, 3): E = I(w) cos(eps) / d^2 where the light is seen, exactly (float64)."""
-        d = s.position[None, :] - self.points
+    def exact_at(self, points: np.ndarray, normals: np.ndarray, device_points: tuple | None = None) -> np.ndarray:
+        """(P, 3): the point-like lights' direct light at ``points`` with ``normals``, exactly.
+        ``device_points``: ``(pos, nrm)``, float4 device buffers on ``dscene``'s device holding the
+        same P points (``nrm.w > 0`` where there is one: the eye pass's hitpoint buffers), so that
+        the shadow rays start there (``intersect.visible_from_point``) instead of crossing over."""
+        out = np.zeros((len(points), 3))
+        for s in self.sources:
+            if s is not None:
+                out += self.from_point(s, points, normals, device_points)
+        return out
+
+    def from_point(self, s: PointSource, points: np.ndarray | None = None, normals: np.ndarray | None = None,
+                   device_points: tuple | None = None) -> np.ndarray:
+        """(P, 3): E = I(w) cos(eps) / d^2 where the light is seen, exactly (float64); at
+        ``points`` (default: this object's; ``device_points`` as for :meth:`exact_at`)."""
+        points = self.points if points is None else np.asarray(points, float)
+        normals = self.normals if normals is None else np.asarray(normals, float)
+        d = s.position[None, :] - points
         r2 = np.einsum("ij,ij->i", d, d)
         r = np.sqrt(r2)
-        cos = np.einsum("ij,ij->i", d, self.normals) / np.maximum(r, 1e-300)
-        out = np.zeros((len(self.points), 3))
-        front = (cos > 0) & (r > 0)
+        cos = np.einsum("ij,ij->i", d, normals) / np.maximum(r, 1e-300)
+        out = np.zeros((len(points), 3))
+        front = (cos > 0) & (r > self.eps)
+        if device_points is not None:
+            front &= self._device_visible(s.position, len(points), device_points)
+            if s.isotropic is not None:              # the hot path (every pass, every pixel): no gathers
+                g = np.divide(cos, r2, out=np.zeros_like(r2), where=front)
+                return np.multiply(g[:, None], s.isotropic[None, :], out=out)
         if not front.any():
             return out
         idx = np.flatnonzero(front)
@@ -161,18 +193,29 @@ class DirectLight:
         I = s.intensity(w)
         lit = np.any(I > 0, axis=1)
         idx, I = idx[lit], I[lit]
-        vis = self._visible(self.points[idx], np.broadcast_to(s.position, (len(idx), 3)))
-        idx, I = idx[vis], I[vis]
+        if device_points is None:
+            vis = self._visible(points[idx], np.broadcast_to(s.position, (len(idx), 3)))
+            idx, I = idx[vis], I[vis]
         out[idx] = I * (cos[idx] / r2[idx])[:, None]
         return out
 
-    def area_pass(self, seed: int, pass_index: int) -> np.ndarray:
-        """(P, 3): this pass's unbiased estimate of the area lights' direct light."""
-        out = np.zeros((len(self.points), 3))
-        if not self._tables:
+    def _device_visible(self, target: np.ndarray, n: int, device_points: tuple) -> np.ndarray:
+        from .intersect import visible_from_point
+        buf = getattr(self, "_vis_buf", None)
+        if buf is None or buf.size < n:
+            buf = self._vis_buf = self.dscene.device.empty(max(n, 1))
+        return visible_from_point(self.dscene, *device_points, n, target, self.eps, buf)
+
+    def area_at(self, points: np.ndarray, normals: np.ndarray, seed: int, pass_index: int,
+                stream: int = AREA_STREAM) -> np.ndarray:
+        """(P, 3): pass ``pass_index``'s unbiased estimate of the area lights' direct light at
+        ``points`` with ``normals`` (``area_samples`` per point and light, Philox ``stream``)."""
+        points, normals = np.asarray(points, float), np.asarray(normals, float)
+        out = np.zeros((len(points), 3))
+        if not self._tables or not len(points):
             return out
-        rng = np.random.Generator(np.random.Philox(key=(AREA_STREAM << 64) | (int(seed) << 32) | int(pass_index)))
-        P, m = len(self.points), self.area_samples
+        rng = np.random.Generator(np.random.Philox(key=(int(stream) << 64) | (int(seed) << 32) | int(pass_index)))
+        P, m = len(points), self.area_samples
         for tris, L, _, cdf, A in self._tables:
             strata = (np.arange(m)[None, :] + rng.random((P, m))) / m           # stratified over the area
             k = np.minimum(np.searchsorted(cdf, strata, side="right"), len(tris) - 1)
@@ -183,13 +226,15 @@ class DirectLight:
             y = t[..., 0, :] + b1[..., None] * (t[..., 1, :] - t[..., 0, :]) + b2[..., None] * (t[..., 2, :] - t[..., 0, :])
             ny = np.cross(t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :])
             ny /= np.linalg.norm(ny, axis=-1, keepdims=True)
-            x = np.broadcast_to(self.points[:, None, :], y.shape)
+            x = np.broadcast_to(points[:, None, :], y.shape)
             d = y - x
             r2 = np.einsum("...k,...k->...", d, d)
             r = np.sqrt(r2)
-            cx = np.einsum("...k,...k->...", d, np.broadcast_to(self.normals[:, None, :], d.shape)) / r
+            near = r <= self.eps                                                # no ray to test, no finite 1/d^2
+            r, r2 = np.where(near, 1.0, r), np.where(near, 1.0, r2)
+            cx = np.einsum("...k,...k->...", d, np.broadcast_to(normals[:, None, :], d.shape)) / r
             cy = -np.einsum("...k,...k->...", d, ny) / r
-            g = np.where((cx > 0) & (cy > 0), cx * cy / r2, 0.0)
+            g = np.where((cx > 0) & (cy > 0) & ~near, cx * cy / r2, 0.0)
             sel = np.flatnonzero(g.ravel() > 0)
             if len(sel):
                 vis = self._visible(x.reshape(-1, 3)[sel], y.reshape(-1, 3)[sel])
@@ -199,9 +244,23 @@ class DirectLight:
             out += (A / m) * g.sum(axis=1)[:, None] * L[None, :]
         return out
 
+    def area_pass(self, seed: int, pass_index: int) -> np.ndarray:
+        """(P, 3): this pass's unbiased estimate of the area lights' direct light at the fixed points."""
+        return self.area_at(self.points, self.normals, seed, pass_index)
+
     def sample(self, seed: int, pass_index: int) -> np.ndarray:
-        """(P, 3) direct light of pass ``pass_index``: the exact part plus the area sample."""
+        """(P, 3) direct light of pass ``pass_index`` at the fixed points: the exact part plus the area sample."""
         return self.exact + self.area_pass(seed, pass_index) if self._tables else self.exact.copy()
 
+    def at(self, points: np.ndarray, normals: np.ndarray, seed: int, pass_index: int,
+           stream: int = IMAGE_STREAM, device_points: tuple | None = None) -> np.ndarray:
+        """(P, 3) direct irradiance of pass ``pass_index`` at any ``points`` with unit ``normals``
+        (the side they receive on): the exact part (``device_points`` as for :meth:`exact_at`)
+        plus the area sample (Philox ``stream``)."""
+        out = self.exact_at(points, normals, device_points)
+        if self._tables:
+            out += self.area_at(points, normals, seed, pass_index, stream)
+        return out
 
-__all__ = ["PointSource", "point_source", "area_source", "emitter_rows", "DirectLight"]
+
+__all__ = ["PointSource", "point_source", "area_source", "emitter_rows", "DirectLight", "AREA_STREAM", "IMAGE_STREAM"]

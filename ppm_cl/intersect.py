@@ -242,3 +242,19 @@ def occluded(scene, origins, directions, device=None, tmax=np.inf, tmin=0.0) -> 
     if len(org) and ds.n_prims:
         _launch(ds, "occluded_rays", org, dirs, [(occ, 4)])
     return occ.astype(bool)
+
+
+def visible_from_point(ds: DeviceScene, pos, nrm, n: int, target, eps: float, out=None) -> np.ndarray:
+    """(n,) bool: whether each of ``n`` points already on the device (``pos``, ``nrm``: float4
+    buffers, ``nrm.w > 0`` where there is a point; the eye pass's hitpoint buffers) sees ``target``
+    (3,) from the side its normal faces, farther than ``eps`` and with nothing in between (one
+    shadow ray each, ``visible_from_point`` in cl/trace.cl; no rays cross to the device). ``out``:
+    an n-byte device buffer to reuse."""
+    dev = ds.device
+    out = dev.empty(max(int(n), 1)) if out is None else out
+    if n:
+        t = np.zeros(4, np.float32)
+        t[:3] = np.asarray(target, np.float32).reshape(3)
+        dev.launch(dev.kernel("trace.cl", "visible_from_point"), int(n), *ds.scene_args, pos, nrm, t,
+                   np.float32(eps), out)
+    return dev.read(out, int(n), np.int8).astype(bool) if n else np.zeros(0, bool)

@@ -35,6 +35,8 @@ class EyeResult:
     weight: np.ndarray    # (P, 3) float32: path throughput times the diffuse BRDF (0 where invalid)
     valid: np.ndarray     # (P,) bool: a diffuse hitpoint was found
     direct: np.ndarray    # (P, 3) float32: emission seen directly or through specular chains
+    position: np.ndarray | None = None   # (P, 3) float32 hitpoints (read with PassKernels.read_hitpoints)
+    normal: np.ndarray | None = None     # (P, 3) float32 unit normals, facing the eye ray (ditto)
 
 
 @dataclass
@@ -48,12 +50,13 @@ class GatherResult:
 @dataclass
 class StageTimes:
     eye: float = 0.0
+    direct: float = 0.0   # direct light by shadow rays at the hitpoints (direct_light = "rays"; host + rays)
     photons: float = 0.0
     grid: float = 0.0
     gather: float = 0.0
     stored: int = 0
     segments: int = 0     # photon ray segments traced (counted only with PassKernels.count_segments)
-    cpu: dict = field(default_factory=lambda: dict.fromkeys(("eye", "photons", "grid", "gather"), 0.0))
+    cpu: dict = field(default_factory=lambda: dict.fromkeys(("eye", "direct", "photons", "grid", "gather"), 0.0))
     #     ^ process CPU seconds (every thread: PoCL's and the host's) per stage
 
     def add(self, stage: str, t0: tuple[float, float]) -> tuple[float, float]:
@@ -64,7 +67,8 @@ class StageTimes:
         return now
 
     def as_dict(self):
-        return {"eye": self.eye, "photons": self.photons, "grid": self.grid, "gather": self.gather}
+        return {"eye": self.eye, "direct": self.direct, "photons": self.photons, "grid": self.grid,
+                "gather": self.gather}
 
 
 def clock() -> tuple[float, float]:
@@ -249,6 +253,7 @@ class PassKernels:
     sensor_set: object = None          # ppm_cl.sensors.SensorSet: also record sensor-plane crossings
     sensor_slots: int = 8              # crossings stored per path (with sensor_set)
     surface_grids: bool = True         # False (no image): the surface photons' grids are not built
+    read_hitpoints: bool = False       # the eye pass also reads back positions and normals (direct_light = "rays")
 
     def __post_init__(self):
         dev = self.device
@@ -305,7 +310,7 @@ class PassKernels:
             bufs += [g.pos, g.flux, g.dir, g.cell_start, g.count] + ([g._rows] if g._rows is not None else [])
         ds = self.dscene
         bufs += [ds.bvh_nodes, ds.bvh_prims, ds.tri_verts, ds.spheres, ds.tri_nrm, ds.materials, ds.prim_mat,
-                 ds.emitters, ds.emitter_cdf, ds.emitter_weight, ds.luminaires]
+                 ds.emitters, ds.emitter_cdf, ds.emitter_weight, ds.emitter_shadow, ds.luminaires]
         for b in bufs:
             if id(b) not in seen:
                 seen.add(id(b))
@@ -332,8 +337,9 @@ class PassKernels:
         wgt = d.read(self.hp_wgt, (P, 4), np.float32)
         nrm = d.read(self.hp_nrm, (P, 4), np.float32)
         direct = d.read(self.direct, (P, 4), np.float32)
+        pos = d.read(self.hp_pos, (P, 4), np.float32)[:, :3] if self.read_hitpoints else None
         self.times.add("eye", t0)
-        return EyeResult(wgt[:, :3], nrm[:, 3] > 0, direct[:, :3])
+        return EyeResult(wgt[:, :3], nrm[:, 3] > 0, direct[:, :3], pos, nrm[:, :3] if self.read_hitpoints else None)
 
     # --- photon pass and grids -----------------------------------------------------------
     def set_grid(self, r2: np.ndarray, rl2: np.ndarray, valid: np.ndarray):
@@ -348,7 +354,7 @@ class PassKernels:
         ray buffers after them."""
         ds = self.dscene
         return (*ds.scene_args, ds.materials, ds.prim_mat, ds.emitters, ds.emitter_cdf,
-                np.int32(ds.n_emitters), ds.emitter_weight, ds.luminaires, np.float32(self.total_scalar_power), np.float32(1.0 / n_total),
+                np.int32(ds.n_emitters), ds.emitter_weight, ds.emitter_shadow, ds.luminaires, np.float32(self.total_scalar_power), np.float32(1.0 / n_total),
                 np.uint32(seed), np.uint32(pass_index), np.uint32(index_offset),
                 np.int32(self.photon_depth), np.int32(self.photon_slots), np.uint32(self.photons_per_pass),
                 np.uint32(self.lap_photons), self.eps,

@@ -89,7 +89,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from . import lazy
-from .constants import COUNT_SHIFT, F4, SEGMENT_MASK, next_pow2
+from .constants import COUNT_SHIFT, F4, SEGMENT_MASK, SHADOW_SENSORS, next_pow2
 from .direct import DirectLight
 from .errors import PpmClError
 from .estimate import ErrorEstimate, estimate
@@ -171,6 +171,7 @@ class SensorKernels:
 
     def __init__(self, pk, sset: SensorSet, slots: int):
         dev = self.device = pk.device
+        self.pk = pk
         self.sset, self.slots = sset, int(slots)
         N = self.N = pk.photons_per_pass
         S = N * self.slots
@@ -193,7 +194,6 @@ class SensorKernels:
         from . import smoothing
         self.k_gather = dev.kernel("gather.cl", "gather", smoothing.defines(pk.radiance_kernel, pk.laplacian_kernel))
         self.set_table(sset.table())
-        self.em_shadow = dev.to_device(np.zeros(max(pk.dscene.n_emitters, 1), np.int32))
         self.place(0.05 * sset.diag, 0.05 * sset.diag)
         self.crossed = 0                  # crossings of the last pass, recorded or not
         self.stored = 0
@@ -202,7 +202,9 @@ class SensorKernels:
         self.table = self.device.to_device(np.ascontiguousarray(table, np.float32))
 
     def set_shadowed(self, flags: np.ndarray):
-        self.em_shadow = self.device.to_device(np.ascontiguousarray(flags, np.int32))
+        """Photons of the emitter rows where ``flags`` is set skip their first segment's crossings
+        (the direct part comes from shadow rays): ``DeviceScene.set_shadowed``'s sensor bit."""
+        self.pk.dscene.set_shadowed(flags, SHADOW_SENSORS)
 
     def place(self, radius: float, lap_radius: float):
         origin = np.array([-self.sset.diag, -self.sset.diag, -self.sset.diag])
@@ -211,7 +213,7 @@ class SensorKernels:
 
     def photon_args(self) -> tuple:
         """``SENSOR_PARAMS`` of cl/sensors.h."""
-        return (self.table, np.int32(len(self.sset.sensors)), np.int32(self.slots), self.em_shadow,
+        return (self.table, np.int32(len(self.sset.sensors)), np.int32(self.slots),
                 self.grid.params, self.lgrid.params, self.mask, self.sph, self.key, self.lkey, self.info)
 
     def build(self, n: int):

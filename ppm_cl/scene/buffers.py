@@ -18,7 +18,9 @@ the material and emitter tables ride along as attributes. Layouts:
 * ``emitters`` (E, 4, 4) float32, four float4 rows per emitter that the kernels index by hand
   (not a struct), ``emitter_cdf`` (E,) float32 (``Scene.emitters``; guided emission replaces it,
   :meth:`DeviceScene.set_emission`) and ``emitter_weight`` (E,) float32, each row's power share
-  over its selection probability (1 until guided emission sets it);
+  over its selection probability (1 until guided emission sets it); ``emitter_shadow`` (E,) int32,
+  per row the bits ``constants.SHADOW_*`` of what shadow rays compute instead of the row's first
+  photon segment (:meth:`DeviceScene.set_shadowed`; 0: nothing);
 * ``luminaires``: every luminaire's sampling table in one flat float32 buffer, each emitter row of
   a luminaire holding its offset (``Scene.luminaire_table``; read by ``sample_luminaire_local`` in
   ``cl/sampling.h``).
@@ -102,6 +104,8 @@ class DeviceScene:
         self.emitters = up(np.asarray(table, np.float32))
         self.emitter_cdf = up(np.asarray(cdf, np.float32))
         self.emitter_weight = up(np.ones(max(len(table), 1), np.float32))   # 1: picked by power
+        self.shadow_bits = np.zeros(max(len(table), 1), np.int32)
+        self.emitter_shadow = up(self.shadow_bits)
         self.total_power = np.asarray(total, np.float64)
         self.luminaires = up(np.asarray(scene.luminaire_table()[0], np.float32))
 
@@ -117,6 +121,21 @@ class DeviceScene:
         if self.n_emitters:
             cl.enqueue_copy(self.device.queue, self.emitter_cdf, cdf)
             cl.enqueue_copy(self.device.queue, self.emitter_weight, weight)
+
+    def set_shadowed(self, rows: np.ndarray, bit: int) -> None:
+        """Set ``bit`` (``constants.SHADOW_SENSORS`` or ``SHADOW_SURFACES``) on the emitter rows
+        where ``rows`` (E,) is non-zero and clear it elsewhere (``DirectLight.shadowed_rows``: the
+        rows whose direct light shadow rays compute); the next photon pass reads it."""
+        import pyopencl as cl
+        rows = np.asarray(rows).reshape(-1)
+        if rows.shape != (self.n_emitters,):
+            raise ValueError(f"shadow flags for {rows.shape[0]} emitter rows; the scene has {self.n_emitters}")
+        if not self.n_emitters:
+            return
+        bits = self.shadow_bits.copy()
+        bits[:self.n_emitters] = np.where(rows != 0, bits[:self.n_emitters] | bit, bits[:self.n_emitters] & ~bit)
+        self.shadow_bits = bits
+        cl.enqueue_copy(self.device.queue, self.emitter_shadow, bits)
 
     @property
     def scene_args(self) -> tuple:
