@@ -34,6 +34,10 @@ from .termination import TARGETS
 SENSOR_TARGET, SIMULTANEOUS_METRIC = "sensors", "simultaneous"
 SIMULTANEOUS = ("sidak", "bonferroni")
 SENSOR_DIRECT = ("shadow-rays", "photons")
+#: direct_light: the image's direct light from photons (every photon stored at its first diffuse
+#: hit) or by shadow rays at the hitpoints (ppm_cl/direct.py; photons carry only the light that
+#: bounced, caustics included).
+DIRECT_LIGHT = ("photons", "rays")
 
 MODES = ("sppm", "ppm")
 KERNELS = tuple(smoothing.KERNELS)
@@ -198,6 +202,13 @@ class RenderOptions:
                                check=_at_least(1))
     eye_depth: int = option(16, "specular bounces of an eye ray before its diffuse hitpoint", kind="int",
                             unit="bounces", check=_at_least(1))
+    direct_light: str = option("photons", "the image's direct light: photons (every photon is stored at its first "
+                               "diffuse hit) or rays (shadow rays at each pass's hitpoints: exact for point, spot and "
+                               "luminaire lights, direct_area_samples per hitpoint for area lights; photons then "
+                               "carry only light that bounced, caustics included; docs/error-framework.md, 'Direct "
+                               "light by shadow rays')", kind="str", choices=DIRECT_LIGHT)
+    direct_area_samples: int = option(1, "direct_light = rays: shadow rays per hitpoint, area light and pass",
+                                      kind="int", unit="rays", check=_at_least(1))
     # --- radii ---------------------------------------------------------------------------------
     radius_schedule: str = option("global", "global: Knaus & Zwicker's radius sequence (independent passes); "
                                   "per-pixel: Hachisuka et al. 2008", kind="str", choices=SCHEDULES,

@@ -160,6 +160,7 @@ class Renderer:
         self.laplacian_kernel = smoothing.get_kernel(o.laplacian_kernel, for_laplacian=True)
         self.group = PassGroup(self.devices, self.scene, self.width, self.height, o,
                                self.radiance_kernel, self.laplacian_kernel, sensor_set=self.sensor_set)
+        self.direct_light = self._direct_light(o)       # before the pilot passes: they store what passes store
         if state is None:
             if o.radius is not None:
                 self.check_radius(o.radius)
@@ -192,6 +193,48 @@ class Renderer:
         self.elapsed = 0.0
         self._eye: EyeResult | None = None
         self.log: list[dict] = []
+
+    def _direct_light(self, o: RenderOptions):
+        """``direct_light = "rays"``: the :class:`~ppm_cl.direct.DirectLight` of the image's
+        hitpoints, with every device's photons told not to store a first diffuse hit straight from
+        a light it computes (``DeviceScene.set_shadowed``); None otherwise (and without an image)."""
+        if o.direct_light != "rays" or o.no_image:
+            return None
+        from .constants import SHADOW_SURFACES
+        from .direct import DirectLight
+        pk = self.pass_kernels
+        dl = DirectLight(self.scene, pk.dscene, None, None, float(pk.eps), o.direct_area_samples)
+        rows = dl.shadowed_rows()
+        for k in self.group.kernels:
+            k.read_hitpoints = True
+            k.dscene.set_shadowed(rows, SHADOW_SURFACES)
+        self._direct_cache = None
+        return dl
+
+    def direct_term(self, eye: EyeResult, pass_index: int, new_hitpoints: bool = True) -> np.ndarray:
+        """The per-pass ``direct`` term of the image: the emission the eye pass saw, plus with
+        ``direct_light = "rays"`` the direct radiance ``W E`` at the diffuse hitpoints (W the eye
+        weight, E the irradiance of :meth:`DirectLight.at`: exact for point-like lights, sampled
+        for area lights with pass ``pass_index``'s random numbers), float64. The exact part is kept
+        while the hitpoints stay (``mode = "ppm"``: ``new_hitpoints`` False)."""
+        dl = self.direct_light
+        if dl is None:
+            return eye.direct
+        from .direct import IMAGE_STREAM
+        from .passes import clock
+        t0 = clock()
+        if new_hitpoints or self._direct_cache is None:
+            pk = self.pass_kernels           # its hitpoint buffers hold these points: the shadow rays start there
+            pts, nrm = eye.position.astype(np.float64), eye.normal.astype(np.float64)
+            w = eye.weight.astype(np.float64)            # 0 where there is no hitpoint (normal 0 there too)
+            self._direct_cache = (pts, nrm, w, w * dl.exact_at(pts, nrm, (pk.hp_pos, pk.hp_nrm)))
+        pts, nrm, w, exact = self._direct_cache
+        out = eye.direct + exact
+        if dl.has_area:
+            sel = np.flatnonzero(eye.valid & np.any(w > 0, axis=1))
+            out[sel] += w[sel] * dl.area_at(pts[sel], nrm[sel], self.options.seed, pass_index, IMAGE_STREAM)
+        self.pass_kernels.times.add("direct", t0)
+        return out
 
     def _sensor_set(self, o: RenderOptions):
         """The scene's sensors (None without), after checking the options that need them."""
@@ -232,7 +275,8 @@ class Renderer:
 
     def pilot_count(self, r2: float) -> float:
         """The mean photon count of the pilot pass within radius sqrt(r2) of the pixel-centre
-        hitpoints (0 where the camera sees no diffuse surface)."""
+        hitpoints (0 where the camera sees no diffuse surface); with ``direct_light = "rays"``, of
+        the hitpoints that see at least one (0 where none does)."""
         o, g = self.options, self.group
         eye = g.eye(o.seed, 0, jitter=False)
         if not eye.valid.any():
@@ -240,7 +284,14 @@ class Renderer:
         disc = np.full(self.width * self.height, r2)
         g.place_grids(disc, disc, eye.valid)
         g.photons(o.seed, 0, reuse=True)      # pass 0 is usually in the buffers already: re-keyed, not traced
-        return float(g.gather(disc, disc).count[eye.valid].mean())
+        count = g.gather(disc, disc).count[eye.valid]
+        if self.direct_light is not None:
+            # direct light by rays: only light that bounced is stored, and a hitpoint may rightly see
+            # none (a caustic is all fail-caustic stores); the radius is for where photons are
+            count = count[count > 0]
+            if not len(count):
+                return 0.0
+        return float(count.mean())
 
     def default_radius(self, iterations: int = 4) -> float:
         """The radius at which a disc holds ``radius_photons`` photons of one pass on average,
@@ -285,13 +336,17 @@ class Renderer:
         :mod:`.cluster`). Returns the pass's radii and the host seconds of the update."""
         o, st = self.options, self.state
         j = st.passes + 1
+        new_eye = True
         if o.no_image:                          # sensors only: no eye pass, no image gather
             P = self.width * self.height
             self._eye = EyeResult(np.zeros((P, 3), np.float32), np.zeros(P, bool), np.zeros((P, 3), np.float32))
         elif o.mode == "sppm" or self._eye is None:
             # ppm: the fixed hitpoints come from pass 0's random numbers, so a resume recomputes them
             self._eye = self.group.eye(o.seed, j if o.mode == "sppm" else 0, jitter=(o.mode == "sppm"))
+        else:
+            new_eye = False
         eye = self._eye
+        direct = self.direct_term(eye, j, new_eye)
         r2, rl2 = self.progressive.radii()
         if not o.no_image:
             self.group.place_grids(r2, rl2, eye.valid)
@@ -304,7 +359,7 @@ class Renderer:
             g = GatherResult(z, np.zeros(len(z), np.float32), z, np.zeros(len(z), np.float32))
         else:
             g = self.group.gather(r2, rl2)
-        check_finite(j, eye.weight, eye.direct, g.flux, g.count, g.lap, width=self.width)
+        check_finite(j, eye.weight, direct, g.flux, g.count, g.lap, width=self.width)
         sg = None
         if self.sensors is not None:
             sg = self.sensors.gather()
@@ -312,7 +367,7 @@ class Renderer:
                          width=self.sensor_set.n_points)
         t1 = time.perf_counter()
         # no lap_k: the two-radius check adds nothing to the image's flags (docs/error-framework.md)
-        self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap, o.photons_per_pass)
+        self.progressive.update(eye.weight, eye.valid, direct, g.flux, g.count, g.lap, o.photons_per_pass)
         if sg is not None:
             self.sensors.update(sg, j, o.photons_per_pass)
         if learn is not None:               # the next block's light selection, from this pass's photons
