@@ -129,8 +129,11 @@ class DirectLight:
             if a is not None:
                 t = np.asarray(a.triangles, float)
                 areas = a.areas()
-                self._tables.append((t, np.asarray(a.radiance, float), areas, np.cumsum(areas) / areas.sum(),
-                                     float(areas.sum())))
+                e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+                n = np.cross(e1, e2)
+                n /= np.linalg.norm(n, axis=-1, keepdims=True)
+                self._tables.append(((t[:, 0].copy(), e1, e2, n), np.asarray(a.radiance, float), areas,
+                                     np.cumsum(areas) / areas.sum(), float(areas.sum())))
         self.points = None if points is None else np.asarray(points, float)
         self.normals = None if normals is None else np.asarray(normals, float)
         self.exact = None if points is None else self.exact_at(self.points, self.normals)
@@ -216,16 +219,14 @@ class DirectLight:
             return out
         rng = np.random.Generator(np.random.Philox(key=(int(stream) << 64) | (int(seed) << 32) | int(pass_index)))
         P, m = len(points), self.area_samples
-        for tris, L, _, cdf, A in self._tables:
+        for (v0, e1, e2, tn), L, _, cdf, A in self._tables:
             strata = (np.arange(m)[None, :] + rng.random((P, m))) / m           # stratified over the area
-            k = np.minimum(np.searchsorted(cdf, strata, side="right"), len(tris) - 1)
+            k = np.minimum(np.searchsorted(cdf, strata, side="right"), len(v0) - 1)
             u1, u2 = rng.random((P, m)), rng.random((P, m))
             su = np.sqrt(u1)
             b1, b2 = su * (1.0 - u2), su * u2
-            t = tris[k]                                                         # (P, m, 3, 3)
-            y = t[..., 0, :] + b1[..., None] * (t[..., 1, :] - t[..., 0, :]) + b2[..., None] * (t[..., 2, :] - t[..., 0, :])
-            ny = np.cross(t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :])
-            ny /= np.linalg.norm(ny, axis=-1, keepdims=True)
+            y = v0[k] + b1[..., None] * e1[k] + b2[..., None] * e2[k]          # (P, m, 3) on triangle k
+            ny = tn[k]                                                          # its unit (emitting) normal
             x = np.broadcast_to(points[:, None, :], y.shape)
             d = y - x
             r2 = np.einsum("...k,...k->...", d, d)

@@ -265,12 +265,18 @@ def test_a_light_the_rays_cannot_evaluate_keeps_its_photons(monkeypatch):
 
 # --- (e) determinism --------------------------------------------------------------------------------
 
-def test_a_seed_reproduces_the_image_bit_for_bit():
-    """Two renders with the same seed (an area light: sampled direct term; photons; the pilot radius)
-    give identical images and sums; another seed does not."""
-    def render(seed):
-        r = Renderer(CORNELL, resolution=(24, 18), photons_per_pass=5000, direct_light="rays", seed=seed, passes=3)
-        for _ in range(3):
+@pytest.mark.parametrize("mode", ["sppm", "ppm"])
+def test_a_seed_reproduces_the_image_bit_for_bit(tmp_path, mode):
+    """Two renders with the same seed (an area light: a sampled direct term; photons; the pilot
+    radius) give identical images and sums, and so does one resumed from a checkpoint after pass
+    2 (the area samples are keyed by the pass; ppm's fixed hitpoints and their exact part are
+    recomputed); another seed does not."""
+    from ppm_cl import checkpoint
+    kw = dict(resolution=(24, 18), photons_per_pass=5000, direct_light="rays", mode=mode, passes=4)
+
+    def render(seed, passes=4):
+        r = Renderer(CORNELL, seed=seed, **kw)
+        for _ in range(passes):
             r.step()
         return r
     a, b, c = render(11), render(11), render(12)
@@ -278,6 +284,12 @@ def test_a_seed_reproduces_the_image_bit_for_bit():
     np.testing.assert_array_equal(a.state.s_ll, b.state.s_ll)
     assert a.state.r1_sq[0] == b.state.r1_sq[0]
     assert not np.array_equal(a.image(), c.image())
+    checkpoint.save(render(11, 2), tmp_path / "c.ckpt.npz")
+    d = checkpoint.load(tmp_path / "c.ckpt.npz")
+    for _ in range(2):
+        d.step()
+    for k, v in a.state.arrays().items():
+        assert np.array_equal(v, d.state.arrays()[k]), k
 
 
 # --- (f) the option -------------------------------------------------------------------------------
