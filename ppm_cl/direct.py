@@ -11,8 +11,10 @@ intensity I(w) towards the unit direction w = (x - p) / d gives
     E = I(w) cos(eps) / d^2,        cos(eps) = n . (p - x) / d,
 
 if nothing lies between (one shadow ray, ``ppm_cl.intersect.occluded`` on the render's device
-BVH, ``t`` in ``(eps, d - eps)``), and 0 within ``eps`` of the light (where no shadow ray can
-be tested and ``1/d^2`` has no useful float32 value: a hitpoint at a light gives 0, never inf). This is computed once, in float64 on the host (the shadow ray
+BVH, ``t`` in ``(eps, d - eps)``; at the image's hitpoints ``intersect.visible_from_point``,
+started from the eye pass's buffers on the device), and 0 within ``eps`` of the light (where no
+shadow ray can be tested and ``1/d^2`` has no useful float32 value: a hitpoint at a light gives 0,
+never inf). At sensor points this is computed once, in float64 on the host (the shadow ray
 is the only float32 step and it only says yes or no), so on an unoccluded plane it equals the
 closed form to float64 precision. An area light (uniform radiance L on triangles, emitting on
 their winding side) is sampled each pass: ``m`` points y uniform over its area A (the triangle by
@@ -184,11 +186,16 @@ class DirectLight:
         cos = np.einsum("ij,ij->i", d, normals) / np.maximum(r, 1e-300)
         out = np.zeros((len(points), 3))
         front = (cos > 0) & (r > self.eps)
-        if device_points is not None:
+        if device_points is not None:                # the image's hot path: every pass, every pixel
             front &= self._device_visible(s.position, len(points), device_points)
-            if s.isotropic is not None:              # the hot path (every pass, every pixel): no gathers
-                g = np.divide(cos, r2, out=np.zeros_like(r2), where=front)
+            g = np.divide(cos, r2, out=np.zeros_like(r2), where=front)
+            if s.isotropic is not None:
                 return np.multiply(g[:, None], s.isotropic[None, :], out=out)
+            idx = np.flatnonzero(front)
+            w = d[idx]
+            w /= -r[idx, None]                           # from the light towards the points
+            out[idx] = s.intensity(w) * g[idx, None]
+            return out
         if not front.any():
             return out
         idx = np.flatnonzero(front)

@@ -140,8 +140,11 @@ class LuminaireLight:
         return self.flux() * self.watts_per_lumen()
 
     def to_local(self, d) -> np.ndarray:
-        """World directions (..., 3) in the luminaire frame."""
-        return np.asarray(d, float) @ np.asarray(self.frame, float)
+        """World directions (..., 3) in the luminaire frame. (einsum, not ``@``: with many
+        directions -- the image's hitpoints every pass with ``direct_light = "rays"`` -- a BLAS
+        matmul of (n, 3) by (3, 3) took 148 ms against einsum's 9 at n = 196608 on the 2-core test
+        machine under load, its threads competing with PoCL's.)"""
+        return np.einsum("...k,kj->...j", np.asarray(d, float), np.asarray(self.frame, float))
 
     def intensity(self, d) -> np.ndarray:
         """Luminous intensity (cd) towards world directions (..., 3)."""
