@@ -22,7 +22,8 @@ from ppm_cl.render import Renderer
 from ppm_cl.scene.format import load_scene
 from ppm_cl.validation import closed_form as cf
 
-POINT_PLANE, FAIL_CAUSTIC, CORNELL = "scenes/point-plane.toml", "scenes/fail-caustic.toml", "scenes/cornell-diffuse.toml"
+POINT_PLANE, FAIL_CAUSTIC = "scenes/point-plane.toml", "scenes/fail-caustic.toml"
+CORNELL = "scenes/cornell-diffuse.toml"
 LUMA = np.array(cf.LUMA)
 
 
@@ -67,6 +68,21 @@ def test_direct_term_equals_the_closed_form_at_every_hitpoint():
     want = 0.5 / np.pi * 10.0 * (1.0 - p[:, 1]) / ((1.0 - p[:, 1]) ** 2 + p[:, 0] ** 2 + p[:, 2] ** 2) ** 1.5
     np.testing.assert_allclose(got, np.repeat(want[:, None], 3, axis=1), rtol=1e-6, atol=0)
     assert r.direct_term(r.group.eye(5, 4, jitter=True), 4)[0, 0] != got[0, 0]     # hitpoints move per pass
+
+
+@pytest.mark.parametrize("scene", ["scenes/luminaires.toml", "scenes/headlamp.toml", "scenes/fail-big-ground.toml"])
+def test_shadow_rays_from_the_device_hitpoints_equal_the_host_rays(scene):
+    """The image's shadow rays start from the eye pass's buffers on the device
+    (``intersect.visible_from_point``); the sensors' cross over from the host (``occluded``): the
+    same rays, so the same direct light bit for bit, for luminaires, point lights behind glass and
+    mirrors, and a spot light, with their shadows."""
+    r = Renderer(scene, resolution=(48, 36), photons_per_pass=2000, direct_light="rays", radius=0.05)
+    eye = r.group.eye(1, 2, jitter=True)
+    pts, nrm = eye.position.astype(np.float64), eye.normal.astype(np.float64)
+    host = r.direct_light.exact_at(pts, nrm)
+    dev = r.direct_light.exact_at(pts, nrm, (r.pass_kernels.hp_pos, r.pass_kernels.hp_nrm))
+    assert (host > 0).any() and (host == 0).any()
+    np.testing.assert_array_equal(host, dev)
 
 
 def test_point_plane_render_is_the_closed_form_within_its_noise():
@@ -263,6 +279,21 @@ def test_a_light_the_rays_cannot_evaluate_keeps_its_photons(monkeypatch):
     np.testing.assert_array_equal(r.state.s_l, p.state.s_l)
 
 
+def test_sensors_are_unchanged_by_the_image_direct_light():
+    """The sensor bit and the surface bit of em_shadow are independent: the sensor planes record the
+    same crossings (their first segments skipped by sensor_direct, whatever the image does), so the
+    sensors' sums are bit-identical with direct_light photons or rays."""
+    sums = {}
+    for mode in ("photons", "rays"):
+        r = Renderer("scenes/sensor-area.toml", resolution=(16, 16), photons_per_pass=4000, seed=5, direct_light=mode,
+                     passes=2)
+        r.step()
+        r.step()
+        sums[mode] = r.sensors.state.s_l.copy()
+        assert r.pass_kernels.dscene.shadow_bits[0] == (3 if mode == "rays" else 1)
+    np.testing.assert_array_equal(sums["photons"], sums["rays"])
+
+
 # --- (e) determinism --------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("mode", ["sppm", "ppm"])
@@ -298,7 +329,8 @@ def test_the_option_validates_its_value(tmp_path):
     """A typo is an error naming the option and the value (and the choice meant); the area samples
     must be at least 1; the scene file's [render] table takes it too; it may not change on resume."""
     from ppm_cl.options import from_sources, resume_conflicts
-    with pytest.raises(OptionError, match=r"direct_light = 'ray': choose one of photons, rays \(did you mean 'rays'\?\)"):
+    typo = r"direct_light = 'ray': choose one of photons, rays \(did you mean 'rays'\?\)"
+    with pytest.raises(OptionError, match=typo):
         RenderOptions(direct_light="ray")
     with pytest.raises(OptionError, match=r"direct_area_samples = 0: must be >= 1"):
         RenderOptions(direct_area_samples=0)
