@@ -174,11 +174,12 @@ class Progressive:
             r2 = s.r_sq
         return r2, s.rl1_sq * schedule_factor(j, self.alpha_laplacian)
 
-    def update(self, weight, valid, direct, flux, count, lap, n_emitted: int, lap_k=None):
+    def update(self, weight, valid, direct, flux, count, lap, n_emitted: int, lap_k=None, emission=None):
         """Fold one pass into the state. ``weight``/``direct``/``flux``/``lap`` are (P, 3) and
         ``count`` (P,), as returned by the eye pass and the gather for this pass's radii;
         ``lap_k`` (P,) the radiance kernel's luminance sum at the Laplacian radius (the two-radius
-        check; None: its sums stay 0). Its eye weight is the luminance of ``weight``, exact for the
+        check; None: its sums stay 0); ``emission`` (P, 3) the part of ``direct`` the eye rays saw
+        (for the edge rays' sums; default all of ``direct``). Its eye weight is the luminance of ``weight``, exact for the
         sensors (weight 1) and for grey surfaces."""
         s = self.state
         r2, rl2 = self.radii()
@@ -213,7 +214,7 @@ class Progressive:
         s.s_count += count
         s.n_valid += valid
         s.direct_sum += direct
-        e = np.asarray(direct, np.float64) @ LUMA
+        e = np.asarray(direct if emission is None else emission, np.float64) @ LUMA
         s.s_e += e
         s.s_ee += e * e
         if self.schedule == "per-pixel":
