@@ -85,22 +85,29 @@ def test_shadow_rays_from_the_device_hitpoints_equal_the_host_rays(scene):
     np.testing.assert_array_equal(host, dev)
 
 
-def test_point_plane_render_is_the_closed_form_within_its_noise():
+@pytest.mark.parametrize("pixel_sampling", ["independent", "sobol"])
+def test_point_plane_render_is_the_closed_form_within_its_noise(pixel_sampling):
     """Every photon's first hit on point-plane comes straight from the point light and there is
     nothing else to hit, so with rays no photon is stored and the image is the mean of the passes'
     exact direct term at jittered hitpoints: its only noise is the pixel jitter. Its mean over the
     image is within 4 se (from the per-pass image means) of the closed form's pixel average (16x16
-    midpoints per pixel: quadrature error ~1e-6 on this smooth image, far below the se); and the
-    pixels' mean z^2 (:func:`mean_z2`; 1024 pixels, 16 passes: 1.14 expected, sd ~0.06) is within
-    [0.7, 1.6], which a missing cosine or a doubled light would break by orders of magnitude."""
+    midpoints per pixel: quadrature error ~1e-6 on this smooth image, far below the se); and with
+    independent pixel samples the pixels' mean z^2 (:func:`mean_z2`; 1024 pixels, 16 passes: 1.14
+    expected, sd ~0.06) is within [0.7, 1.6], which a missing cosine or a doubled light would break
+    by orders of magnitude. With the Sobol samples the passes stratify the pixel, so the mean is
+    far closer than the per-pass spread says: mean z^2 below 0.1 (measured 0.002)."""
     n = 16
-    r = Renderer(POINT_PLANE, resolution=(32, 32), photons_per_pass=20000, direct_light="rays", seed=2, passes=n)
+    r = Renderer(POINT_PLANE, resolution=(32, 32), photons_per_pass=20000, direct_light="rays", seed=2, passes=n,
+                 pixel_sampling=pixel_sampling)
     L = passes_of(r, n)
     assert r.group.stored == 0
     ref = cf.reference_luminance(load_scene(POINT_PLANE), 32, 32, "sppm")
     m, se = mean_se(L.mean(axis=1) - ref.mean())
     assert abs(m) < 4 * se, (m, se)
-    assert 0.7 < mean_z2(L, ref) < 1.6
+    if pixel_sampling == "independent":
+        assert 0.7 < mean_z2(L, ref) < 1.6
+    else:
+        assert mean_z2(L, ref) < 0.1
     # the error bound there: no photon was stored, so the noise part is the zero-count Poisson limit
     # on the photon part (estimate.photon_bound), which keeps it conservative, never 0
     est = r.estimate()
