@@ -15,7 +15,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PBRT_DIR = ROOT / "scenes" / "pbrt"
-CURVES = [PBRT_DIR / "cornell-caustics-curve.json", PBRT_DIR / "smallppm-curve.json"]
+CURVES = [PBRT_DIR / "cornell-caustics-curve.json", PBRT_DIR / "smallppm-curve.json",
+          PBRT_DIR / "cornell-caustics-r0.02-curve.json"]
 
 _spec = importlib.util.spec_from_file_location("pbrt_curve", ROOT / "scripts" / "pbrt_curve.py")
 pc = importlib.util.module_from_spec(_spec)
@@ -90,6 +91,7 @@ def check_curve(runs: list[dict]) -> None:
 def test_shipped_curve_loads_and_improves_with_time(path):
     runs = pc.load_curve(path)
     check_curve(runs)
+    assert sorted(PBRT_DIR.glob("*-curve.json")) == sorted(CURVES)         # every shipped curve
     data = json.loads(path.read_text())
     assert data["metric_definitions"] == pc.METRIC_DEFINITIONS     # one definition, shared
     assert {"scene", "reference", "machine", "metric"} <= set(data)
