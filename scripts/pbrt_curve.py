@@ -10,7 +10,7 @@
 * :func:`metrics`: RGB RMSE, luminance RMSE and relative MSE of an image against a reference, by
   the definitions in :data:`METRIC_DEFINITIONS` (the text the curve JSONs carry).
 
-Needs only numpy and OpenImageIO (ppm-cl's EXR library).
+Needs numpy, OpenImageIO (ppm-cl's EXR library) and ppm_cl.constants (the luminance weights).
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-LUMINANCE_WEIGHTS = (0.2126, 0.7152, 0.0722)   # Rec. 709 / sRGB primaries
+from ppm_cl.constants import LUMINANCE_WEIGHTS  # noqa: E402  (Rec. 709, the renderer's own)
 RELMSE_EPSILON = 0.01                           # added to ref^2 in the relative MSE's denominator
 
 METRIC_DEFINITIONS = (

@@ -11,11 +11,18 @@ pilot, passes and the EXR write all count: the wall time of the whole process, a
 scores each image against pbrt-v4 SPPM's long reference render of the same scene description with
 three metrics (``scripts/pbrt_curve.py``, ``metrics``): RGB RMSE, luminance RMSE and relative MSE.
 pbrt-v4's own ladder comes from running ``pbrt`` in the same run when a binary is found (``--pbrt``
-or ``pbrt`` on the PATH; its iterations ``--pbrt-iterations``), else from the curve JSON measured
-on this machine class (``scenes/pbrt/*-curve.json``, which says how it was made).
+or ``pbrt`` on the PATH; its iterations ``--pbrt-iterations``), and from the curve JSONs measured
+on this machine class (``scenes/pbrt/*-curve.json``, which say how they were made; one is
+cornell-caustics at another SPPM radius, 0.02, which gives pbrt a lower relative MSE).
+
+**Clocks.** Every run records its process's wall time and its CPU time; both renderers run two
+threads, so CPU / 2 estimates the wall time on a quiet machine (the shipped curves were measured at
+load averages of 4-8, where pbrt's smallppm at 8 iterations took 41.7 s wall and 25.4 CPU s, and
+12.7 s on a quiet machine). The ratios are given on the CPU / 2 clock and, when pbrt ran in the
+same run (the same load), on the wall clock too.
 
 **The ratio at equal error.** For each ppm-cl point (t, e) the time pbrt needs for the error e is
-read off pbrt's curve, log-log interpolated between the two bracketing points (or extrapolated
+read off each pbrt curve (the fastest counts), log-log interpolated between the two bracketing points (or extrapolated
 along the nearest segment's slope, marked ``~``); ``ratio = t_pbrt(e) / t``: how many times
 faster ppm-cl is at that error.
 
@@ -33,6 +40,7 @@ import argparse
 import json
 import math
 import os
+import resource
 import shlex
 import shutil
 import subprocess
@@ -45,7 +53,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
-from pbrt_curve import load_curve, metrics, run_pbrt  # noqa: E402
+from pbrt_curve import load_curve, metrics, read_rgb, run_pbrt_timed  # noqa: E402
 
 #: ``../shared/bench`` beside the project (the smallppm reference is 1.8 MB and not shipped here)
 BENCH = ROOT.parent / "shared" / "bench"
@@ -54,24 +62,22 @@ LABEL = {"rmse": "RGB RMSE", "rmse_luminance": "luminance RMSE", "relmse": "rela
 
 
 def scenes(bench: Path) -> dict:
-    """name -> resolution, our scene, pbrt's description, its reference, its measured curve."""
+    """name -> resolution, our scene, pbrt's description, its reference, its measured curves (the
+    first is the shipped description's; others, e.g. another SPPM radius, also count for the ratio)."""
     pb = ROOT / "scenes" / "pbrt"
-    ref_cc = sorted(pb.glob("cornell-caustics_pbrt4_sppm_*.exr"))
     return {
         "smallppm": {"res": (512, 384), "toml": ROOT / "scenes" / "smallppm.toml", "pbrt": pb / "smallppm.pbrt",
-                     "ref": bench / "smallppm_pbrt4_sppm_1024x200k.exr",
-                     "curve": pb / "smallppm-curve.json" if (pb / "smallppm-curve.json").is_file()
-                     else bench / "pbrt-v4-curve.json"},
+                     "ref": bench / "smallppm_pbrt4_sppm_1024x200k.exr", "curves": [pb / "smallppm-curve.json"]},
         "cornell-caustics": {"res": (256, 192), "toml": ROOT / "scenes" / "cornell-caustics.toml",
-                             "pbrt": pb / "cornell-caustics.pbrt", "ref": ref_cc[-1] if ref_cc else pb / "missing.exr",
-                             "curve": pb / "cornell-caustics-curve.json"},
+                             "pbrt": pb / "cornell-caustics.pbrt", "ref": pb / "cornell-caustics_pbrt4_sppm_1024x200k.exr",
+                             "curves": [pb / "cornell-caustics-curve.json", pb / "cornell-caustics-r0.02-curve.json"]},
     }
 
 
-def read_rgb(path: Path) -> np.ndarray:
-    from ppm_cl.film import read_exr
-    layers, _ = read_exr(path, required=("rgb",))
-    return layers["rgb"].astype(np.float64)
+#: the clocks a ratio can be read on: the process's wall time, or its CPU time / 2 (both renderers
+#: run 2 threads; on a loaded machine CPU / 2 is the steadier estimate of a quiet machine's wall
+#: time: pbrt's smallppm at 8 iterations took 41.7 s wall at load 7, 25.4 CPU s, and 12.7 s quiet)
+CLOCKS = {"wall": "seconds", "cpu": "cpu2"}
 
 
 def run_ppmcl(scene: dict, seconds: float, extra: list[str], out: Path) -> dict:
@@ -80,20 +86,26 @@ def run_ppmcl(scene: dict, seconds: float, extra: list[str], out: Path) -> dict:
     exe = shutil.which("ppm-cl") or "ppm-cl"
     cmd = [exe, "render", str(scene["toml"]), "-o", str(out), "--resolution", f"{W}x{H}",
            "--max-time", str(seconds), "--passes", "1000000", *extra]
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     if p.returncode != 0:
         raise RuntimeError(f"{shlex.join(cmd)} failed ({p.returncode}):\n{p.stderr[-2000:]}")
     log = [json.loads(x) for x in out.with_suffix(".jsonl").read_text().splitlines() if x.strip()]
     passes = max((r.get("pass", 0) for r in log if isinstance(r, dict)), default=0)
-    return {"max_time": seconds, "seconds": wall, "passes": passes, "command": shlex.join(cmd[1:]),
+    return {"max_time": seconds, "seconds": wall, "cpu_seconds": cpu, "cpu2": cpu / 2, "passes": passes,
+            "loadavg": os.getloadavg()[0], "command": shlex.join(cmd[1:]),
             **metrics(read_rgb(out), scene["ref_img"])}
 
 
-def interp_time(curve: list[dict], metric: str, err: float) -> tuple[float, bool]:
-    """pbrt's wall time at error ``err`` by log-log interpolation of its curve; (t, extrapolated)."""
-    pts = sorted(((c["seconds"], c[metric]) for c in curve if c.get(metric) is not None and c[metric] > 0))
+def interp_time(curve: list[dict], metric: str, err: float, clock: str = "seconds") -> tuple[float, bool]:
+    """pbrt's time (``clock``: a run's key) at error ``err`` by log-log interpolation of its curve;
+    (t, extrapolated)."""
+    pts = sorted(((c[clock], c[metric]) for c in curve if c.get(metric) is not None and c[metric] > 0
+                  and c.get(clock) is not None))
     if len(pts) < 2 or not err > 0:
         return float("nan"), True
     lt = np.log([p[0] for p in pts])
@@ -110,17 +122,25 @@ def interp_time(curve: list[dict], metric: str, err: float) -> tuple[float, bool
     return float(math.exp(lt[k] + f * (lt[k + 1] - lt[k]))), extrapolated
 
 
-def ratios(runs: list[dict], curve: list[dict]) -> None:
+def ratios(runs: list[dict], curves: list[list[dict]], clock: str = "seconds") -> None:
+    """``ratio_<metric>``: pbrt's time at each run's error over the run's, on ``clock``, against the
+    fastest of ``curves`` at that error (each pbrt setting measured; its best counts)."""
     for r in runs:
         for m in METRICS:
-            t, ex = interp_time(curve, m, r[m])
-            r[f"ratio_{m}"] = t / r["seconds"] if np.isfinite(t) else float("nan")
-            r[f"ratio_{m}_extrapolated"] = ex
+            best, ex = float("nan"), True
+            for curve in curves:
+                t, e = interp_time(curve, m, r[m], clock)
+                if np.isfinite(t) and not (t >= best):
+                    best, ex = t, e
+            key = "" if clock == "seconds" else f"_{clock}"
+            r[f"ratio{key}_{m}"] = best / r[clock] if np.isfinite(best) and r.get(clock) else float("nan")
+            r[f"ratio{key}_{m}_extrapolated"] = ex
 
 
-def fmt_ratio(r: dict, m: str) -> str:
-    v = r[f"ratio_{m}"]
-    return "n/a" if not np.isfinite(v) else ("~" if r[f"ratio_{m}_extrapolated"] else "") + f"{v:.1f}x"
+def fmt_ratio(r: dict, m: str, clock: str = "seconds") -> str:
+    key = "" if clock == "seconds" else f"_{clock}"
+    v = r.get(f"ratio{key}_{m}", float("nan"))
+    return "n/a" if not np.isfinite(v) else ("~" if r[f"ratio{key}_{m}_extrapolated"] else "") + f"{v:.1f}x"
 
 
 def tables(result: dict) -> str:
@@ -128,20 +148,24 @@ def tables(result: dict) -> str:
     for name, s in result["scenes"].items():
         W, H = s["res"]
         lines += [f"### {name} ({W}x{H})", "",
-                  f"pbrt-v4 SPPM ({s['pbrt_source']}):", "",
-                  "| iterations | wall s | RGB RMSE | luminance RMSE | relMSE |", "|---|---|---|---|---|"]
-        for c in s["pbrt"]:
-            lines.append(f"| {c.get('iterations', '?')} | {c['seconds']:.1f} | {c['rmse']:.4f} | "
-                         + " | ".join("n/a" if c.get(m) is None else f"{c[m]:.4f}" for m in METRICS[1:]) + " |")
-        lines += ["", "ppm-cl (ratio = pbrt's time at the same error / ppm-cl's; ~ extrapolated beyond pbrt's "
-                  "ladder):", "",
-                  "| variant | --max-time | wall s | passes | RGB RMSE | luminance RMSE | relMSE | ratio RGB | "
-                  "ratio lum | ratio relMSE |", "|---|---|---|---|---|---|---|---|---|---|"]
+                  "pbrt-v4 SPPM:", "",
+                  "| setting | iterations | wall s | CPU s / 2 | load | RGB RMSE | luminance RMSE | relMSE |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for name_c, curve in zip(s["pbrt_sources"], s["pbrt"]):
+            for c in curve:
+                cpu2 = "n/a" if c.get("cpu2") is None else f"{c['cpu2']:.1f}"
+                lines.append(f"| {name_c} | {c.get('iterations', '?')} | {c['seconds']:.1f} | {cpu2} | "
+                             f"{c.get('load_average', c.get('loadavg', float('nan'))):.1f} | {c['rmse']:.4f} | "
+                             + " | ".join("n/a" if c.get(m) is None else f"{c[m]:.4f}" for m in METRICS[1:]) + " |")
+        lines += ["", "ppm-cl (ratio = the fastest pbrt setting's time at the same error / ppm-cl's, on the CPU / 2 "
+                  "clock and, after the slash, on the wall clock; ~ extrapolated beyond pbrt's ladder):", "",
+                  "| variant | --max-time | wall s | CPU s / 2 | load | passes | RGB RMSE | luminance RMSE | relMSE | "
+                  "ratio RGB | ratio lum | ratio relMSE |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for v, runs in s["ppmcl"].items():
             for r in runs:
-                lines.append(f"| {v} | {r['max_time']:g} | {r['seconds']:.1f} | {r['passes']} | {r['rmse']:.4f} | "
-                             f"{r['rmse_luminance']:.4f} | {r['relmse']:.4f} | "
-                             + " | ".join(fmt_ratio(r, m) for m in METRICS) + " |")
+                lines.append(f"| {v} | {r['max_time']:g} | {r['seconds']:.1f} | {r['cpu2']:.1f} | {r['loadavg']:.1f} | "
+                             f"{r['passes']} | {r['rmse']:.4f} | {r['rmse_luminance']:.4f} | {r['relmse']:.4f} | "
+                             + " | ".join(f"{fmt_ratio(r, m, 'cpu2')} / {fmt_ratio(r, m)}" for m in METRICS) + " |")
         lines.append("")
     return "\n".join(lines)
 
@@ -156,12 +180,13 @@ def chart(result: dict, path: Path) -> None:
         s = result["scenes"][name]
         for j, m in enumerate(METRICS):
             ax = axes[i][j]
-            pb = [c for c in s["pbrt"] if c.get(m) is not None]
-            ax.loglog([c["seconds"] for c in pb], [c[m] for c in pb], "s-", color="k", label="pbrt-v4 SPPM")
+            for name_c, curve, style in zip(s["pbrt_sources"], s["pbrt"], ("s-", "s--", "s:")):
+                pb = [c for c in curve if c.get(m) is not None and c.get("cpu2") is not None]
+                ax.loglog([c["cpu2"] for c in pb], [c[m] for c in pb], style, color="k", label=f"pbrt-v4 {name_c}")
             for v, runs in s["ppmcl"].items():
-                ax.loglog([r["seconds"] for r in runs], [r[m] for r in runs], "o-", label=f"ppm-cl {v}")
+                ax.loglog([r["cpu2"] for r in runs], [r[m] for r in runs], "o-", label=f"ppm-cl {v}")
             ax.set_title(f"{name}: {LABEL[m]}", fontsize=9)
-            ax.set_xlabel("wall seconds (whole process)")
+            ax.set_xlabel("CPU seconds / 2 (whole process)")
             ax.grid(True, which="both", alpha=0.3)
             ax.legend(fontsize=7)
     fig.tight_layout()
@@ -200,9 +225,11 @@ def main(argv=None) -> int:
         raise SystemExit(f"--scenes {unknown}: choose from {sorted(table)}")
     for name in a.scenes:            # every input is checked before any long work starts
         s = table[name]
-        for key in ("toml", "ref") + (("pbrt",) if pbrt_bin else ("curve",)):
+        for key in ("toml", "ref") + (("pbrt",) if pbrt_bin else ()):
             if not Path(s[key]).is_file():
                 raise SystemExit(f"{name}: {key} file {s[key]} does not exist (see scenes/pbrt/README.md)")
+        if not pbrt_bin and not Path(s["curves"][0]).is_file():
+            raise SystemExit(f"{name}: no pbrt binary and no curve {s['curves'][0]}")
     from bench import machine_info
     result = {"machine": machine_info(), "loadavg_start": os.getloadavg(), "scenes": {}}
     variants = [("default", [])] + a.variant
@@ -217,19 +244,29 @@ def main(argv=None) -> int:
                     runs[v].append(r)
                     print(f"{name} ppm-cl {v} --max-time {T:g}: {r['seconds']:.1f} s, {r['passes']} passes, "
                           f"RMSE {r['rmse']:.4f}, lum {r['rmse_luminance']:.4f}, relMSE {r['relmse']:.4f}", flush=True)
+            curves, sources = [], []
             if pbrt_bin:
-                curve, source = [], f"run here: {pbrt_bin}"
+                curve = []
                 for it in iters:
                     out = Path(tmp) / f"{name}-pbrt-{it}.exr"
-                    sec = run_pbrt(pbrt_bin, s["pbrt"], it, 200_000, 2, out)
-                    curve.append({"iterations": it, "seconds": sec, **metrics(read_rgb(out), s["ref_img"])})
-                    print(f"{name} pbrt {it} iterations: {sec:.1f} s, RMSE {curve[-1]['rmse']:.4f}", flush=True)
-            else:
-                curve, source = load_curve(s["curve"]), f"from {Path(s['curve']).name}"
+                    t = run_pbrt_timed(pbrt_bin, s["pbrt"], it, 200_000, 2, out)
+                    curve.append({"iterations": it, **t, "cpu2": t["cpu_seconds"] / 2, "loadavg": os.getloadavg()[0],
+                                  **metrics(read_rgb(out), s["ref_img"])})
+                    print(f"{name} pbrt {it} iterations: {t['seconds']:.1f} s, RMSE {curve[-1]['rmse']:.4f}", flush=True)
+                curves.append(curve)
+                sources.append(f"{Path(s['pbrt']).name}, run here")
+            for path in s["curves"]:           # the shipped curves (another radius, say) count too
+                if Path(path).is_file() and not (pbrt_bin and path == s["curves"][0]):
+                    c = load_curve(path)
+                    for run in c:
+                        run.setdefault("cpu2", run["cpu_seconds"] / 2 if "cpu_seconds" in run else None)
+                    curves.append(c)
+                    sources.append(Path(path).name)
             for v in runs:
-                ratios(runs[v], curve)
-            result["scenes"][name] = {"res": s["res"], "reference": Path(s["ref"]).name, "pbrt": curve,
-                                      "pbrt_source": source, "ppmcl": runs}
+                ratios(runs[v], curves, "seconds" if pbrt_bin else "cpu2")   # a shipped curve's wall time is another load's
+                ratios(runs[v], curves, "cpu2")
+            result["scenes"][name] = {"res": s["res"], "reference": Path(s["ref"]).name, "pbrt": curves,
+                                      "pbrt_sources": sources, "ppmcl": runs}
     result["loadavg_end"] = os.getloadavg()
     md = tables(result)
     print("\n" + md)

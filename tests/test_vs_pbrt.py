@@ -27,9 +27,15 @@ def test_interp_time_inside_and_beyond_the_ladder():
     assert math.isnan(vs_pbrt.interp_time(CURVE, "relmse", 0.01)[0])
 
 
-def test_ratios_are_pbrt_time_over_ours():
+def test_ratios_are_pbrt_time_over_ours_against_the_fastest_setting():
+    """The ratio is pbrt's time at our error over ours; with two pbrt settings the faster one at
+    that error counts (a curve twice as slow changes nothing; one twice as fast halves it)."""
     runs = [{"seconds": 2.0, "rmse": 0.1 * 20 ** -0.5, "rmse_luminance": 0.01, "relmse": 0.01}]
-    vs_pbrt.ratios(runs, CURVE)
+    slow = [{**c, "seconds": 2 * c["seconds"]} for c in CURVE]
+    vs_pbrt.ratios(runs, [CURVE, slow])
     assert runs[0]["ratio_rmse"] == pytest.approx(10.0) and not runs[0]["ratio_rmse_extrapolated"]
     assert vs_pbrt.fmt_ratio(runs[0], "rmse") == "10.0x"
     assert vs_pbrt.fmt_ratio(runs[0], "relmse") == "n/a"
+    fast = [{**c, "seconds": 0.5 * c["seconds"]} for c in CURVE]
+    vs_pbrt.ratios(runs, [CURVE, fast])
+    assert runs[0]["ratio_rmse"] == pytest.approx(5.0)
