@@ -93,6 +93,7 @@ def resources(width: int, height: int, photons_per_pass: int, photon_slots: int,
     T = next_pow2(2 * N)
     r = Resources()
     r.add("hitpoints (float4)", P, F4, copies=4)
+    r.add("edge-ray pixel marks (uchar)", P, 1)
     r.add("per-pixel radius^2 (float)", P, 4, copies=2)
     r.add("gather output (float4)", P, F4, copies=2)
     r.add("photon slots (3 float4)", S, 3 * F4)
