@@ -59,10 +59,10 @@ class ErrorEstimate:
         """One number per pixel: luminance, or the largest RGB channel; optionally relative to
         the pixel's radiance, with ``floor`` (default 1e-3 of the mean covered luminance) keeping
         black pixels from dividing by zero."""
-        a = np.abs(getattr(self, which))
         if channel == "luminance":
-            v, L = a[:, -1], np.abs(self.radiance[:, -1])
+            v, L = np.abs(getattr(self, which)[:, -1]), np.abs(self.radiance[:, -1])
         elif channel == "rgb":
+            a = np.abs(getattr(self, which))
             k = np.argmax(a[:, :3], axis=1)
             v = a[np.arange(len(a)), k]
             L = np.abs(self.radiance[np.arange(len(a)), k])
@@ -70,18 +70,29 @@ class ErrorEstimate:
             raise ValueError(f"channel {channel!r}: choose one of {CHANNELS}")
         if relative:
             if floor is None:
-                m = np.abs(self.radiance[self.covered, -1]).mean() if self.covered.any() else 1.0
-                floor = 1e-3 * m
+                floor = self.relative_floor()
             v = v / np.maximum(L, floor)
         return v
 
-    def summary(self, which: str = "bound", channel: str = "luminance", relative: bool = False) -> dict:
+    def relative_floor(self) -> float:
+        """The floor of the relative error's denominator: 1e-3 of the mean covered luminance."""
+        m = np.abs(self.radiance[self.covered, -1]).mean() if self.covered.any() else 1.0
+        return 1e-3 * m
+
+    def summary(self, which: str = "bound", channel: str = "luminance", relative: bool = False,
+                floor: float | None = None) -> dict:
         """mean, median, p95 and max over covered pixels (NaN before the bound exists)."""
-        v = self.per_pixel(which, channel, relative)[self.covered]
+        v = self.per_pixel(which, channel, relative, floor)[self.covered]
         if v.size == 0 or not np.all(np.isfinite(v)):
             return {m: float("nan") for m in METRICS}
         med, p95 = np.percentile(v, [50, 95])
         return {"mean": float(v.mean()), "median": float(med), "p95": float(p95), "max": float(v.max())}
+
+    def summaries(self, which=("bound", "bias", "noise"), channel: str = "luminance",
+                  relative: bool = False) -> dict:
+        """:meth:`summary` of each of ``which``, the relative floor computed once."""
+        floor = self.relative_floor() if relative else None
+        return {w: self.summary(w, channel, relative, floor) for w in which}
 
     def flagged(self, shape: tuple[int, int] | None = None, threshold: float = 0.03,
                 min_neighbours: int = 1, dilate: int = 1) -> np.ndarray:
@@ -219,8 +230,11 @@ def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str
     lap_lo = np.maximum(np.abs(DL) - tq * se_d, 0.0)
     Lc = np.abs(L[covered, -1]).mean() if covered.any() else 1.0
     curvature = h * prog.radii()[1][:, None] * lap_lo / np.maximum(np.abs(L), 0.05 * Lc + 1e-300)
-    d_mean = (s.s_a - h * s.s_b) / i
-    d_ss = s.s_aa - 2.0 * h * s.s_ab + h * h * s.s_bb - i * d_mean * d_mean
-    d_se = np.sqrt(np.maximum(d_ss, 0.0) / (i - 1) / i)
+    if any(a.any() for a in (s.s_a, s.s_b, s.s_aa, s.s_bb, s.s_ab)):
+        d_mean = (s.s_a - h * s.s_b) / i
+        d_ss = s.s_aa - 2.0 * h * s.s_ab + h * h * s.s_bb - i * d_mean * d_mean
+        d_se = np.sqrt(np.maximum(d_ss, 0.0) / (i - 1) / i)
+    else:       # no two-radius sums (the image's: no lap_k): exactly what the lines above give, unevaluated
+        d_mean, d_se = np.zeros_like(s.s_a), np.zeros_like(s.s_a)
     return ErrorEstimate(i, confidence, tq, L, DL, bias, noise, np.abs(bias) + noise, spread, covered, curvature,
                          d_mean, d_se)

@@ -104,16 +104,16 @@ def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
         base["emission"] = {"q": r.guided.q.tolist(), "power_share": r.guided.share.tolist()}
     if est is None:
         return base
-    summ = lambda w: est.summary(w, o.channel, o.relative)  # noqa: E731
+    summ = est.summaries(("bound", "bias", "noise"), o.channel, o.relative)
     flags = est.flagged()            # unfiltered, cheap: the share the stop rule reads
-    err = summ("bound")
+    err = summ["bound"]
     err.update(target=o.error, metric=o.metric, relative=o.relative, channel=o.channel, target_kind=o.target)
     return {
         **base,
         "mean_radius": float(np.sqrt(r2[valid]).mean()) if valid.any() else None,
         "laplacian_radius": float(np.sqrt(rl2[valid]).mean()) if valid.any() else None,
         "stored_photons": r.group.stored,
-        "error": err, "bias": summ("bias"), "noise": summ("noise"),
+        "error": err, "bias": summ["bias"], "noise": summ["noise"],
         "mean_error": mean_error_estimate(est, o.channel, o.relative, o.confidence, blind=blind_pixels(r),
                                           flagged=flags).as_dict(),
         "flagged": float(flags[valid].mean()) if valid.any() else 0.0,
@@ -125,7 +125,12 @@ def blind_pixels(r) -> np.ndarray:
     """(P,) covered pixels that no photon and no emission has reached in any pass: their estimate
     is exactly 0 (``termination.mean_error_estimate(blind=)``)."""
     st = r.state
-    return (st.n_valid > 0) & (st.s_count == 0) & ~np.any(st.direct_sum != 0, axis=1)
+    out = st.s_count == 0
+    out &= st.n_valid > 0
+    idx = np.flatnonzero(out)                  # usually few: the direct terms of those only
+    if idx.size:
+        out[idx] = ~np.any(st.direct_sum[idx] != 0, axis=1)
+    return out
 
 
 def probes(r) -> list:

@@ -33,6 +33,9 @@ import numpy as np
 from .constants import LUMINANCE_WEIGHTS
 
 LUMA = np.array(LUMINANCE_WEIGHTS)
+#: Pixels per block of :meth:`Progressive.update`: its per-pass terms (three (rows, 4) float64
+#: buffers and a few (rows, 3) ones, ~0.5 MB) stay in a core's L2 cache.
+UPDATE_ROWS = 4096
 #: The radius schedules: "global" (Knaus & Zwicker 2011: one radius sequence R_j^2 = R_1^2 prod
 #: (k + alpha)/(k + 1), so passes are independent) and "per-pixel" (Hachisuka et al. 2008: each
 #: hitpoint shrinks its own radius by its photon count). "pppm" and "ppm" are the older spellings.
@@ -41,6 +44,16 @@ SCHEDULE_ALIASES = {"pppm": "global", "ppm": "per-pixel"}
 #: State arrays newer than some checkpoints, and their values before any pass.
 OPTIONAL_ARRAYS = {"s_ir2": lambda P: np.zeros(P), "scale": lambda P: np.ones(P),
                    **{k: (lambda P: np.zeros(P)) for k in ("s_a", "s_aa", "s_b", "s_bb", "s_ab")}}
+
+
+def block_bounds(n: int, rows: int) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]`` blocks of ``rows`` covering ``range(n)``, the last one never a single
+    row (it joins the block before): numpy's matmul computes a 1-row block's luminance as a dot
+    product, whose rounding differs from the matrix-vector product's in the last bit."""
+    bounds = [(a, min(a + rows, n)) for a in range(0, n, rows)]
+    if len(bounds) > 1 and bounds[-1][1] - bounds[-1][0] == 1:
+        bounds[-2:] = [(bounds[-2][0], n)]
+    return bounds
 
 
 def with_luminance(rgb: np.ndarray) -> np.ndarray:
@@ -173,47 +186,81 @@ class Progressive:
     def update(self, weight, valid, direct, flux, count, lap, n_emitted: int, lap_k=None):
         """Fold one pass into the state. ``weight``/``direct``/``flux``/``lap`` are (P, 3) and
         ``count`` (P,), as returned by the eye pass and the gather for this pass's radii;
-        ``lap_k`` (P,) the radiance kernel's luminance sum at the Laplacian radius (the two-radius
-        check; None: its sums stay 0). Its eye weight is the luminance of ``weight``, exact for the
-        sensors (weight 1) and for grey surfaces."""
+        ``lap`` None: no Laplacian this pass (``estimate_error`` off), its sums stay as they are
+        (0), as a zero Laplacian would leave them; ``lap_k`` (P,) the radiance kernel's luminance
+        sum at the Laplacian radius (the two-radius check; None: its sums stay 0). Its eye weight
+        is the luminance of ``weight``, exact for the sensors (weight 1) and for grey surfaces.
+
+        The (P, 4) sums are updated in blocks of :data:`UPDATE_ROWS` pixels, so that the per-pass
+        terms (L_j, DL_j, q_j and their products) stay in the cache instead of making ~20 passes
+        over full-image temporaries; every operation is elementwise (the luminance a row's dot
+        product), so the sums are the same bit for bit as the whole-array form
+        (tests/test_progressive.py)."""
         s = self.state
         r2, rl2 = self.radii()
-        w = np.asarray(weight, np.float64)
-        phi = w * flux                                               # sum K f Phi W
-        L = self._per_pass(phi, r2, direct)
-        DL = self._per_pass(w * lap, rl2 * rl2, None)
-        t = np.empty_like(L)                                         # scratch: no temporaries
-        r2c = r2[:, None]
-        s.s_l += L
-        s.s_ll += np.multiply(L, L, out=t)
-        s.s_rl += np.multiply(L, r2c, out=t)
-        s.s_r2 += r2
-        s.s_r4 += r2 * r2
-        s.s_d += DL
-        s.s_dd += np.multiply(DL, DL, out=t)
-        q = np.multiply(DL, r2c, out=DL)                             # q_j = R_j^2 DL_j
-        s.s_q += q
-        s.s_qq += np.multiply(q, q, out=t)
-        s.s_lq += np.multiply(L, q, out=t)
-        s.s_wy += w @ LUMA
-        s.s_ir2 += 1.0 / r2
-        if lap_k is not None:
-            wy = w @ LUMA
-            a = (phi @ LUMA) / r2 - wy * np.asarray(lap_k, np.float64) / rl2
-            b = (r2 - rl2) * DL[:, 3] / r2          # DL was turned into q = R^2 DL in place above
-            s.s_a += a
-            s.s_aa += a * a
-            s.s_b += b
-            s.s_bb += b * b
-            s.s_ab += a * b
-        s.s_count += count
-        s.n_valid += valid
-        s.direct_sum += direct
+        weight, valid, direct, flux, count = (np.asarray(x) for x in (weight, valid, direct, flux, count))
+        if lap is None and lap_k is not None:
+            raise ValueError("the two-radius check (lap_k) needs the Laplacian (lap)")
+        lap = None if lap is None else np.asarray(lap)
+        lap_k = None if lap_k is None else np.asarray(lap_k, np.float64)
+        P = len(r2)
         if self.schedule == "per-pixel":
             M = np.asarray(count, np.float64)
             n_new = s.n_acc + self.alpha * M
             ratio = np.where(s.n_acc + M > 0, n_new / np.maximum(s.n_acc + M, 1e-300), 1.0)
-            s.tau = (s.tau + phi) * ratio[:, None]
+            tau = np.empty_like(s.tau)
+        bounds = block_bounds(P, UPDATE_ROWS)
+        bufs = [np.empty((max((b - a for a, b in bounds), default=0), 4)) for _ in range(3)]
+        sums4 = (s.s_l, s.s_ll, s.s_rl, s.s_d, s.s_dd, s.s_q, s.s_qq, s.s_lq)
+        for a, b in bounds:
+            rs = slice(a, b)
+            L, DL, t = (x[:b - a] for x in bufs)
+            s_l, s_ll, s_rl, s_d, s_dd, s_q, s_qq, s_lq = (x[rs] for x in sums4)
+            r2b = r2[rs]
+            r2c = r2b[:, None]
+            w = np.asarray(weight[rs], np.float64)
+            phi = w * flux[rs]                                       # sum K f Phi W
+            d = direct[rs]
+            for c in range(3):                                       # per channel: long loops, not (rows, 3)
+                np.divide(phi[:, c], r2b, out=L[:, c])               # L_j = phi / R_j^2 + direct_j
+                np.add(L[:, c], d[:, c], out=L[:, c])
+            L[:, 3] = L[:, :3] @ LUMA
+            np.add(s_l, L, out=s_l)
+            np.add(s_ll, np.multiply(L, L, out=t), out=s_ll)
+            np.add(s_rl, np.multiply(L, r2c, out=t), out=s_rl)
+            wy = w @ LUMA
+            s.s_wy[rs] += wy
+            if lap is not None:
+                rl2b = rl2[rs]
+                rl4 = rl2b * rl2b
+                wl = w * lap[rs]
+                for c in range(3):
+                    np.divide(wl[:, c], rl4, out=DL[:, c])           # DL_j = W lap / R_lap^4
+                DL[:, 3] = DL[:, :3] @ LUMA
+                np.add(s_d, DL, out=s_d)
+                np.add(s_dd, np.multiply(DL, DL, out=t), out=s_dd)
+                q = np.multiply(DL, r2c, out=DL)                     # q_j = R_j^2 DL_j
+                np.add(s_q, q, out=s_q)
+                np.add(s_qq, np.multiply(q, q, out=t), out=s_qq)
+                np.add(s_lq, np.multiply(L, q, out=t), out=s_lq)
+                if lap_k is not None:
+                    ka = (phi @ LUMA) / r2b - wy * lap_k[rs] / rl2b
+                    kb = (r2b - rl2b) * q[:, 3] / r2b
+                    s.s_a[rs] += ka
+                    s.s_aa[rs] += ka * ka
+                    s.s_b[rs] += kb
+                    s.s_bb[rs] += kb * kb
+                    s.s_ab[rs] += ka * kb
+            if self.schedule == "per-pixel":
+                np.multiply(s.tau[rs] + phi, ratio[rs, None], out=tau[rs])
+        s.s_r2 += r2
+        s.s_r4 += r2 * r2
+        s.s_ir2 += 1.0 / r2
+        s.s_count += count
+        s.n_valid += valid
+        s.direct_sum += direct
+        if self.schedule == "per-pixel":
+            s.tau = tau                                  # new arrays: the caller may hold this pass's r_sq
             s.r_sq = s.r_sq * ratio
             s.n_acc = n_new
         else:

@@ -312,7 +312,8 @@ class Renderer:
                          width=self.sensor_set.n_points)
         t1 = time.perf_counter()
         # no lap_k: the two-radius check adds nothing to the image's flags (docs/error-framework.md)
-        self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap, o.photons_per_pass)
+        self.progressive.update(eye.weight, eye.valid, eye.direct, g.flux, g.count, g.lap if o.estimate_error else None,
+                                o.photons_per_pass)
         if sg is not None:
             self.sensors.update(sg, j, o.photons_per_pass)
         if learn is not None:               # the next block's light selection, from this pass's photons

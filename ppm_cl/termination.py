@@ -306,6 +306,7 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
     passes after 16; with it actual / upper is 0.93-0.97 (docs/validation.md)."""
     est = _as_estimate(estimate_or_arrays)
     conf = est.confidence if confidence is None else float(confidence)
+    floor = est.relative_floor() if relative else None          # the same for every per_pixel below
     if not 0.0 < conf < 1.0:
         raise ValueError(f"confidence = {conf}: must be in (0, 1)")
     if samples not in ("paired", "pooled"):
@@ -343,7 +344,7 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
         mhat[bl] = 0.0
         var[bl] = 0.0
     e2 = dataclasses.replace(est, bound=mhat)
-    v = e2.per_pixel("bound", channel, relative)
+    v = e2.per_pixel("bound", channel, relative, floor)
     if channel == "rgb":
         kk = np.argmax(np.abs(mhat[:, :3]), axis=1)
         var_sel = var[np.arange(len(var)), kk]
@@ -361,14 +362,14 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
     se = float(math.sqrt(max(footprint, 1.0) * np.nansum(var_sel[sel])) / n)
     extra = 0.0
     if bl.any():
-        u = est.per_pixel("noise", channel, relative)[bl]       # the Poisson bound (relative: / floor)
+        u = est.per_pixel("noise", channel, relative, floor)[bl]       # the Poisson bound (relative: / floor)
         u = u[np.isfinite(u)]
         if u.size:
             total = max(footprint, 1.0) * float(u.max())
             extra = (min(total, float(u.size)) if relative else total) / n
     flag_extra = 0.0
     if fl.any():
-        bnd = est.per_pixel("bound", channel, relative)[fl]
+        bnd = est.per_pixel("bound", channel, relative, floor)[fl]
         gap = np.where(np.isfinite(bnd), bnd - v[fl], 0.0)
         flag_extra = float(np.maximum(gap, 0.0).sum()) / n
     upper = value + lazy.norm_ppf(conf) * se + extra + flag_extra

@@ -371,3 +371,40 @@ def test_lazy_module_imports_at_first_use():
             "m.main; print(a, 'json.tool' in sys.modules, lazy.module('json.tool') is sys.modules['json.tool'])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["False", "True", "True"]
+
+
+def test_summaries_are_the_summary_of_each():
+    """ErrorEstimate.summaries (one relative floor for the three) equals summary() of each, exactly."""
+    sy, e = _aggregate_case()
+    for ch in CHANNELS:
+        for rel in (False, True):
+            got = e.summaries(("bound", "bias", "noise"), ch, rel)
+            assert got == {w: e.summary(w, ch, rel) for w in ("bound", "bias", "noise")}
+    lum = estimate(sy.prog.view(None, True), K2, 0.9)            # the per-pass record's luminance view
+    assert lum.summaries(channel="luminance", relative=True)["bound"] == e.summary("bound", "luminance", True)
+
+
+def test_two_radius_terms_unevaluated_only_where_their_sums_are_zero():
+    """The image accumulates no two-radius sums (no lap_k), so estimate() skips their terms and
+    reports zeros: exactly what the formulas give on zero sums; where any sum is not zero the terms
+    are computed."""
+    sy = Synthetic(5, P=300)
+    for _ in range(4):
+        sy.step()
+    st = sy.state
+    e0 = estimate(sy.prog, K2, 0.9)
+    assert np.array_equal(e0.two_radius, np.zeros(300)) and np.array_equal(e0.two_radius_se, np.zeros(300))
+    assert not np.signbit(e0.two_radius).any()
+    rng = np.random.default_rng(2)
+    for name in ("s_a", "s_b", "s_aa", "s_bb", "s_ab"):
+        for k in ("s_a", "s_b", "s_aa", "s_bb", "s_ab"):
+            setattr(st, k, np.zeros(300))
+        getattr(st, name)[7] = 0.5
+        if name == "s_a":
+            st.s_aa[7] = 1.0
+        e = estimate(sy.prog, K2, 0.9)
+        i, h = st.passes, H
+        d_mean = (st.s_a - h * st.s_b) / i
+        d_ss = st.s_aa - 2.0 * h * st.s_ab + h * h * st.s_bb - i * d_mean * d_mean
+        assert np.array_equal(e.two_radius, d_mean), name
+        assert np.array_equal(e.two_radius_se, np.sqrt(np.maximum(d_ss, 0.0) / (i - 1) / i)), name

@@ -88,3 +88,26 @@ def test_output_set_paths():
     assert (s.exr.name, s.png.name, s.jsonl.name, s.checkpoint.name) == ("a.b.exr", "a.b.png", "a.b.jsonl", "a.b.ckpt.npz")
     with pytest.raises(OutputError, match="not '.tif'"):
         OutputSet.for_output("x.tif")
+
+
+def test_blind_pixels_are_covered_dark_and_without_emission():
+    """outputs.blind_pixels: covered, no photon in any pass, no direct term in any channel (it looks
+    at the direct terms of the photon-less pixels only)."""
+    import numpy as np
+
+    from ppm_cl.outputs import blind_pixels
+    from ppm_cl.progressive import ProgressiveState
+    rng = np.random.default_rng(4)
+    n = 5000
+    st = ProgressiveState.new(np.ones(n), np.ones(n))
+    st.n_valid = rng.integers(0, 3, n).astype(float)
+    st.s_count = rng.integers(0, 3, n) * rng.random(n)
+    st.direct_sum = rng.random((n, 3)) * (rng.random((n, 3)) < 0.2)
+
+    class R:
+        state = st
+    want = (st.n_valid > 0) & (st.s_count == 0) & ~np.any(st.direct_sum != 0, axis=1)
+    assert want.any() and not want.all()
+    assert np.array_equal(blind_pixels(R), want)
+    st.s_count = st.s_count + 1.0                  # every pixel has a photon: none is blind
+    assert not blind_pixels(R).any()

@@ -237,3 +237,116 @@ def test_radiance_before_any_pass():
     for s in ("ppm", "pppm"):
         r = Progressive(st, s).radiance()
         assert r.shape == (3, 4) and np.all(r == 0)
+
+
+def whole_array_update(p: Progressive, weight, valid, direct, flux, count, lap, n_emitted, lap_k=None):
+    """Progressive.update as it was before the blocked form (commit 42fecf9): every term over the
+    whole image at once. The blocked update must give the same sums bit for bit."""
+    s = p.state
+    r2, rl2 = p.radii()
+    w = np.asarray(weight, np.float64)
+    phi = w * flux
+
+    def per_pass(num, denom, d):
+        out = np.empty((len(num), 4))
+        np.divide(num, denom[:, None], out=out[:, :3])
+        if d is not None:
+            out[:, :3] += d
+        out[:, 3] = out[:, :3] @ LUMA
+        return out
+    L = per_pass(phi, r2, direct)
+    DL = per_pass(w * lap, rl2 * rl2, None)
+    t = np.empty_like(L)
+    r2c = r2[:, None]
+    s.s_l += L
+    s.s_ll += np.multiply(L, L, out=t)
+    s.s_rl += np.multiply(L, r2c, out=t)
+    s.s_r2 += r2
+    s.s_r4 += r2 * r2
+    s.s_d += DL
+    s.s_dd += np.multiply(DL, DL, out=t)
+    q = np.multiply(DL, r2c, out=DL)
+    s.s_q += q
+    s.s_qq += np.multiply(q, q, out=t)
+    s.s_lq += np.multiply(L, q, out=t)
+    s.s_wy += w @ LUMA
+    s.s_ir2 += 1.0 / r2
+    if lap_k is not None:
+        wy = w @ LUMA
+        a = (phi @ LUMA) / r2 - wy * np.asarray(lap_k, np.float64) / rl2
+        b = (r2 - rl2) * DL[:, 3] / r2
+        s.s_a += a
+        s.s_aa += a * a
+        s.s_b += b
+        s.s_bb += b * b
+        s.s_ab += a * b
+    s.s_count += count
+    s.n_valid += valid
+    s.direct_sum += direct
+    if p.schedule == "per-pixel":
+        M = np.asarray(count, np.float64)
+        n_new = s.n_acc + p.alpha * M
+        ratio = np.where(s.n_acc + M > 0, n_new / np.maximum(s.n_acc + M, 1e-300), 1.0)
+        s.tau = (s.tau + phi) * ratio[:, None]
+        s.r_sq = s.r_sq * ratio
+        s.n_acc = n_new
+    else:
+        s.r_sq = r2
+    s.passes += 1
+    s.emitted += int(n_emitted)
+
+
+def float32_pass(rng, P):
+    """What the kernels return: float32 weights, direct terms, fluxes, counts, Laplacians (signed)."""
+    f32 = np.float32
+    w = (rng.random((P, 3)) * (rng.random((P, 1)) > 0.1)).astype(f32)
+    direct = (rng.random((P, 3)) * (rng.random((P, 1)) > 0.8)).astype(f32)
+    flux = (rng.random((P, 3)) * 10 * (rng.random((P, 1)) > 0.2)).astype(f32)
+    lap = (rng.standard_normal((P, 3)) * 5).astype(f32)
+    return w, w[:, 0] > 0, direct, flux, rng.integers(0, 50, P).astype(f32), lap, rng.random(P).astype(f32)
+
+
+@pytest.mark.parametrize("schedule", ["global", "per-pixel"])
+@pytest.mark.parametrize("two_radius", [False, True])
+def test_blocked_update_equals_the_whole_array_update(schedule, two_radius):
+    """The blocked update (UPDATE_ROWS pixels at a time) is the same, bit for bit, as the whole-array
+    one for any image size: 1 pixel, a block and a row over (whose last block would be a single
+    row, which numpy's matmul sums as a dot product with another rounding, so it joins the block
+    before), several blocks, and sizes that are not multiples of anything."""
+    from ppm_cl.progressive import UPDATE_ROWS, block_bounds
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 3, UPDATE_ROWS - 1, UPDATE_ROWS, UPDATE_ROWS + 1, 2 * UPDATE_ROWS + 1, 3 * UPDATE_ROWS + 2,
+              int(rng.integers(10_000, 40_000))):
+        r1 = rng.random(n) * 1e-2 + 1e-4
+        a = Progressive(ProgressiveState.new(r1, 9 * r1), schedule)
+        b = Progressive(ProgressiveState.new(r1, 9 * r1), schedule)
+        for _ in range(3):
+            w, valid, direct, flux, count, lap, lap_k = float32_pass(rng, n)
+            k = lap_k if two_radius else None
+            whole_array_update(a, w, valid, direct, flux, count, lap, 1000, lap_k=k)
+            b.update(w, valid, direct, flux, count, lap, 1000, lap_k=k)
+        for name, x in a.state.arrays().items():
+            y = getattr(b.state, name)
+            assert (np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y), (n, name)
+        bounds = block_bounds(n, UPDATE_ROWS)
+        assert bounds[0][0] == 0 and bounds[-1][1] == n and all(q[0] == p[1] for p, q in zip(bounds, bounds[1:]))
+        assert n == 1 or all(hi - lo >= 2 for lo, hi in bounds)
+
+
+def test_update_without_a_laplacian_leaves_its_sums_as_a_zero_one_would():
+    """estimate_error = false: the renderer passes no Laplacian (lap=None) and the update skips its
+    five sums; the state is the same as with a Laplacian of zeros (what the gather returns then)."""
+    rng = np.random.default_rng(3)
+    n = 5000
+    r1 = np.full(n, 1e-3)
+    a = Progressive(ProgressiveState.new(r1, 9 * r1))
+    b = Progressive(ProgressiveState.new(r1, 9 * r1))
+    for _ in range(3):
+        w, valid, direct, flux, count, lap, _ = float32_pass(rng, n)
+        a.update(w, valid, direct, flux, count, np.zeros_like(lap), 1000)
+        b.update(w, valid, direct, flux, count, None, 1000)
+    for name, x in a.state.arrays().items():
+        assert (np.array_equal(x, getattr(b.state, name)) if isinstance(x, np.ndarray)
+                else x == getattr(b.state, name)), name
+    with pytest.raises(ValueError, match="needs the Laplacian"):
+        b.update(w, valid, direct, flux, count, None, 1000, lap_k=np.zeros(n))
