@@ -27,7 +27,7 @@ from .constants import GUIDED_FLOOR
 from .errors import PpmClError
 from .estimate import CHANNELS, METRICS, SAMPLES
 from .progressive import SCHEDULE_ALIASES, SCHEDULES
-from .termination import TARGETS
+from .termination import RECORD_SPACING_NO_TARGET, RECORD_SPACING_TARGET, TARGETS
 
 #: --target sensors: the error target is the sensors' (ppm_cl/sensors.py); --metric simultaneous:
 #: the largest point bound at the level at which every sensor point holds together.
@@ -182,6 +182,15 @@ class RenderOptions:
                                 check=lambda v: None if 0 <= v <= 1 else "must be in [0, 1]", group="termination")
     min_passes: int = option(4, "no termination before this many passes", kind="int", unit="passes", resume=True,
                              check=_at_least(0), group="termination")
+    record_spacing: float | None = option(None, "a pass's record (the error estimate, the log's error fields, the "
+                                          "stop check) is computed at every pass up to 2 / this, then at passes "
+                                          "at most this share of the pass number apart, and at the last pass: the "
+                                          "stop comes less than this share of the passes after the target is met "
+                                          "(default 0.05 with an error target, 0.25 without; 0: every pass; "
+                                          "with --cluster every block)", kind="float",
+                                          unit="share of the passes", resume=True,
+                                          check=lambda v: None if 0 <= v <= 1 else "must be in [0, 1]",
+                                          group="termination")
     # --- sampling ------------------------------------------------------------------------------
     photons_per_pass: int = option(200_000, "photons emitted per pass", kind="int", unit="photons",
                                    check=_at_least(1))
@@ -283,6 +292,13 @@ class RenderOptions:
         if self.passes is not None:
             return self.passes
         return math.inf if self.error is not None else 64
+
+    @property
+    def record_share(self) -> float:
+        """``record_spacing``, or its default: 0.05 with an error target, 0.25 without."""
+        if self.record_spacing is not None:
+            return self.record_spacing
+        return RECORD_SPACING_TARGET if self.error is not None else RECORD_SPACING_NO_TARGET
 
     def __post_init__(self):
         self.validate()

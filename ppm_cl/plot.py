@@ -208,11 +208,13 @@ def _masked(values: np.ndarray) -> np.ndarray:
 
 
 def _line(ax: Any, x: np.ndarray, y: np.ndarray, **style: Any) -> bool:
-    """Draw y against x if anything is drawable; True if something was drawn."""
+    """Draw y against x through the drawable points (passes whose record skipped the estimate,
+    ``record_spacing``, have none); True if something was drawn."""
     y = _masked(y)
-    if not np.isfinite(y).any():
+    keep = np.isfinite(y) & np.isfinite(np.asarray(x, float))
+    if not keep.any():
         return False
-    ax.plot(x, y, marker="." if np.isfinite(y).sum() < 3 else None, **style)
+    ax.plot(np.asarray(x, float)[keep], y[keep], marker="." if keep.sum() < 3 else None, **style)
     return True
 
 

@@ -324,19 +324,64 @@ class Renderer:
             self.group.set_emission(*g.tables())
         return r2, rl2, time.perf_counter() - t1
 
-    def step(self) -> dict:
-        """Run one pass (:meth:`run_pass`), estimate, and return the pass's log record."""
+    def step(self, record: bool | None = None) -> dict:
+        """Run one pass (:meth:`run_pass`) and return its log record. The full record (the error
+        estimate and the image's aggregates, what the stop rules read) is computed when
+        ``record`` is True, or, with ``record`` None, when the ``record_spacing`` schedule has it
+        (:meth:`record_due`); otherwise the record is short (pass, photons, time, stage times and
+        ``"estimate_skipped": True``) and :meth:`complete_record` can fill it in later."""
         from .outputs import pass_record
         t0 = time.perf_counter()
         r2, rl2, t_update = self.run_pass()
+        self._pass_radii = (r2, rl2)
+        if record is None:
+            record = self.record_due(self.state.passes)
         t1 = time.perf_counter()
-        est, srec = self.pass_estimates()
+        est, srec = self.pass_estimates() if record else (None, None)
         t2 = time.perf_counter()
         self.elapsed += t2 - t0
         rec = pass_record(self, est, r2, rl2, host=t_update + t2 - t1)
         if srec is not None:
             rec["sensors"] = srec
+        if not record and self.estimates:
+            rec["estimate_skipped"] = True
         self.log.append(rec)
+        return rec
+
+    @property
+    def estimates(self) -> bool:
+        """Whether a full record holds an error estimate (the image's or the sensors')."""
+        o = self.options
+        return o.estimate_error and (not o.no_image or self.sensors is not None)
+
+    def record_due(self, j: int) -> bool:
+        """Whether pass ``j``'s full record is computed: on the ``record_spacing`` schedule
+        (:class:`ppm_cl.termination.RecordSchedule`), and always at the pass cap."""
+        share = self.options.record_share
+        sched = getattr(self, "_record_schedule", None)
+        if sched is None or sched.spacing != share:
+            from .termination import RecordSchedule
+            sched = self._record_schedule = RecordSchedule(share)
+        return j >= self.options.pass_cap or sched.due(j)
+
+    def complete_record(self) -> dict:
+        """The last pass's full record in place of its short one (``"estimate_skipped"``), from the
+        state, which is still that pass's: the run loop calls it where a render ends, or writes a
+        checkpoint, at a pass whose record the schedule skipped. Its time and host seconds include
+        the estimate. Returns the last record (unchanged if it was full)."""
+        from .outputs import pass_record
+        if not self.log or not self.log[-1].get("estimate_skipped"):
+            return self.log[-1] if self.log else {}
+        short = self.log[-1]
+        t0 = time.perf_counter()
+        est, srec = self.pass_estimates()
+        dt = time.perf_counter() - t0
+        self.elapsed += dt
+        r2, rl2 = self._pass_radii
+        rec = pass_record(self, est, r2, rl2, host=short["stage_seconds"]["host"] + dt)
+        if srec is not None:
+            rec["sensors"] = srec
+        self.log[-1] = rec
         return rec
 
     def pass_estimates(self) -> tuple[ErrorEstimate | None, dict | None]:

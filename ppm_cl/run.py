@@ -56,8 +56,12 @@ class RenderResult:
 def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
          handle_signals: bool = False) -> str:
     """Passes until a cap or the target; returns the stop reason (``passes``, ``max_time``,
-    ``error``, ``interrupted:SIGINT``). ``on_pass(renderer, record)`` runs after every pass; the
-    checkpoint is saved every ``options.checkpoint_every`` passes. With ``handle_signals``
+    ``error``, ``interrupted:SIGINT``). ``on_pass(renderer, record)`` runs once for every pass; the
+    checkpoint is saved every ``options.checkpoint_every`` passes. The target is checked at the
+    passes whose full record the ``record_spacing`` schedule computes (:meth:`Renderer.step`);
+    the others get a short record, which ``on_pass`` sees when the next pass is done. The last
+    pass's record, and that of a pass with a checkpoint, are always full, whatever ended the
+    render. With ``handle_signals``
     SIGINT/SIGTERM end the loop after the pass in flight. A step may merge several passes (a
     cluster render's block, :mod:`.cluster`): the rules are then applied after each block, and the
     checkpoint is saved whenever a block crosses a multiple of ``checkpoint_every`` and at least
@@ -71,34 +75,61 @@ def loop(r: Renderer, on_pass=None, checkpoint: str | os.PathLike | None = None,
         for s in (signal.SIGINT, signal.SIGTERM):
             old[s] = signal.signal(s, handler)
     last_save = time.monotonic()
+    # A short record (the schedule skipped its estimate) is passed on only once the render goes on
+    # past it (at the next pass); where the render ends at it, it is completed first. So on_pass
+    # (the log file) sees every pass once, the last one full, and before every checkpoint.
+    pending = None
+
+    def emit(rec):
+        if on_pass:
+            on_pass(r, rec)
+
+    def end(reason: str) -> str:
+        nonlocal pending
+        if pending is not None:
+            pending = None
+            emit(r.complete_record())
+        return reason
     try:
         while True:
             if r.state.passes >= o.pass_cap:
-                return "passes"
+                return end("passes")
             if o.max_time is not None and r.elapsed >= o.max_time:
-                return "max_time"
+                return end("max_time")
             before = r.state.passes
             try:
                 rec = r.step()
             except NonFiniteError as err:           # that pass is dropped; what came before stays
+                end("non_finite")
                 rec = {"pass": r.state.passes + 1, "non_finite": str(err)}
                 r.log.append(rec)
-                if on_pass:
-                    on_pass(r, rec)
+                emit(rec)
                 return "non_finite"
-            if on_pass:
-                on_pass(r, rec)
-            if checkpoint and checkpoint_due(r, before, time.monotonic() - last_save):
+            if pending is not None:                  # the render went on past it
+                emit(pending)
+                pending = None
+            checks = o.error is not None and r.state.passes >= max(o.min_passes, 2)
+            save = checkpoint and checkpoint_due(r, before, time.monotonic() - last_save)
+            if rec.get("estimate_skipped") and (save or stop["signal"] or r.state.passes >= o.pass_cap
+                                                or o.max_time is not None and r.elapsed >= o.max_time
+                                                or checks and no_light(r)):
+                rec = r.complete_record()              # the render ends (or is saved) here: a full record
+            if rec.get("estimate_skipped"):
+                pending = rec
+            else:
+                emit(rec)
+            if save:
                 ckpt.save(r, checkpoint, compress=False)      # fast; the final one is compressed
                 last_save = time.monotonic()
             if stop["signal"]:
-                return f"interrupted:{stop['signal']}"
-            if o.error is None or r.state.passes < max(o.min_passes, 2):
+                return end(f"interrupted:{stop['signal']}")
+            if not checks:
                 continue
             if no_light(r):
-                return "no_light"
+                return end("no_light")
+            # a short record has no target value (NaN): the stop is decided at recorded passes
             if outputs.target_value(rec, o) <= o.error and outputs.target_flagged(rec, o) <= o.max_flagged:
-                return "error"
+                return end("error")
     finally:
         r.end()                                      # a cluster cancels the blocks past the stop
         for s, h in old.items():
@@ -237,6 +268,8 @@ def _progress_bar(r: Renderer, enabled: bool):
 
     def update(rend, rec):
         bar.update(rec.get("pass", bar.n + 1) - bar.n)        # a cluster's record is a block
+        if rec.get("estimate_skipped"):                        # no estimate this pass: the last one stays shown
+            return
         err = outputs.target_value(rec, o)
         post = {"err": f"{err:.3g}" if err == err else "-"}
         if "sensors" in rec and o.target != "sensors":         # the sensors' error beside the image's

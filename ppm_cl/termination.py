@@ -397,6 +397,58 @@ def schedule_sums(i, alpha: float = 2 / 3) -> tuple[np.ndarray, np.ndarray]:
 
 
 # ---------------------------------------------------------------------------------------------
+# when the records are computed
+# ---------------------------------------------------------------------------------------------
+#: ``record_spacing`` when the option is not given: with an error target the stop comes less than
+#: 5 % of the passes late; without one nothing stops on the records (they are the log's curve).
+RECORD_SPACING_TARGET, RECORD_SPACING_NO_TARGET = 0.05, 0.25
+
+
+class RecordSchedule:
+    """The passes whose log record (error estimate, image aggregates, stop check) is computed.
+
+    With spacing ``f``: pass 1, and after a recorded pass ``p`` the next is ``p + max(1, floor(f p))``
+    (``f = 0``: every pass). So every pass is recorded while ``f p < 2`` (up to pass ``2/f``: 40 at
+    f = 0.05, 8 at 0.25), and then the gaps grow in proportion, about ``(1 + ln(n f / 2)) / f``
+    records up to pass n (f = 0.05: 51 of 64, 110 of 1000; f = 0.25: 18 of 64, 30 of 1000).
+
+    **Overshoot.** The stop rule is exact at recorded passes. If pass ``i`` is not recorded, the
+    first recorded pass after it is ``q = p + floor(f p)`` with ``p < i`` the recorded pass
+    before it, so ``q - i <= floor(f p) - 1 < f i``: a target met at pass ``i`` (and still met at
+    ``q``) stops the render less than ``f i`` passes later, i.e. within ``(1 + f) i`` passes
+    (tests/test_termination.py checks it for every pass up to 20 000). The schedule depends on the
+    pass number alone, so a seed still gives the same stop and the same image, and a resume the
+    same records."""
+
+    def __init__(self, spacing: float):
+        if not 0.0 <= spacing <= 1.0:
+            raise ValueError(f"record spacing {spacing}: must be in [0, 1]")
+        self.spacing = float(spacing)
+        self._p = 1            # a recorded pass, the largest reached so far
+
+    def next_after(self, p: int) -> int:
+        """The recorded pass after the recorded pass ``p``."""
+        return int(p) + max(1, math.floor(self.spacing * p))
+
+    def due(self, j: int) -> bool:
+        """Whether pass ``j`` (1, 2, ...) is recorded."""
+        j = int(j)
+        if self.spacing == 0.0 or j <= 1:
+            return True
+        if self._p > j:                               # asked about an earlier pass: start again
+            self._p = 1
+        while self._p < j:
+            self._p = self.next_after(self._p)
+        return self._p == j
+
+    def first_at_or_after(self, j: int) -> int:
+        """The first recorded pass ``>= j``."""
+        while not self.due(j):
+            j += 1
+        return j
+
+
+# ---------------------------------------------------------------------------------------------
 # stop prediction
 # ---------------------------------------------------------------------------------------------
 @dataclass
@@ -651,5 +703,5 @@ class StopPredictor:
                           None if t_now is None else float(t_now), spp, amplitudes=fitted, reason=reason, **base)
 
 
-__all__ = ["TARGETS", "expected_abs_error", "unbiased_abs_error", "c4", "t_abs_mean", "sigma_from_estimate",
+__all__ = ["TARGETS", "RecordSchedule", "expected_abs_error", "unbiased_abs_error", "c4", "t_abs_mean", "sigma_from_estimate",
            "MeanError", "mean_error_estimate", "schedule_sums", "Prediction", "StopPredictor"]

@@ -4,7 +4,12 @@ For smallppm and cornell-caustics at 512x384 and 1024x768 and a few photons-per-
 renders, with three renderers alive side by side and their passes interleaved (so that they see
 the same machine load):
 
-  estimate      the default: radiance and Laplacian gathers, statistics and the error bound
+  estimate      the default: radiance and Laplacian gathers, statistics and the error bound,
+                every pass with its full record (the log's error fields, the stop check)
+  estimate-skip the same passes as ``record_spacing`` skips their records (Renderer.step(record=False)):
+                a render of n passes costs (k estimate + (n - k) estimate-skip) with k records
+                (ppm_cl.termination.RecordSchedule: k = 18 of n = 64 at the default 0.25 without
+                an error target, 52 of 64 and 111 of 1000 at 0.05 with one)
   no-estimate   RenderOptions(estimate_error=False): plain PPM, the baseline
   box           estimate_error=False with kernel='box' (the cheapest radiance kernel)
 
@@ -53,6 +58,7 @@ from bench_pass import (ROOT, STAGES, Runner, cpu_seconds, fmt_count, parse_coun
 
 VARIANTS = {
     "estimate": {},
+    "estimate-skip": {"record": False},
     "no-estimate": {"estimate_error": False},
     "box": {"estimate_error": False, "kernel": "box"},
 }
@@ -156,6 +162,10 @@ def run_config(scene, res, photons, passes, variants, device=None, ceiling_photo
     if base:
         out["estimate_overhead"] = est["pass_seconds"] / base["pass_seconds"] - 1.0
         out["estimate_overhead_cpu"] = est["cpu_seconds"] / base["cpu_seconds"] - 1.0
+        if "estimate-skip" in out["variants"]:
+            sk = out["variants"]["estimate-skip"]
+            out["estimate_skip_overhead"] = sk["pass_seconds"] / base["pass_seconds"] - 1.0
+            out["estimate_skip_overhead_cpu"] = sk["cpu_seconds"] / base["cpu_seconds"] - 1.0
     if "box" in out["variants"]:
         out["estimate_overhead_vs_box"] = est["pass_seconds"] / out["variants"]["box"]["pass_seconds"] - 1.0
     out["ray_ceiling"] = ray_ceiling(runners["estimate"], min(photons, ceiling_photons))
@@ -179,6 +189,8 @@ def print_tables(rows, file=sys.stdout):
             ov = ""
             if name == "estimate" and "estimate_overhead" in row:
                 ov = f"{100 * row['estimate_overhead']:+.0f}% (cpu {100 * row['estimate_overhead_cpu']:+.0f}%)"
+            if name == "estimate-skip" and "estimate_skip_overhead" in row:
+                ov = f"{100 * row['estimate_skip_overhead']:+.0f}% (cpu {100 * row['estimate_skip_overhead_cpu']:+.0f}%)"
             vals = [row["scene"], "x".join(map(str, row["resolution"])), fmt_count(row["photons_per_pass"]), name,
                     f"{1e3 * s['pass_seconds']:.0f}", *[f"{1e3 * st[x]:.0f}" for x in STAGES],
                     f"{s['paths_per_second'] / 1e3:.0f}", f"{s['paths_per_cpu_second'] / 1e3:.0f}",

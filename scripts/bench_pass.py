@@ -8,7 +8,10 @@ pass, which compiles the kernels) and prints, per pass (the median over the time
   grid     both photon grids built on the device (radix sort, bucket starts, permutation)
   gather   both gathers (radiance and Laplacian) and their read-back
   host     the host statistics (Progressive.update) and, with error estimation, the estimate
-  other    the rest of Renderer.step (radii, grid placement, bookkeeping)
+  other    the rest of Renderer.step (radii, grid placement, the log record's image aggregates)
+
+Every timed pass computes its full record (``Renderer.step(record=True)``), as every pass did
+before ``record_spacing``; bench.py's ``estimate-skip`` variant times the passes it skips.
 
 plus photon paths per second (end to end), ray segments per photon path, segments per second of
 the photon kernel, stored photons per path, and the process CPU seconds per pass (all threads:
@@ -91,8 +94,9 @@ def reset_peak_rss() -> bool:
 class Runner:
     """One Renderer whose passes are timed stage by stage."""
 
-    def __init__(self, scene, resolution, photons, device=None, **options):
+    def __init__(self, scene, resolution, photons, device=None, record=True, **options):
         from ppm_cl.render import Renderer
+        self.record = record       # Renderer.step(record=): True every pass's full record, None the schedule
         t0 = time.perf_counter()
         self.r = Renderer(scene, device=device, resolution=resolution, photons_per_pass=photons,
                           passes=10**9, **options)
@@ -116,7 +120,7 @@ class Runner:
 
     def step(self, keep: bool = True) -> dict:
         before, c0, w0 = self._times(), cpu_seconds(), time.perf_counter()
-        rec = self.r.step()
+        rec = self.r.step(record=self.record)
         wall, cpu = time.perf_counter() - w0, cpu_seconds() - c0
         after = self._times()
         d = {k: after[k] - before[k] for k in after}

@@ -48,7 +48,10 @@ reference (closed forms; the shipped Mitsuba references of cornell-diffuse and c
 relative thresholds 0.5 ... 0.0625 and absolute ones the same fractions of each scene's mean
 luminance, over ``--seeds`` seeds (quick: 3, cap 512 passes; ~6-11 min on 2 shared cores). One
 render per (scene, seed) is replayed against every (threshold, target): the loop's stop rule is a
-function of the log records alone, and a real ``loop`` run is checked to stop at the replay's pass.
+function of the log records alone, and a real ``loop`` run is checked to stop at the replay's pass
+(both record every pass, ``record_spacing = 0``, so that they measure the rule itself; a default
+render checks it on a schedule and stops at the first recorded pass at or after, less than 5 % of
+the passes later: ``ppm_cl.termination.RecordSchedule``).
 It prints, per scene and threshold, the passes, seconds and actual error / threshold at the stop
 for both targets, the stop prediction's error after 10 % and 50 % of the passes
 (``StopPredictor`` fed the records so far), the time saved, the rates the issue asks for, and the
@@ -290,7 +293,7 @@ def term_render(name, res, extra, L, seed, photons, cap, thresholds):
     from ppm_cl.outputs import blind_pixels
     from ppm_cl.termination import mean_error_estimate
     r = Renderer(ROOT / "scenes" / f"{name}.toml", passes=cap, photons_per_pass=photons, resolution=res,
-                 seed=seed, **extra)
+                 seed=seed, record_spacing=0, **extra)      # every pass: the rule's own stop, no schedule
     o = r.options
     first = max(o.min_passes, 2)
     recs = {k: [] for k in KINDS}
@@ -390,7 +393,7 @@ def term_cross_check(photons):
     L, _ = term_reference("point-plane", res, None)
     T = 0.0625
     r = Renderer(ROOT / "scenes" / "point-plane.toml", photons_per_pass=photons, resolution=res, seed=1,
-                 error=T, relative=True, target="mean-error", **extra)
+                 error=T, relative=True, target="mean-error", record_spacing=0, **extra)
     reason = loop(r)
     _, _, stops, _ = term_render("point-plane", res, extra, L, 1, photons, 512,
                                  {"relative": [T], "absolute": [1e9]})

@@ -136,3 +136,16 @@ def test_default_target_is_the_mean_error_and_quantile_metrics_need_the_bound():
         assert RenderOptions(error=0.1, metric=metric, target="bound").metric == metric
         assert RenderOptions(metric=metric).metric == metric          # no target: nothing to compare
     assert RenderOptions(error=0.1).target == "mean-error"
+
+
+def test_record_spacing_default_follows_the_target_and_may_change_on_resume():
+    """record_spacing: in the table (termination group, may change on resume), 0..1, and its default
+    0.05 with an error target (the stop's overshoot bound), 0.25 without (only the log's curve)."""
+    from ppm_cl.options import OPTIONS, RenderOptions
+    m = OPTIONS["record_spacing"].metadata
+    assert m["resume"] and m["group"] == "termination" and m["unit"] == "share of the passes"
+    assert RenderOptions().record_share == 0.25 and RenderOptions(error=0.1).record_share == 0.05
+    assert RenderOptions(error=0.1, record_spacing=0).record_share == 0.0
+    for bad in (-0.1, 1.5):
+        with pytest.raises(OptionError, match="record_spacing"):
+            RenderOptions(record_spacing=bad)

@@ -125,3 +125,27 @@ def test_luminance():
     assert luminance([0.0, 1.0, 0.0]) == pytest.approx(0.7152)
     assert np.isnan(luminance(None)) and np.isnan(luminance([1.0, None, 0.0]))
     assert LUMINANCE.sum() == pytest.approx(1.0)
+
+
+def test_skipped_records_leave_no_gaps(tmp_path):
+    """Passes whose record skipped the estimate (record_spacing: pass, photons, time only) are left
+    out of the curves, which join the recorded passes instead of breaking at every skipped one."""
+    from matplotlib.figure import Figure
+
+    from ppm_cl.plot import _draw_error_panel
+    path = tmp_path / "sparse.jsonl"
+    with JsonlLog(path) as log:
+        for k in range(1, 31):
+            rec = {"pass": k, "photons": 1000 * k, "time": 0.1 * k}
+            if k <= 8 or k % 3 == 0:
+                rec.update(error=_summary(k ** -0.3), bias=_summary(0.3 * k ** -0.3), noise=_summary(0.9 * k ** -0.3))
+            else:
+                rec["estimate_skipped"] = True
+            log.write(rec)
+    _, records = load_log(path)
+    ax = Figure().add_subplot(1, 1, 1)
+    _draw_error_panel(ax, records)
+    line = ax.get_lines()[0]                     # the estimated mean
+    full = [r["pass"] for r in records if "error" in r]
+    assert list(np.asarray(line.get_xdata()) / 1000) == full and np.isfinite(line.get_ydata()).all()
+    assert plot_log(path, tmp_path / "sparse.png").stat().st_size > 5000

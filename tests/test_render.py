@@ -96,7 +96,8 @@ def test_termination_at_target():
     reason = loop(r)
     assert reason == "error"
     assert r.log[-1]["error"]["mean"] <= 0.08
-    assert r.log[-2]["error"]["mean"] > 0.08 or r.state.passes == r.options.min_passes
+    full = [rec for rec in r.log[:-1] if "error" in rec]       # the recorded passes before (record_spacing)
+    assert full[-1]["error"]["mean"] > 0.08 or r.state.passes == r.options.min_passes
 
 
 def _closed_box(tmp_path, inside: str, albedo: float = 0.0) -> str:

@@ -91,3 +91,127 @@ def test_a_radius_too_small_for_any_photon_is_not_darkness(device):
     r = Renderer("scenes/point-plane.toml", device=device, resolution=(16, 16), photons_per_pass=2000, radius=1e-3,
                  error=0.05, passes=6)
     assert loop(r) == "passes" and not r.state.s_count.any()
+
+
+SCHED = dict(photons_per_pass=20_000, resolution=(32, 24), relative=True, target="mean-error", seed=2)
+VALUES = ("error", "bias", "noise", "mean_error", "flagged", "probes", "mean_radius", "laplacian_radius")
+
+
+def _values(rec):
+    """A full record's estimate fields as text (NaN equal to NaN), without the target's value."""
+    import json
+    out = {k: rec[k] for k in VALUES}
+    out["error"] = {k: v for k, v in out["error"].items() if k != "target"}
+    return json.dumps(out, sort_keys=True)
+
+
+def _every_pass(n):
+    """cornell-diffuse, ``n`` passes, every pass recorded (record_spacing = 0), no target."""
+    r = Renderer("scenes/cornell-diffuse.toml", passes=n, record_spacing=0, **SCHED)
+    assert loop(r) == "passes" and all("error" in rec for rec in r.log)
+    return r.log
+
+
+def test_a_scheduled_stop_is_the_first_recorded_pass_that_meets_the_target():
+    """With record_spacing = 0.25 (records at 1-8, 10, 12, 15, 18, 22, ...) and a threshold first met
+    at a pass it skips, the loop stops at the first *recorded* pass that meets the target: what a
+    replay of the every-pass log over the schedule gives, less than 25 % of the passes later; its
+    full records are the every-pass run's at the same passes, its skipped ones are short."""
+    from ppm_cl import outputs
+    from ppm_cl.termination import RecordSchedule
+    n, f = 30, 0.25
+    full = _every_pass(n)
+    o = Renderer("scenes/cornell-diffuse.toml", passes=1, error=1.0, **SCHED).options
+    sched = RecordSchedule(f)
+    first = max(o.min_passes, 2)
+
+    def met(rec, T):
+        return outputs.target_value(rec, o) <= T and outputs.target_flagged(rec, o) <= o.max_flagged
+
+    def stops(T):            # (every pass, on the schedule), from the every-pass log
+        ok = [rec["pass"] for rec in full if rec["pass"] >= first and met(rec, T)]
+        return (ok[0], next((j for j in ok if sched.due(j)), None)) if ok else (None, None)
+    # a threshold whose every-pass stop falls on a skipped pass and is still met at the next recorded one
+    T, (t_all, t_s) = next((T, st) for T in sorted({outputs.target_value(rec, o) for rec in full[first:]}, reverse=True)
+                           if (st := stops(T))[0] is not None and not sched.due(st[0])
+                           and st[1] == sched.first_at_or_after(st[0]))
+    r = Renderer("scenes/cornell-diffuse.toml", passes=n, error=T, record_spacing=f, **SCHED)
+    assert loop(r) == "error" and r.state.passes == t_s, (t_all, t_s, r.state.passes)
+    assert t_all < t_s < t_all + f * t_all                        # the overshoot bound
+    assert [rec["pass"] for rec in r.log] == list(range(1, t_s + 1))
+    for rec, ref in zip(r.log, full):
+        if sched.due(rec["pass"]):
+            assert _values(rec) == _values(ref), rec["pass"]
+        else:
+            assert rec.get("estimate_skipped") and "error" not in rec and rec["photons"] == ref["photons"]
+
+
+def test_the_last_pass_is_always_recorded(tmp_path):
+    """Whatever ends a render at a pass the schedule skips (record_spacing = 0.25 skips 9, 11, 13, 14):
+    the pass cap, the time cap, a signal during the pass, a signal while the short line of the pass
+    before is written, a non-finite pass after it, the last record is full, every pass reaches
+    on_pass (the log file) once, in order, and the last record's numbers are the final state's."""
+    import os
+    import signal as sig
+
+    from ppm_cl import run
+    from ppm_cl.film import read_jsonl
+    from ppm_cl.render import PassGroup
+
+    def check(r, seen, reason, want, last_pass):
+        assert reason == want and r.state.passes == last_pass, (reason, r.state.passes)
+        assert "error" in r.log[-1] and r.log[-1]["pass"] == last_pass and not r.log[-1].get("estimate_skipped")
+        assert seen[-1] is r.log[-1] and [rec["pass"] for rec in seen] == list(range(1, last_pass + 1))
+        est = r.estimate(luminance_only=True)
+        assert r.log[-1]["error"] == est.summary("bound", "luminance", True) | {
+            k: r.log[-1]["error"][k] for k in ("target", "metric", "relative", "channel", "target_kind")}
+    kw = dict(record_spacing=0.25, **SCHED)
+    # the pass cap
+    r = Renderer("scenes/cornell-diffuse.toml", passes=11, **kw)
+    seen = []
+    check(r, seen, loop(r, on_pass=lambda rr, rec: seen.append(rec)), "passes", 11)
+    assert r.log[8].get("estimate_skipped") and r.log[9]["pass"] == 10 and "error" in r.log[9]
+    # the time cap (elapsed pushed past it during pass 9), a signal during pass 9, one while its short line is written
+    for how, last in (("max_time", 9), ("signal", 9), ("signal in on_pass", 10)):
+        r = Renderer("scenes/cornell-diffuse.toml", passes=40, max_time=1000.0, **kw)
+        step, seen = r.step, []
+
+        def late(record=None, step=step, r=r, how=how):
+            rec = step(record)
+            if r.state.passes == 9 and how == "max_time":
+                r.elapsed = 1e9
+            if r.state.passes == 9 and how == "signal":
+                os.kill(os.getpid(), sig.SIGINT)
+            return rec
+
+        def on_pass(rr, rec, how=how):
+            seen.append(rec)
+            if rec["pass"] == 9 and how == "signal in on_pass":
+                assert rec.get("estimate_skipped") and rr.state.passes == 10
+                os.kill(os.getpid(), sig.SIGINT)
+        r.step = late
+        want = "max_time" if how == "max_time" else "interrupted:SIGINT"
+        check(r, seen, loop(r, on_pass=on_pass, handle_signals=True), want, last)
+    # a non-finite pass 10 after the skipped pass 9: through run.render, the log file ends full
+    real, calls = PassGroup.gather, {"n": 0}
+
+    def gather(self, r2, rl2):
+        g = real(self, r2, rl2)
+        calls["n"] += 1
+        if calls["n"] == 10:
+            g.flux[3, 0] = np.nan
+        return g
+    try:
+        PassGroup.gather = gather
+        res = run.render("scenes/cornell-diffuse.toml", tmp_path / "nf.exr", passes=40, radius=0.05, **kw)   # no pilot
+    finally:
+        PassGroup.gather = real
+    assert res.stop_reason == "non_finite" and res.passes == 9
+    lines = read_jsonl(tmp_path / "nf.jsonl")[1:]
+    assert [x["pass"] for x in lines] == list(range(1, 11))
+    assert "error" in lines[8] and not lines[8].get("estimate_skipped") and "non_finite" in lines[9]
+    # a pass with a periodic checkpoint (checkpoint_every = 8: pass 16, which the schedule skips) is full
+    res = run.render("scenes/cornell-diffuse.toml", tmp_path / "ck.exr", passes=17, radius=0.05, **kw)
+    lines = read_jsonl(tmp_path / "ck.jsonl")[1:]
+    assert [x["pass"] for x in lines] == list(range(1, 18))
+    assert [x["pass"] for x in lines if x.get("estimate_skipped")] == [9, 11, 13, 14]

@@ -619,3 +619,39 @@ def test_predictor_refuses_and_explains():
         with pytest.raises(ValueError):
             StopPredictor(**args)
     assert TARGETS == ("bound", "mean-error")
+
+
+@pytest.mark.parametrize("spacing", [0.0, 0.01, 0.05, 0.1, 0.25, 1.0])
+def test_record_schedule_bounds_the_overshoot(spacing):
+    """RecordSchedule: every pass up to 2/f is recorded, and from any pass i the first recorded
+    pass at or after it is less than f i passes later (for every i up to 20 000), so a target met
+    at pass i stops the render by pass (1 + f) i. The schedule is a function of the pass alone
+    (asked in any order, it answers the same), and the counts are those the docs give."""
+    from ppm_cl.termination import RecordSchedule
+    n = 20_000
+    seq = RecordSchedule(spacing)
+    due = np.array([seq.due(j) for j in range(1, n + 1)])
+    assert due[0]
+    if spacing == 0:
+        assert due.all()
+        return
+    assert due[:math.ceil(2 / spacing) - 1].all()                 # every pass below 2/f (gap 1)
+    rec = np.flatnonzero(due) + 1
+    i = np.arange(1, rec[-1] + 1)
+    nxt = rec[np.searchsorted(rec, i)]                            # the first recorded pass >= i
+    late = nxt - i
+    assert np.all((late == 0) | (late < spacing * i)), int(i[np.argmax(late - spacing * i)])
+    other = RecordSchedule(spacing)
+    for j in np.random.default_rng(1).integers(1, n, 300):
+        assert other.due(int(j)) == bool(due[j - 1])
+    assert other.first_at_or_after(int(rec[5]) + 1) == int(rec[6])
+    counts = {0.05: (51, 110), 0.25: (18, 30)}
+    if spacing in counts:
+        assert (int(due[:64].sum()), int(due[:1000].sum())) == counts[spacing]
+
+
+def test_record_schedule_refuses_a_bad_spacing():
+    from ppm_cl.termination import RecordSchedule
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError):
+            RecordSchedule(bad)
