@@ -23,6 +23,7 @@
  *   lap.xyz  = s * sum dK(|x - x_p| / R_lap) * Phi_p         (Laplacian grid)
  *   lap.w    = s * sum K(|x - x_p| / R_lap) * Y(Phi_p)       (the radiance kernel at the Laplacian
  *              radius, luminance: the two-radius check of ppm_cl/estimate.py)
+ * (built with GATHER_NO_LAP_K, as the image's gather is, lap.w is 0: only the sensors use it),
  * where K is the radiance kernel, dK the Laplacian of the Laplacian kernel (smoothing.h), and the
  * Laplacian grid holds one photon path in s (lap_scale), so s * Phi_p keeps the sum unbiased.
  * The search box [x - R, x + R] covers rows of cells (y, z); a row's cells are consecutive buckets,
@@ -283,7 +284,9 @@ inline void scan_run(uint i, const uint end, const float3 x, const float3 n, con
         a->r += w * fr;
         a->g += w * fg;
         a->b += w * fb;
+#ifndef GATHER_NO_LAP_K
         if (lap) a->m += (ok ? weight8(u, 0) : (float8)(0.0f)) * (PPM_LUMA_R * fr + PPM_LUMA_G * fg + PPM_LUMA_B * fb);
+#endif
         a->n -= ok;
     }
 }
@@ -312,9 +315,13 @@ inline float4 gather_cells(float3 x, float3 n, float S2, int lap, int4 lo, int4 
             acc.x += w * F[i];
             acc.y += w * F[i + stride];
             acc.z += w * F[i + 2u * stride];
+#ifdef GATHER_NO_LAP_K
+            acc.w += lap ? 0.0f : 1.0f;
+#else
             acc.w += lap ? weight8((float8)(d2 * inv_r2), 0).s0
                                * (PPM_LUMA_R * F[i] + PPM_LUMA_G * F[i + stride] + PPM_LUMA_B * F[i + 2u * stride])
                          : 1.0f;
+#endif
         }
     }
     return acc;

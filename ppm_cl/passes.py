@@ -42,7 +42,7 @@ class GatherResult:
     flux: np.ndarray      # (P, 3) float32: sum K(t) Phi within R (no eye weight)
     count: np.ndarray     # (P,) float32: photons within R
     lap: np.ndarray       # (P, 3) float32: sum dK(t) Phi within R_lap
-    lap_k: np.ndarray     # (P,) float32: sum K(t) Y(Phi) within R_lap (the radiance kernel there: two-radius check)
+    lap_k: np.ndarray     # (P,) float32: sum K(t) Y(Phi) within R_lap (the radiance kernel there: two-radius check; 0 for the image)
 
 
 @dataclass
@@ -282,8 +282,8 @@ class PassKernels:
         self.k_rekey = dev.kernel("gather.cl", "rekey_photons")
         self._traced = None                    # (seed, pass, n, offset, n_total) of the photons in self.ph
         # the gather walks the image in 8 x 8 tiles (better cache reuse than rows; same sums)
-        self.k_gather = dev.kernel("gather.cl", "gather", {**sdef, "GATHER_TILE_W": self.width,
-                                                           "GATHER_TILE_H": self.height})
+        self.k_gather = dev.kernel("gather.cl", "gather", {**sdef, "GATHER_TILE_W": self.width,     # no lap_k: only
+                                                           "GATHER_TILE_H": self.height, "GATHER_NO_LAP_K": 1})  # sensors use it
         self.gather_items = -(-self.width // 8) * -(-self.height // 8) * 64
         scratch = GridScratch(dev, S)
         self.grid = PhotonGrid(dev, S, table, scratch=scratch)

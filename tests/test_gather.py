@@ -400,3 +400,32 @@ def test_rekeyed_pilot_equals_a_traced_one(device, devices):
         assert r.default_radius() == radius
     finally:
         type(g.kernels[0]).photons = real
+
+
+def test_the_image_gather_skips_only_the_two_radius_sum(device):
+    """The image's gather is built with GATHER_NO_LAP_K (only the sensors read lap.w, the radiance
+    kernel at the Laplacian radius): its flux, count and Laplacian are bit for bit those of the full
+    kernel, and lap.w is 0."""
+    import pyopencl as cl
+
+    from ppm_cl.render import Renderer
+    r = Renderer("scenes/cornell-caustics.toml", device=device, resolution=(40, 30), photons_per_pass=20_000, seed=3)
+    r.step()
+    pk, o = r.pass_kernels, r.options
+    j = r.state.passes + 1
+    eye = r.group.eye(o.seed, j, jitter=True)
+    r2, rl2 = r.progressive.radii()
+    r.group.place_grids(r2, rl2, eye.valid)
+    r.group.photons(o.seed, j)
+    image = r.group.gather(r2, rl2)
+    full = device.kernel("gather.cl", "gather", {**smoothing.defines(pk.radiance_kernel, pk.laplacian_kernel),
+                                                 "GATHER_TILE_W": pk.width, "GATHER_TILE_H": pk.height})
+    cl.enqueue_copy(device.queue, pk.r2_buf, np.ascontiguousarray(r2, np.float32))
+    cl.enqueue_copy(device.queue, pk.rl2_buf, np.ascontiguousarray(rl2, np.float32))
+    device.launch(full, pk.gather_items, pk.hp_pos, pk.hp_nrm, pk.r2_buf, pk.rl2_buf, *pk.grid.args, *pk.lgrid.args,
+                  np.float32(pk.laplacian_every), pk.mask, pk.out_flux, pk.out_lap, local=64)
+    flux = device.read(pk.out_flux, (pk.n_pixels, 4), np.float32)
+    lap = device.read(pk.out_lap, (pk.n_pixels, 4), np.float32)
+    assert image.count.sum() > 1000 and lap[:, 3].any()
+    assert np.array_equal(image.flux, flux[:, :3]) and np.array_equal(image.count, flux[:, 3])
+    assert np.array_equal(image.lap, lap[:, :3]) and not image.lap_k.any()
