@@ -126,6 +126,9 @@ class Runner:
         d = {k: after[k] - before[k] for k in after}
         d["host"] = float(rec["stage_seconds"]["host"])
         d["other"] = wall - sum(d[s] for s in STAGES if s != "other")
+        # the process CPU outside the device stages: the host statistics, the estimate and the record
+        # (single-threaded numpy; PoCL's threads sleep meanwhile), less sensitive to load than their wall time
+        d["cpu_host_other"] = cpu - sum(d["cpu_" + s] for s in ("eye", "trace", "grid", "gather"))
         d.update(wall=wall, cpu=cpu, pass_index=int(self.r.state.passes))
         if keep:
             self.records.append(d)
@@ -151,7 +154,8 @@ class Runner:
                "segments_per_path": segs / (n * len(recs)),
                "trace_segments_per_second": segs / trace if trace > 0 else None,
                "segments_per_second": segs / wall,
-               "first_pass_index": recs[0]["pass_index"], "setup_seconds": self.setup_seconds}
+               "first_pass_index": recs[0]["pass_index"], "setup_seconds": self.setup_seconds,
+               "cpu_host_other_seconds": float(np.median([r["cpu_host_other"] for r in recs]))}
         return out
 
 
