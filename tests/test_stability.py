@@ -45,7 +45,7 @@ def test_two_thousand_small_passes_stay_finite():
     r = Renderer(SCENE, resolution=(16, 16), photons_per_pass=2000, passes=n, seed=5)
     first = None
     for j in range(1, n + 1):
-        rec = r.step()
+        rec = r.step(record=True)        # every pass's estimate (record_spacing would skip most)
         if j == 1:
             first = rec
             assert math.isnan(rec["error"]["mean"])
