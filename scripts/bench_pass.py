@@ -8,7 +8,10 @@ pass, which compiles the kernels) and prints, per pass (the median over the time
   grid     both photon grids built on the device (radix sort, bucket starts, permutation)
   gather   both gathers (radiance and Laplacian) and their read-back
   host     the host statistics (Progressive.update) and, with error estimation, the estimate
-  other    the rest of Renderer.step (radii, grid placement, bookkeeping)
+  other    the rest of Renderer.step (radii, grid placement, the log record's image aggregates)
+
+Every timed pass computes its full record (``Renderer.step(record=True)``), as every pass did
+before ``record_spacing``; bench.py's ``estimate-skip`` variant times the passes it skips.
 
 plus photon paths per second (end to end), ray segments per photon path, segments per second of
 the photon kernel, stored photons per path, and the process CPU seconds per pass (all threads:
@@ -91,8 +94,9 @@ def reset_peak_rss() -> bool:
 class Runner:
     """One Renderer whose passes are timed stage by stage."""
 
-    def __init__(self, scene, resolution, photons, device=None, **options):
+    def __init__(self, scene, resolution, photons, device=None, record=True, **options):
         from ppm_cl.render import Renderer
+        self.record = record       # Renderer.step(record=): True every pass's full record, None the schedule
         t0 = time.perf_counter()
         self.r = Renderer(scene, device=device, resolution=resolution, photons_per_pass=photons,
                           passes=10**9, **options)
@@ -116,12 +120,15 @@ class Runner:
 
     def step(self, keep: bool = True) -> dict:
         before, c0, w0 = self._times(), cpu_seconds(), time.perf_counter()
-        rec = self.r.step()
+        rec = self.r.step(record=self.record)
         wall, cpu = time.perf_counter() - w0, cpu_seconds() - c0
         after = self._times()
         d = {k: after[k] - before[k] for k in after}
         d["host"] = float(rec["stage_seconds"]["host"])
         d["other"] = wall - sum(d[s] for s in STAGES if s != "other")
+        # the process CPU outside the device stages: the host statistics, the estimate and the record
+        # (single-threaded numpy; PoCL's threads sleep meanwhile), less sensitive to load than their wall time
+        d["cpu_host_other"] = cpu - sum(d["cpu_" + s] for s in ("eye", "trace", "grid", "gather"))
         d.update(wall=wall, cpu=cpu, pass_index=int(self.r.state.passes))
         if keep:
             self.records.append(d)
@@ -147,7 +154,8 @@ class Runner:
                "segments_per_path": segs / (n * len(recs)),
                "trace_segments_per_second": segs / trace if trace > 0 else None,
                "segments_per_second": segs / wall,
-               "first_pass_index": recs[0]["pass_index"], "setup_seconds": self.setup_seconds}
+               "first_pass_index": recs[0]["pass_index"], "setup_seconds": self.setup_seconds,
+               "cpu_host_other_seconds": float(np.median([r["cpu_host_other"] for r in recs]))}
         return out
 
 
