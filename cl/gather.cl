@@ -10,11 +10,12 @@
  *   radix_scatter  each work-item moves its chunk's elements in order to those positions.
  * Ranks are sequential within a chunk and chunks are ordered, so the sort is stable and involves no
  * atomics and no timing. The first pass reads the photon pass's keys -- only each photon's stored
- * ones, given its count, or every key skipping PPM_EMPTY_KEY -- and makes (key, slot) pairs; the
- * count of stored photons stays on the device.
+ * ones, given its count, in (path, k) order through the pool's table, or every key skipping
+ * PPM_EMPTY_KEY -- and makes (key, entry) pairs; the count of stored photons is on the device after
+ * the first scan (the host reads it there, to size the grid before anything is scattered).
  *   grid_starts    cell_start[h] = first sorted position with key >= h (T + 1 entries);
- *   permute_photons copies the photons (slot order, any interleaving) into sorted order as
- *                  structure-of-arrays planes:
+ *   permute_photons copies the photons (by entry, any interleaving) into sorted order as
+ *                  structure-of-arrays planes, PPM_PLANE_PAD zeros after the last in each:
  *                  pos = x, y, z, cell tag (grid_cell_tag, as uint bits); dir = x, y, z;
  *                  flux = r, g, b; plane p of a buffer starts at p * stride.
  *
@@ -40,6 +41,7 @@
  */
 #include "types.h"
 #include "grid.h"
+#include "pool.h"
 #ifdef KA0
 #include "smoothing.h"
 #endif
@@ -69,22 +71,25 @@ inline uint chunk_lo(uint n, int c, int chunks) { return (uint)(((ulong)n * (ulo
 /* The input of a radix pass, by `mode`:
  *   0  a later pass: n_dev[0] dense keys, values alongside;
  *   1  a first pass over n_first keys, skipping PPM_EMPTY_KEY; the value is the key's index;
- *   2  a first pass over n_first photons (the photon pass's slot-major layout): photon j is path
- *      g = j * count_every + count_base of the launch, its k-th key is keys[k * key_stride + j]
- *      for k < counts[g] >> PPM_COUNT_SHIFT (the stored count; nothing else is read), and the
- *      value is its slot, k * slot_stride + g.
- * Chunks are contiguous ranges of keys (modes 0, 1) or of photons (mode 2); photon j's keys come
- * in order k, so the sort's order is (key, photon, k) in every mode. */
+ *   2  a first pass over n_first photons in fixed slots (the sensor crossings' slot-major layout):
+ *      photon j is path g = j * count_every + count_base of the launch, its k-th key is
+ *      keys[k * key_stride + j] for k < counts[g] >> PPM_COUNT_SHIFT (the stored count; nothing else
+ *      is read), and the value is its slot, k * slot_stride + g;
+ *   3  the same over photons in the photon pool (pool.h): the value is photon k's pool entry
+ *      pool_entry(pool_chunk, slot_stride, g, k), and its key keys[entry] (the radiance grid);
+ *   4  as 3, but the key is keys[k * key_stride + j] (the Laplacian subset's fixed key slots).
+ * Chunks are contiguous ranges of keys (modes 0, 1) or of photons (modes 2-4); photon j's keys come
+ * in order k, so the sort's order is (key, photon, k) in every mode, wherever the pool put them. */
 #define RADIX_FOR_EACH(BODY)                                                                     \
     const uint n = mode ? n_first : n_dev[0];                                                    \
     const uint lo = chunk_lo(n, c, chunks), hi = chunk_lo(n, c + 1, chunks);                     \
-    if (mode == 2) {                                                                             \
+    if (mode >= 2) {                                                                             \
         for (uint j = lo; j < hi; ++j) {                                                         \
             const uint g = j * count_every + count_base;                                         \
             const uint m = counts[g] >> PPM_COUNT_SHIFT;                                         \
             for (uint s = 0; s < m; ++s) {                                                       \
-                const uint k = keys[s * key_stride + j];                                         \
-                const uint i = s * slot_stride + g;                                              \
+                const uint i = mode == 2 ? s * slot_stride + g : pool_entry(pool_chunk, slot_stride, g, s); \
+                const uint k = keys[mode == 3 ? i : s * key_stride + j];                         \
                 BODY                                                                             \
             }                                                                                    \
         }                                                                                        \
@@ -97,7 +102,8 @@ inline uint chunk_lo(uint n, int c, int chunks) { return (uint)(((ulong)n * (ulo
     }
 
 __kernel void radix_hist(const int chunks, __global const uint* keys, const int mode, const uint n_first,
-                         __global const uint* n_dev, __global const uint* counts, const uint key_stride,
+                         __global const uint* n_dev, __global const uint* counts, __global const uint* pool_chunk,
+                         const uint key_stride,
                          const uint slot_stride, const uint count_every, const uint count_base,
                          const uint shift, const uint digit_mask, __global uint* hist)
 {
@@ -123,7 +129,7 @@ __kernel void radix_scan(const int one, __global uint* hist, const uint entries,
 
 __kernel void radix_scatter(const int chunks, __global const uint* keys, __global const uint* vals, const int mode,
                             const uint n_first, __global const uint* n_dev, __global const uint* counts,
-                            const uint key_stride, const uint slot_stride, const uint count_every,
+                            __global const uint* pool_chunk, const uint key_stride, const uint slot_stride, const uint count_every,
                             const uint count_base, const uint shift, const uint digit_mask,
                             __global const uint* hist, __global uint* keys_out, __global uint* vals_out)
 {
@@ -154,10 +160,16 @@ __kernel void permute_photons(const int n_max, __global const uint* n_dev, __glo
                               __global float* spos, __global float* sflux, __global float* sdir)
 {
     const uint i = (uint)get_global_id(0);
-    if ((int)i >= n_max || i >= n_dev[0]) return;
+    const uint n = n_dev[0];
+    if ((int)i >= n_max || i >= n + PPM_PLANE_PAD) return;
+    if (i >= n) {           /* the gather reads up to PPM_PLANE_PAD past the last run: finite zeros there */
+        for (uint q = 0; q < 3u; ++q) spos[i + q * stride] = sflux[i + q * stride] = sdir[i + q * stride] = 0.0f;
+        ((__global uint*)spos)[i + 3u * stride] = 0u;
+        return;
+    }
     const uint s = order[i] * src_stride;
 #if defined(__clang__)
-    if (i + PERMUTE_PREFETCH < n_dev[0]) {      /* the reads are random: start later ones early */
+    if (i + PERMUTE_PREFETCH < n) {             /* the reads are random: start later ones early */
         const uint s2 = order[i + PERMUTE_PREFETCH] * src_stride;
         __builtin_prefetch(&pos[s2 + o_pos]);
         __builtin_prefetch(&pos[s2 + o_pos + 2u]);
@@ -209,14 +221,14 @@ __kernel void planes_to_rows(const int n, __global const float* planes, const ui
     rows[i] = r;
 }
 
-/* The keys of photons already traced (ph, ph_info as trace_photons left them, cl/photons.cl) for
- * other grid placements: what trace_photons would write into ph_key and ph_lkey with `grid`,
- * `lgrid`, from the same stored positions and the same functions (grid.h), so the same bits --
- * without tracing the paths again. The pilot passes that choose the initial radius trace pass 0
- * once and re-key it for each trial radius (Renderer.default_radius). */
+/* The keys of photons already traced (ph, ph_info, the pool table as trace_photons left them,
+ * cl/photons.cl) for other grid placements: what trace_photons would write into ph_key and ph_lkey
+ * with `grid`, `lgrid`, from the same stored positions and the same functions (grid.h), so the same
+ * bits -- without tracing the paths again. The pilot passes that choose the initial radius trace
+ * pass 0 once and re-key it for each trial radius (Renderer.default_radius). */
 __kernel void rekey_photons(const int n, const uint index_offset, const uint slot_stride, const uint lap_stride,
                             const float4 grid, const float4 lgrid, const uint mask, const int lap_every,
-                            __global const float4* ph, __global const uint* ph_info,
+                            __global const float4* ph, __global const uint* ph_info, __global const uint* pool_chunk,
                             __global uint* ph_key, __global uint* ph_lkey)
 {
     const int gid = get_global_id(0);
@@ -226,7 +238,7 @@ __kernel void rekey_photons(const int n, const uint index_offset, const uint slo
     const uint lap_c = laplacian_column(g, index_offset, (uint)lap_every);
     const int stored = (int)(ph_info[gid] >> PPM_COUNT_SHIFT);
     for (int k = 0; k < stored; ++k) {
-        const uint s = (uint)k * slot_stride + (uint)gid;
+        const uint s = pool_entry(pool_chunk, slot_stride, (uint)gid, (uint)k);
         const float3 p = ph[3u * s].xyz;
         ph_key[s] = grid_hash(grid_cell(p, grid), mask);
         if (in_lap) ph_lkey[(uint)k * lap_stride + lap_c] = grid_hash(grid_cell(p, lgrid), mask);

@@ -1,14 +1,13 @@
 /* Photon pass: photons leave the lights in proportion to power, bounce through diffuse (cosine,
  * Russian roulette on the albedo), mirror and glass surfaces, and are stored at every diffuse hit.
  *
- * Photon i owns a fixed slot in each of `slots` planes: its k-th stored photon is slot
- * k * slot_stride + i (no atomics, so a seed reproduces a pass exactly; slot-major, so the photons
- * actually stored, mostly in the first planes, are dense in memory and a work-group's writes are
- * contiguous). Slot s is three float4 at ph[3 s ...]: position, flux (rgb), direction (towards
- * where the photon came from), interleaved so that the grid build's gather of a photon touches one
- * or two cache lines. Each used slot gets its radiance-grid key at ph_key[slot], and
- * ph_info[i] >> PPM_COUNT_SHIFT says how many of photon i's slots are used (the others are left as
- * they were; the grid build reads only the used ones): the radiance grid holds every photon. The
+ * Photon i stores at most `slots` photons, in the photon pool (pool.h): its k-th stored photon is
+ * pool entry s = pool_slot(...) (reserved PPM_POOL_CHUNK at a time; the entries' order depends on
+ * thread timing, the table pool_chunk that the grid build reads them through does not, so a seed
+ * reproduces a pass exactly). Entry s is three float4 at ph[3 s ...]: position, flux (rgb),
+ * direction (towards where the photon came from), interleaved so that the grid build's gather of a
+ * photon touches one or two cache lines, and its radiance-grid key is ph_key[s]; ph_info[i] >>
+ * PPM_COUNT_SHIFT says how many photons path i stored: the radiance grid holds every photon. The
  * Laplacian grid holds only the photons of the paths in_laplacian_subset (grid.h: every
  * lap_every-th path by global index, so the subset does not depend on the device split; the
  * gather scales their flux by lap_every); the c-th such path of this launch (laplacian_column)
@@ -31,6 +30,7 @@
 #include "bsdf.h"
 #include "sampling.h"
 #include "grid.h"
+#include "pool.h"
 #ifdef PPM_SENSORS
 #include "sensors.h"
 #endif
@@ -86,7 +86,7 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
                             const float eps,
                             const float4 grid, const float4 lgrid, const uint mask, const int lap_every,
                             __global float4* ph,
-                            __global uint* ph_key, __global uint* ph_lkey, __global uint* ph_info
+                            __global uint* ph_key, __global uint* ph_lkey, __global uint* ph_info, POOL_PARAMS
 #ifdef PPM_SENSORS
                             , SENSOR_PARAMS                /* cl/sensors.h */
 #endif
@@ -104,6 +104,7 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
     flux *= em_weight[e];                       /* power share / selection probability (1: by power) */
 
     int stored = 0, segments = 0;
+    uint chunk_start = PPM_NO_SLOT;             /* the path's current pool chunk (pool_slot) */
     const uint g = index_offset + (uint)gid;
     const int in_lap = in_laplacian_subset(g, (uint)lap_every);
     const uint lap_c = laplacian_column(g, index_offset, (uint)lap_every);
@@ -133,7 +134,7 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
         const int kind = (int)m.color.w;
         const float3 nf = dot(ng, d) < 0.0f ? ng : -ng;
         if (kind == MAT_DIFFUSE) {
-            const uint s = (uint)stored * slot_stride + (uint)gid;
+            const uint s = pool_slot(POOL_ARGS, slot_stride, (uint)gid, stored, &chunk_start);   /* pool.h */
             ph[3 * s] = (float4)(p, (float)e);
             ph[3 * s + 1] = (float4)(flux, 0.0f);
             ph[3 * s + 2] = (float4)(-d, 0.0f);
@@ -153,7 +154,7 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
         }
         if (max3(flux) <= 0.0f) break;
     }
-    ph_info[gid] = ((uint)stored << PPM_COUNT_SHIFT) | (uint)segments;  /* slots past `stored` are neither written nor read */
+    ph_info[gid] = ((uint)stored << PPM_COUNT_SHIFT) | (uint)segments;
 #ifdef PPM_SENSORS
     sph_info[gid] = ((uint)s_stored << PPM_COUNT_SHIFT) | (uint)min(s_crossed, (1 << PPM_COUNT_SHIFT) - 1);
 #endif

@@ -2,8 +2,9 @@
  *
  * Built only through ppm_cl.device.Device.program, which passes the shared constants of
  * ppm_cl/constants.py as -D defines (MAT_*, EMITTER_*, PPM_LUMA_R/G/B, PPM_EMPTY_KEY,
- * PPM_COUNT_SHIFT, RADIX_MAX_BINS, PPM_PLANE_PAD, PPM_LUMINAIRE_HEADER) and starts every source with the struct
- * declarations generated from the numpy dtypes of ppm_cl/layouts.py (PPM_LAYOUTS): Material.
+ * PPM_COUNT_SHIFT, RADIX_MAX_BINS, PPM_PLANE_PAD, PPM_LUMINAIRE_HEADER, PPM_POOL_*, PPM_NO_SLOT) and
+ * starts every source with the struct declarations generated from the numpy dtypes of
+ * ppm_cl/layouts.py (PPM_LAYOUTS): Material.
  *
  * Buffer layouts. The one struct:
  *   Material  (ppm_cl.layouts.MATERIAL, packed by Scene.material_table): color = [albedo/reflectance/
@@ -21,10 +22,10 @@
  *   hitpoints (eye.cl) one float4 per pixel in each of hp_pos (position, w = 0), hp_nrm (normal facing
  *             the eye ray, w = 1 if there is a hitpoint, else 0), hp_wgt (throughput * diffuse BRDF,
  *             w = 0) and direct (emission seen on the way, w = 0)
- *   photons   (photons.cl) slot s is three float4 at ph[3 s .. 3 s + 2]: (position, emitter row), (flux rgb, 0),
- *             (direction towards where the photon came from, 0); the k-th stored photon of path i
- *             is slot k N + i; its grid keys are ph_key[s] and ph_lkey; per path, seg_count =
- *             stored << PPM_COUNT_SHIFT | ray segments
+ *   photons   (photons.cl) pool entry s is three float4 at ph[3 s .. 3 s + 2]: (position, emitter row),
+ *             (flux rgb, 0), (direction towards where the photon came from, 0); the k-th stored photon
+ *             of path i is entry pool_entry(pool_chunk, N, i, k) (pool.h); its grid keys are ph_key[s]
+ *             and ph_lkey; per path, seg_count = stored << PPM_COUNT_SHIFT | ray segments
  *   grids     (gather.cl) the sorted photons as float planes of ppm_cl.constants.plane_stride floats:
  *             pos x, y, z, cell tag; flux r, g, b; dir x, y, z; and (table + 1) uint cell starts
  * No float3 in buffers: its alignment differs between host and devices.

@@ -29,6 +29,25 @@ EMPTY_KEY = 0xFFFFFFFF
 COUNT_SHIFT = 16
 SEGMENT_MASK = (1 << COUNT_SHIFT) - 1
 
+#: The photon pool (``PassKernels``; cl/pool.h): the photon pass stores a pass's photons densely
+#: instead of in ``photon_slots`` fixed slots per path. A path reserves POOL_CHUNK entries at a time
+#: with an atomic increment of one of POOL_STRIPES counters (chosen by work-group, so that the cores
+#: rarely contend for one); stripe r owns the entries [r * region, (r + 1) * region). The entries'
+#: order is not deterministic, only the count: each path's chunk starts are kept in a per-path table,
+#: and the grid build reads photons in (path, k) order through it, so the sort, the grids and the
+#: image are the same bit for bit.
+POOL_CHUNK = 2
+POOL_STRIPES = 8
+#: uints between two stripe counters (one 64-byte cache line each).
+POOL_COUNTER_STRIDE = 16
+#: Pool entries per photon path before the first pass (smallppm needs 3.45 with POOL_CHUNK 2,
+#: cornell-caustics 2.4); a pass that needs more grows it (PassKernels.photons).
+POOL_INITIAL_PER_PATH = 4
+#: A pool or grid that overflows grows to this times what the pass needed.
+CAPACITY_MARGIN = 1.25
+#: "No pool entry": a chunk that did not fit (the pass is traced again into a larger pool).
+NO_SLOT = 0xFFFFFFFF
+
 #: Work-items of the radix sort's histogram and scatter kernels (each sorts one chunk).
 RADIX_CHUNKS = 64
 #: Bits per radix pass; the kernels keep a RADIX_MAX_BINS-entry histogram per work-item.
@@ -50,6 +69,21 @@ MIN_TABLE_BITS = 10
 def next_pow2(n: int) -> int:
     """The hash-table size for ``n`` entries: the smallest power of two >= n, at least 2^10."""
     return 1 << max(MIN_TABLE_BITS, (max(int(n), 1) - 1).bit_length())
+
+
+def pool_region(entries: int) -> int:
+    """Entries per stripe of a pool of at least ``entries`` entries (a multiple of POOL_CHUNK)."""
+    per = -(-max(int(entries), 0) // POOL_STRIPES)
+    return -(-per // POOL_CHUNK) * POOL_CHUNK
+
+
+def pool_region_max(n_paths: int, slots: int, local_size: int = 64) -> int:
+    """Entries per stripe that no pass of ``n_paths`` paths storing up to ``slots`` photons each can
+    exceed: the most paths one stripe gets (its work-groups of ``local_size``) times the chunks a
+    path may reserve."""
+    groups = -(-max(int(n_paths), 1) // int(local_size))
+    paths = -(-groups // POOL_STRIPES) * int(local_size)
+    return paths * -(-int(slots) // POOL_CHUNK) * POOL_CHUNK
 
 
 def plane_stride(capacity: int) -> int:
@@ -87,6 +121,8 @@ def defines() -> dict[str, str]:
         "PPM_COUNT_SHIFT": str(COUNT_SHIFT),
         "RADIX_MAX_BINS": str(RADIX_MAX_BINS),
         "PPM_PLANE_PAD": str(PLANE_PAD),
+        "PPM_POOL_CHUNK": str(POOL_CHUNK), "PPM_POOL_STRIPES": str(POOL_STRIPES),
+        "PPM_POOL_COUNTER_STRIDE": str(POOL_COUNTER_STRIDE), "PPM_NO_SLOT": f"{NO_SLOT:#x}u",
     }
 
 #: The adaptive radius (``adaptive_radius``; ``ppm_cl.adaptive``, docs/error-framework.md, "Adaptive

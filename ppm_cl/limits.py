@@ -9,28 +9,32 @@ when one buffer exceeds the device's ``max_mem_alloc_size``, the sum exceeds its
 numbers and the largest photon count that would fit, e.g. (a device-info object with 8 GiB of global
 memory and 2 GiB per allocation, ``host_memory=None``)::
 
-    photons_per_pass = 50000000 needs a 4.47 GiB photon buffer (300000000 slots x 16 B), but device
-    'fake-gpu' allows at most 2 GiB per allocation (max_mem_alloc_size); total 33.2 GiB
-    (35639396232 B) > global memory 8 GiB of device 'fake-gpu' (global_mem_size); at most 11798900
+    photons_per_pass = 50000000 needs a 8.94 GiB photon buffer (200000001 entries x 48 B), but device
+    'fake-gpu' allows at most 2 GiB per allocation (max_mem_alloc_size); total 21.6 GiB
+    (23239922372 B) > global memory 8 GiB of device 'fake-gpu' (global_mem_size); at most 11184808
     photons per pass fit at 1920x1080 (--photons-per-pass)
 
-The sizes mirror ``passes.py`` (keep them in step when it changes):
+The sizes mirror ``passes.py`` (keep them in step when it changes); E = the photon pool's entries
+(``POOL_INITIAL_PER_PATH`` = 4 per path to begin with, never more than a pass can store, plus one
+spill entry), T = ``next_pow2(2 N)`` (at least 1024) the hash-table size:
 
-============================  =========================================================
-buffer                        bytes
-============================  =========================================================
-hitpoints                     4 float4 per pixel (position, normal, weight, direct)
-per-pixel radii               2 float per pixel (R^2, R_lap^2)
-gather output                 2 float4 per pixel (flux + count, Laplacian + count)
-photon slots                  3 float4 per slot (position, power, direction), S = N x slots
-photon grid keys              2 uint per slot (radiance grid key, Laplacian grid key)
-radiance grid (sorted copy)   3 float4 + 1 uint (order) per slot, (T + 1) uint cell starts
-Laplacian grid (subset)       the same for ceil(N / laplacian_every) x slots, (T + 1) uint
-============================  =========================================================
+================================  =====================================================
+buffer                            bytes
+================================  =====================================================
+hitpoints                         4 float4 per pixel (position, normal, weight, direct)
+per-pixel radii                   2 float per pixel (R^2, R_lap^2)
+gather output                     2 float4 per pixel (flux + count, Laplacian + count)
+photon pool                       3 float4 (position, power, direction) + 1 uint key per entry
+pool table                        1 uint per path and chunk of POOL_CHUNK photons; the counters
+Laplacian grid keys               1 uint per slot of the subset: ceil(N / laplacian_every) x slots
+radix sort scratch                2 uint per grid entry (the grid's own planes are the other half)
+radiance grid (sorted copy)       10 float planes of E entries, (T + 1) uint cell starts
+Laplacian grid (subset)           10 float planes of ceil(E / laplacian_every), (T + 1) uint
+================================  =====================================================
 
-with T = ``next_pow2(2 N)`` (at least 1024) the hash-table size. Host memory (the key copies and
-the sort, and the float64 progressive state, ~800 B per pixel at the peak of a pass) is estimated in
-:attr:`Resources.host_bytes` and checked against the machine's physical memory.
+A pass that stores more than the pool or a grid holds grows it first (``PassKernels``), so this is
+what a render starts with. Host memory (the float64 progressive state and its temporaries) is
+estimated in :attr:`Resources.host_bytes` and checked against the machine's physical memory.
 """
 from __future__ import annotations
 
@@ -40,12 +44,14 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-from .constants import F4, RADIX_CHUNKS, RADIX_MAX_BINS, next_pow2, plane_stride
+from .constants import (F4, POOL_CHUNK, POOL_COUNTER_STRIDE, POOL_INITIAL_PER_PATH, POOL_STRIPES, RADIX_CHUNKS,
+                        RADIX_MAX_BINS, next_pow2, plane_stride, pool_region, pool_region_max)
 from .layouts import MATERIAL
 
 U32 = 4
 INT32_MAX = 2**31 - 1
 LOCAL_PAD = 1024        # launches pad the global size to a multiple of the local size (<= this)
+LOCAL_SIZE = 64         # ppm_cl.device.LOCAL_SIZE (the work-group size: the pool's stripes are by work-group)
 
 
 class ResourceError(PpmClError, ValueError):
@@ -89,19 +95,23 @@ def resources(width: int, height: int, photons_per_pass: int, photon_slots: int,
     """The buffers of :class:`~ppm_cl.passes.PassKernels` (and of the scene, if given)."""
     P, N = int(width) * int(height), int(photons_per_pass)
     S = N * int(photon_slots)
-    SL = -(-N // max(int(laplacian_every), 1)) * int(photon_slots)
+    L = max(int(laplacian_every), 1)
+    SL = -(-N // L) * int(photon_slots)
     T = next_pow2(2 * N)
+    E = POOL_STRIPES * min(pool_region(POOL_INITIAL_PER_PATH * N), pool_region_max(N, photon_slots, LOCAL_SIZE))
     r = Resources()
     r.add("hitpoints (float4)", P, F4, copies=4)
     r.add("per-pixel radius^2 (float)", P, 4, copies=2)
     r.add("gather output (float4)", P, F4, copies=2)
-    r.add("photon slots (3 float4)", S, 3 * F4)
-    r.add("radiance grid keys (uint)", S, U32)
+    r.add("photon pool (3 float4)", E + 1, 3 * F4)
+    r.add("photon pool keys (uint)", E + 1, U32)
+    r.add("photon pool table (uint)", N * -(-int(photon_slots) // POOL_CHUNK), U32)
+    r.add("photon pool counters (uint)", POOL_STRIPES * POOL_COUNTER_STRIDE, U32)
     r.add("Laplacian grid keys (uint)", SL, U32)
     r.add("photon segment counts (uint)", N, U32)
-    r.add("radix sort keys and values (uint)", S, U32, copies=4)
+    r.add("radix sort keys and values (uint)", E, U32, copies=2)
     r.add("radix sort histograms (uint)", RADIX_CHUNKS * RADIX_MAX_BINS, U32)
-    for name, cap in (("radiance", S), ("Laplacian", SL)):
+    for name, cap in (("radiance", E), ("Laplacian", -(-E // L))):
         stride = plane_stride(cap)                          # passes.PhotonGrid's plane stride
         r.add(f"{name} grid positions (4 float planes)", stride, 4 * 4)
         r.add(f"{name} grid flux (3 float planes)", stride, 3 * 4)
@@ -194,7 +204,7 @@ def _problems(lim: _Limits, width: int, height: int, n: int, slots: int, lap_eve
     big_name, (count, size, nbytes) = r.largest
     if nbytes > lim.max_alloc:
         if "photon" in big_name:
-            what = f"photons_per_pass = {n} needs a {fmt_bytes(nbytes)} photon buffer ({count} slots x {size} B)"
+            what = f"photons_per_pass = {n} needs a {fmt_bytes(nbytes)} photon buffer ({count} entries x {size} B)"
         elif "scene" in big_name:
             what = f"the scene needs a {fmt_bytes(nbytes)} buffer ({big_name}: {count} x {size} B)"
         else:

@@ -23,8 +23,10 @@ import numpy as np
 import pyopencl as cl
 
 from . import smoothing
-from .constants import (F4, GUIDED_GROUPS_PER_GATHER, RADIX_CHUNKS, RADIX_MAX_BINS, RADIX_MAX_BITS, SEGMENT_MASK, laplacian_subset,
-                        next_pow2, plane_stride)
+from . import constants
+from .constants import (CAPACITY_MARGIN, F4, GUIDED_GROUPS_PER_GATHER, PLANE_PAD, POOL_CHUNK, POOL_COUNTER_STRIDE,
+                        POOL_STRIPES, RADIX_CHUNKS, RADIX_MAX_BINS, RADIX_MAX_BITS, SEGMENT_MASK, laplacian_subset,
+                        next_pow2, plane_stride, pool_region, pool_region_max)
 from .device import Device
 from .scene.buffers import DeviceScene
 from .scene.types import Scene
@@ -53,6 +55,7 @@ class StageTimes:
     gather: float = 0.0
     stored: int = 0
     segments: int = 0     # photon ray segments traced (counted only with PassKernels.count_segments)
+    retraced: int = 0     # passes traced again because the photon pool was full (it grew)
     cpu: dict = field(default_factory=lambda: dict.fromkeys(("eye", "photons", "grid", "gather"), 0.0))
     #     ^ process CPU seconds (every thread: PoCL's and the host's) per stage
 
@@ -90,14 +93,25 @@ def radix_digits(table_size: int) -> list[tuple[int, int]]:
 
 
 class GridScratch:
-    """The radix sort's ping-pong key/value buffers and histograms, shared by grids that are built
-    one after the other (the Laplacian grid reuses the radiance grid's)."""
+    """The radix sort's key/value buffers and histograms, shared by grids that are built one after
+    the other (the Laplacian grid reuses the radiance grid's). The sort ping-pongs between these and
+    the grid's own position and direction planes, which hold nothing until the permutation writes
+    them (:meth:`PhotonGrid.build_device`), so one key/value pair is enough. :meth:`ensure` grows them
+    (their contents are dead between builds)."""
 
     def __init__(self, device: Device, capacity: int):
-        self.capacity = int(capacity)
-        self.keys = (device.empty(4 * capacity), device.empty(4 * capacity))
-        self.vals = (device.empty(4 * capacity), device.empty(4 * capacity))
+        self.device = device
+        self.capacity = -1
+        self.ensure(capacity)
         self.hist = device.empty(4 * RADIX_CHUNKS * RADIX_MAX_BINS)
+
+    def ensure(self, capacity: int) -> None:
+        if capacity > self.capacity:
+            self.capacity = int(capacity)
+            self.keys, self.vals = self.device.empty(4 * capacity), self.device.empty(4 * capacity)
+
+    def buffers(self) -> tuple:
+        return self.keys, self.vals, self.hist
 
 
 def _slot_source(src) -> tuple:
@@ -107,6 +121,16 @@ def _slot_source(src) -> tuple:
         return (src, src, src, np.uint32(3), np.uint32(0), np.uint32(1), np.uint32(2))
     pos, pw, dr = src
     return (pos, pw, dr, np.uint32(1), np.uint32(0), np.uint32(0), np.uint32(0))
+
+
+def _check_alloc(device: Device, nbytes: int, what: str) -> None:
+    """A buffer that grows (the photon pool, a grid) must still fit one allocation of the device."""
+    limit = int(device.device.max_mem_alloc_size)
+    if nbytes > limit:
+        from .limits import ResourceError, fmt_bytes
+        raise ResourceError(f"{what} needs {fmt_bytes(nbytes)} ({nbytes} B) for this pass's photons, but device "
+                            f"{device.device.name.strip()!r} allows at most {fmt_bytes(limit)} per allocation "
+                            f"(max_mem_alloc_size): lower --photons-per-pass")
 
 
 def _zeros(device: Device, nbytes: int) -> cl.Buffer:
@@ -120,27 +144,40 @@ class PhotonGrid:
 
     Sorted photons live in structure-of-arrays planes of ``stride`` floats: ``pos`` = x, y, z and the
     cell tag (uint bits), ``flux`` = r, g, b, ``dir`` = x, y, z; ``cell_start`` has ``table_size + 1``
-    entries and ``count`` (4 bytes) the number of photons."""
+    entries and ``count`` (4 bytes) the number of photons.
 
-    def __init__(self, device: Device, n_slots: int, table_size: int, scratch: GridScratch | None = None):
+    ``capacity``: photons the planes hold to begin with. A build that finds more (the first scan of
+    the sort counts them, and the host reads that count before anything is scattered) grows the
+    planes and the scratch to ``CAPACITY_MARGIN`` times the count first (:attr:`grown` counts it),
+    so no photon is ever left out; 0 sizes them at the first build."""
+
+    def __init__(self, device: Device, capacity: int, table_size: int, scratch: GridScratch | None = None):
         if table_size & (table_size - 1):
             raise ValueError(f"table_size = {table_size}: must be a power of two")
-        self.device, self.table_size, self.capacity = device, int(table_size), int(n_slots)
+        self.device, self.table_size = device, int(table_size)
         self.mask = np.uint32(table_size - 1)
-        self.stride = plane_stride(self.capacity)
-        self.pos = _zeros(device, 4 * 4 * self.stride)
-        self.flux = _zeros(device, 3 * 4 * self.stride)
-        self.dir = _zeros(device, 3 * 4 * self.stride)
         self.cell_start = _zeros(device, (table_size + 1) * 4)
         self.count = _zeros(device, 4)
-        self.scratch = scratch if scratch is not None else GridScratch(device, self.capacity)
-        if self.scratch.capacity < self.capacity:
-            raise ValueError("GridScratch smaller than the grid")
+        self.scratch = scratch if scratch is not None else GridScratch(device, capacity)
+        self.grown = 0
+        self.n = 0                                  # photons of the last build
+        self._alloc(int(capacity))
         self.params = np.zeros(4, np.float32)      # origin xyz, cell size
         self.digits = radix_digits(self.table_size)
         k = lambda name: device.kernel("gather.cl", name)  # noqa: E731  (no smoothing defines needed)
         self.k_hist, self.k_scan, self.k_scatter = k("radix_hist"), k("radix_scan"), k("radix_scatter")
         self.k_starts, self.k_permute, self.k_rows = k("grid_starts"), k("permute_photons"), k("planes_to_rows")
+
+    def _alloc(self, capacity: int) -> None:
+        """Planes for ``capacity`` photons (not zeroed: a build writes PLANE_PAD zeros after its last
+        photon, and the gather reads no further); the scratch grows with them."""
+        self.capacity = capacity
+        self.stride = plane_stride(capacity)
+        d = self.device
+        _check_alloc(d, 4 * 4 * self.stride, "a photon grid")
+        self.pos, self.flux, self.dir = d.empty(4 * 4 * self.stride), d.empty(3 * 4 * self.stride), \
+            d.empty(3 * 4 * self.stride)
+        self.scratch.ensure(capacity)
         self._rows = None
 
     def place(self, origin: np.ndarray, radius: float):
@@ -151,40 +188,51 @@ class PhotonGrid:
         self.params = np.array([*(origin - cell), cell], np.float32)
 
     def build_device(self, keys: cl.Buffer, n_keys: int, src, counts: cl.Buffer | None = None,
-                     key_stride: int = 0, slot_stride: int = 0, count_map: tuple[int, int] = (1, 0)) -> None:
-        """Enqueue the build from the photon pass's keys on the device and its photon data ``src``
-        (three float4 buffers (pos, pow, dir), or one buffer of interleaved slots, see
-        :func:`_slot_source`), both indexed by slot; nothing is waited for. The photon count ends
-        up in :attr:`count` (:meth:`read_count`).
+                     key_stride: int = 0, slot_stride: int = 0, count_map: tuple[int, int] = (1, 0),
+                     pool_chunk: cl.Buffer | None = None) -> int:
+        """Build from the photon pass's keys on the device and its photon data ``src`` (three float4
+        buffers (pos, pow, dir), or one buffer of interleaved entries, see :func:`_slot_source`), both
+        indexed by slot (or pool entry). Returns the photon count (also in :attr:`count` on the
+        device); the host waits once, for that count, after the sort's first scan.
 
         Without ``counts``, ``n_keys`` keys are read, key i belongs to slot i, and EMPTY_KEY ones are
-        skipped (at most :attr:`capacity` are not empty). With ``counts`` (PassKernels.seg_count:
-        the stored count of each path above bit COUNT_SHIFT), ``n_keys`` is a number of photons in
-        the photon pass's slot-major layout: photon j is path g = j * count_map[0] + count_map[1],
-        its k-th key is keys[k * key_stride + j] for k < counts[g] >> COUNT_SHIFT, it belongs to slot
-        k * slot_stride + g, and nothing else is read."""
+        skipped. With ``counts`` (PassKernels.seg_count: the stored count of each path above bit
+        COUNT_SHIFT), ``n_keys`` is a number of photon paths: path j of them is path g = j *
+        count_map[0] + count_map[1] of the photon pass's launch, and only its stored photons k <
+        counts[g] >> COUNT_SHIFT are read, in that order. Where they are: without ``pool_chunk`` in
+        fixed slots (the sensors' crossings), key keys[k * key_stride + j] of slot k * slot_stride +
+        g; with ``pool_chunk`` (the photon pool's table, cl/pool.h) in pool entry e =
+        pool_entry(pool_chunk, slot_stride, g, k), whose key is keys[e] (``key_stride`` 0) or
+        keys[k * key_stride + j] (the Laplacian subset's fixed key slots)."""
         n_keys = int(n_keys)
-        mode = 2 if counts is not None else 1
+        mode = 1 if counts is None else 2 if pool_chunk is None else 3 if key_stride == 0 else 4
         d, sc = self.device, self.scratch
-        per_key = self.capacity // max(int(key_stride), 1) if counts is not None else 1   # (slots per photon)
-        n_out = min(n_keys * per_key, self.capacity)     # at most this many photons get stored
         cnt = counts if counts is not None else self.count       # (a valid buffer; unread in mode 1)
-        extra = (cnt, np.uint32(key_stride), np.uint32(slot_stride), np.uint32(count_map[0]), np.uint32(count_map[1]))
-        src_k, src_v = keys, sc.vals[1]
-        out = 0
-        for shift, dmask in self.digits:
-            ok, ov = sc.keys[out], sc.vals[out]
+        extra = (cnt, pool_chunk if pool_chunk is not None else cnt, np.uint32(key_stride), np.uint32(slot_stride),
+                 np.uint32(count_map[0]), np.uint32(count_map[1]))
+        src_k, src_v = keys, keys              # (the first pass reads no values)
+        last = len(self.digits) - 1
+        for p, (shift, dmask) in enumerate(self.digits):
             d.launch(self.k_hist, RADIX_CHUNKS, src_k, np.int32(mode), np.uint32(n_keys), self.count, *extra,
                      np.uint32(shift), np.uint32(dmask), sc.hist, local=1)
             d.launch(self.k_scan, 1, sc.hist, np.uint32((dmask + 1) * RADIX_CHUNKS), self.count, local=1)
+            if p == 0:
+                n = self.read_count()          # the photons to sort: grow before any is written
+                if n > self.capacity:
+                    self._alloc(int(np.ceil(n * CAPACITY_MARGIN)))
+                    self.grown += 1
+                sc = self.scratch
+            # the last pass sorts into the scratch, the one before it into this grid's planes (unused
+            # until the permutation), and so on back
+            ok, ov = (sc.keys, sc.vals) if (last - p) % 2 == 0 else (self.pos, self.dir)
             d.launch(self.k_scatter, RADIX_CHUNKS, src_k, src_v, np.int32(mode), np.uint32(n_keys), self.count, *extra,
                      np.uint32(shift), np.uint32(dmask), sc.hist, ok, ov, local=1)
-            src_k, src_v, mode, out = ok, ov, 0, 1 - out
-        d.launch(self.k_starts, n_out + 1, self.count, src_k, np.uint32(self.table_size), self.cell_start)
-        if n_out:
-            d.launch(self.k_permute, n_out, self.count, src_v, *_slot_source(src), self.params, np.uint32(self.stride),
-                     self.pos, self.flux, self.dir)
-        self.order, self.n_out = src_v, n_out   # sorted position -> slot (valid until the scratch is reused)
+            src_k, src_v, mode = ok, ov, 0
+        d.launch(self.k_starts, n + 1, self.count, src_k, np.uint32(self.table_size), self.cell_start)
+        d.launch(self.k_permute, n + PLANE_PAD, self.count, src_v, *_slot_source(src), self.params,
+                 np.uint32(self.stride), self.pos, self.flux, self.dir)
+        self.order, self.n = src_v, n   # sorted position -> slot (valid until the scratch is reused)
+        return n
 
     def read_count(self) -> int:
         return int(self.device.read(self.count, 1, np.uint32)[0])
@@ -192,8 +240,7 @@ class PhotonGrid:
     def build(self, keys: np.ndarray, src) -> int:
         """Build from host keys (tests): uploads them, builds on the device, returns the count."""
         keys = np.ascontiguousarray(keys, np.uint32)
-        self.build_device(self.device.to_device(keys), len(keys), src)
-        return self.read_count()
+        return self.build_device(self.device.to_device(keys), len(keys), src)
 
     @property
     def args(self) -> tuple:
@@ -249,6 +296,8 @@ class PassKernels:
     sensor_set: object = None          # ppm_cl.sensors.SensorSet: also record sensor-plane crossings
     sensor_slots: int = 8              # crossings stored per path (with sensor_set)
     surface_grids: bool = True         # False (no image): the surface photons' grids are not built
+    pool_per_path: float | None = None  # photon pool entries per path to begin with (None: constants.POOL_INITIAL_PER_PATH)
+    grid_per_path: float | None = None  # radiance grid capacity per path to begin with (None: the pool's)
 
     def __post_init__(self):
         dev = self.device
@@ -260,14 +309,20 @@ class PassKernels:
         self.eps = np.float32(1e-4 * max(float(np.linalg.norm(hi - lo)), 1e-6))
         P = self.n_pixels
         N = self.photons_per_pass
-        S = N * self.photon_slots
         table = next_pow2(2 * N)
         self.mask = np.uint32(table - 1)
         self.hp_pos, self.hp_nrm, self.hp_wgt, self.direct = (dev.empty(P * F4) for _ in range(4))
-        self.ph = dev.empty(3 * S * F4)          # slot s (k-th photon of path i: k N + i): float4 3s .. 3s + 2
+        # the photon pool (cl/pool.h): entries of 3 float4 (ph) and a radiance key (ph_key), stripes of
+        # pool_region entries, one spill entry after them; per path the start of each of its chunks
+        per_path = constants.POOL_INITIAL_PER_PATH if self.pool_per_path is None else self.pool_per_path
+        self.pool_region_max = pool_region_max(N, self.photon_slots, dev.local_size)
+        self.pool_region = min(pool_region(per_path * N), self.pool_region_max) if self.surface_grids else 0
+        self._alloc_pool()
+        self.pool_chunk = dev.empty(4 * N * -(-self.photon_slots // POOL_CHUNK))
+        self.pool_ctr = dev.empty(4 * POOL_STRIPES * POOL_COUNTER_STRIDE)
         self.lap_photons = -(-N // self.laplacian_every)               # paths of the Laplacian subset
         SL = self.lap_photons * self.photon_slots
-        self.ph_key, self.ph_lkey = dev.empty(S * 4), dev.empty(SL * 4)
+        self.ph_lkey = dev.empty(SL * 4)
         self.seg_count = dev.empty(N * 4)       # per path: stored photons << COUNT_SHIFT | ray segments
         self.r2_buf, self.rl2_buf = dev.empty(P * 4), dev.empty(P * 4)
         self.out_flux, self.out_lap = dev.empty(P * F4), dev.empty(P * F4)
@@ -285,33 +340,66 @@ class PassKernels:
         self.k_gather = dev.kernel("gather.cl", "gather", {**sdef, "GATHER_TILE_W": self.width,
                                                            "GATHER_TILE_H": self.height})
         self.gather_items = -(-self.width // 8) * -(-self.height // 8) * 64
-        scratch = GridScratch(dev, S)
-        self.grid = PhotonGrid(dev, S, table, scratch=scratch)
-        self.lgrid = PhotonGrid(dev, SL, table, scratch=scratch)
+        # the grids start with room for what the pool holds (their own subset for the Laplacian's)
+        cap = POOL_STRIPES * self.pool_region if self.grid_per_path is None else int(self.grid_per_path * N)
+        scratch = GridScratch(dev, cap)
+        self.grid = PhotonGrid(dev, cap, table, scratch=scratch)
+        self.lgrid = PhotonGrid(dev, -(-cap // self.laplacian_every), table, scratch=scratch)
         self.cam = camera_vectors(self.scene, self.width, self.height)
+
+    def _alloc_pool(self) -> None:
+        entries = POOL_STRIPES * self.pool_region + 1          # + the spill entry
+        _check_alloc(self.device, 3 * F4 * entries, "the photon pool")
+        self.ph = self.device.empty(3 * F4 * entries)          # entry s: float4 3s .. 3s + 2
+        self.ph_key = self.device.empty(4 * entries)
+
+    def _pool_demand(self) -> int:
+        """Entries per stripe that the last photon launch reserved (counted even where they did not fit)."""
+        ctr = self.device.read(self.pool_ctr, POOL_STRIPES * POOL_COUNTER_STRIDE, np.uint32)
+        return int(ctr[::POOL_COUNTER_STRIDE].max()) * POOL_CHUNK
+
+    def _reset_pool(self) -> None:
+        cl.enqueue_fill_buffer(self.device.queue, self.pool_ctr, np.uint32(0), 0, 4 * POOL_STRIPES * POOL_COUNTER_STRIDE)
 
     def _sync(self):
         if self.sync_stages:
             self.device.queue.finish()
 
+    def buffers(self) -> dict[str, cl.Buffer]:
+        """Every device buffer this object (its grids and scene; not the sensors') holds, by name."""
+        sc, ds = self.grid.scratch, self.dscene
+        out = {"hitpoints (4 float4 per pixel)": (self.hp_pos, self.hp_nrm, self.hp_wgt, self.direct),
+               "radii, gather output (per pixel)": (self.r2_buf, self.rl2_buf, self.out_flux, self.out_lap),
+               "photon data (3 float4 per slot / pool entry)": (self.ph,), "radiance keys (uint per slot / pool entry)": (self.ph_key,),
+               "pool table (uint per path and chunk), counters": (self.pool_chunk, self.pool_ctr),
+               "Laplacian keys (uint per subset slot)": (self.ph_lkey,),
+               "per path: stored and segment counts": (self.seg_count,),
+               "radix sort scratch, histograms": sc.buffers()}
+        for name, g in (("radiance", self.grid), ("Laplacian", self.lgrid)):
+            out[f"{name} grid planes (10 floats per entry)"] = (g.pos, g.flux, g.dir) + \
+                ((g._rows,) if g._rows is not None else ())
+            out[f"{name} grid cell starts"] = (g.cell_start, g.count)
+        out["scene"] = (ds.bvh_nodes, ds.bvh_prims, ds.tri_verts, ds.spheres, ds.tri_nrm, ds.materials, ds.prim_mat,
+                        ds.emitters, ds.emitter_cdf, ds.emitter_weight, ds.luminaires)
+        if getattr(self, "_learn_planes", None):                  # guided emission's learning planes
+            out["guided learning planes"] = tuple(self._learn_planes)
+        return out
+
+    def buffer_bytes(self) -> dict[str, int]:
+        """Bytes of :meth:`buffers` by name (each buffer counted once)."""
+        seen, out = set(), {}
+        for name, bufs in self.buffers().items():
+            out[name] = 0
+            for b in bufs:
+                if id(b) not in seen:
+                    seen.add(id(b))
+                    out[name] += int(b.size)
+        return out
+
     @property
     def device_bytes(self) -> int:
-        """Bytes of every device buffer this object (and its grids and scene) holds."""
-        seen, total = set(), 0
-        bufs = [self.hp_pos, self.hp_nrm, self.hp_wgt, self.direct, self.ph, self.ph_key, self.ph_lkey,
-                self.seg_count, self.r2_buf, self.rl2_buf, self.out_flux, self.out_lap,
-                *self.grid.scratch.keys, *self.grid.scratch.vals, self.grid.scratch.hist]
-        for g in (self.grid, self.lgrid):
-            bufs += [g.pos, g.flux, g.dir, g.cell_start, g.count] + ([g._rows] if g._rows is not None else [])
-        ds = self.dscene
-        bufs += [ds.bvh_nodes, ds.bvh_prims, ds.tri_verts, ds.spheres, ds.tri_nrm, ds.materials, ds.prim_mat,
-                 ds.emitters, ds.emitter_cdf, ds.emitter_weight, ds.luminaires]
-        for b in bufs:
-            if id(b) not in seen:
-                seen.add(id(b))
-                total += int(b.size)
-        for b in getattr(self, "_learn_planes", None) or ():       # guided emission's learning planes
-            total += int(b.size)
+        """Bytes of every device buffer this object (and its grids, scene and sensors) holds."""
+        total = sum(self.buffer_bytes().values())
         if self.sensor_kernels is not None:
             total += self.sensor_kernels.device_bytes
         return total
@@ -353,7 +441,8 @@ class PassKernels:
                 np.int32(self.photon_depth), np.int32(self.photon_slots), np.uint32(self.photons_per_pass),
                 np.uint32(self.lap_photons), self.eps,
                 self.grid.params, self.lgrid.params, self.mask, np.int32(self.laplacian_every),
-                self.ph, self.ph_key, self.ph_lkey, self.seg_count,
+                self.ph, self.ph_key, self.ph_lkey, self.seg_count, self.pool_chunk, self.pool_ctr,
+                np.uint32(self.pool_region),
                 *(self.sensor_kernels.photon_args() if self.sensor_kernels is not None else ()))
 
     def photons(self, seed: int, pass_index: int, n_photons: int | None = None, index_offset: int = 0,
@@ -376,9 +465,10 @@ class PassKernels:
         if reuse and self._traced == traced:
             d.launch(self.k_rekey, n, np.uint32(index_offset), np.uint32(self.photons_per_pass),
                      np.uint32(self.lap_photons), self.grid.params, self.lgrid.params, self.mask,
-                     np.int32(self.laplacian_every), self.ph, self.seg_count, self.ph_key, self.ph_lkey)
+                     np.int32(self.laplacian_every), self.ph, self.seg_count, self.pool_chunk, self.ph_key,
+                     self.ph_lkey)
         else:
-            d.launch(self.k_photons, n, *self._photon_args(seed, pass_index, index_offset, n_total))
+            self._trace(seed, pass_index, n, index_offset, n_total)
         self._traced = traced
         self._sync()
         t1 = self.times.add("photons", t0)
@@ -388,21 +478,61 @@ class PassKernels:
         if not self.surface_grids:
             self.times.add("grid", t1)
             return 0
-        self.grid.build_device(self.ph_key, n, self.ph, counts=self.seg_count, key_stride=N, slot_stride=N)
+        stored = self.grid.build_device(self.ph_key, n, self.ph, counts=self.seg_count, slot_stride=N,
+                                        pool_chunk=self.pool_chunk)
         if learn is not None:
             self._learning_planes(learn)
         if self.laplacian:
             L = self.laplacian_every
             base, n_lap = laplacian_subset(index_offset, n, L)   # the launch's subset paths: base, base + L, ...
             self.lgrid.build_device(self.ph_lkey, n_lap, self.ph, counts=self.seg_count, key_stride=NL,
-                                    slot_stride=N, count_map=(L, base))
-        stored = self.grid.read_count()
+                                    slot_stride=N, count_map=(L, base), pool_chunk=self.pool_chunk)
         t2 = self.times.add("grid", t1)
         self.times.stored += stored
         if self.count_segments:
             self.times.segments += int((d.read(self.seg_count, n, np.uint32) & SEGMENT_MASK).sum(dtype=np.int64))
             self.times.add("photons", t2)
         return stored
+
+    def _trace(self, seed: int, pass_index: int, n: int, index_offset: int, n_total: int) -> None:
+        """The photon kernel over ``n`` paths into the pool. When the pool was too small for them (the
+        stripe counters say what the launch reserved, stored or not), it grows to CAPACITY_MARGIN
+        times that, once, and the launch runs again: the same random numbers, so the same paths and
+        photons, now all stored (StageTimes.retraced counts it). Without the surface grids (no image)
+        nothing reads the pool, which then has no room at all."""
+        d = self.device
+        self._reset_pool()
+        d.launch(self.k_photons, n, *self._photon_args(seed, pass_index, index_offset, n_total))
+        if not self.surface_grids:
+            return
+        need = self._pool_demand()
+        if need > self.pool_region:
+            self.pool_region = min(pool_region(POOL_STRIPES * need * CAPACITY_MARGIN), self.pool_region_max)
+            self._alloc_pool()
+            self._reset_pool()
+            d.launch(self.k_photons, n, *self._photon_args(seed, pass_index, index_offset, n_total))
+            self.times.retraced += 1
+            if self._pool_demand() > self.pool_region:       # (cannot happen: pool_region_max bounds any pass)
+                raise RuntimeError(f"photon pool: {self._pool_demand()} entries per stripe needed, "
+                                   f"{self.pool_region} allocated")
+
+    def read_photons(self, n: int | None = None) -> dict:
+        """The stored photons of the last photon launch (its first ``n`` paths, default all) on the
+        host, in (path, k) order: ``path`` and ``k`` (n_stored,) int, ``entry`` their pool entries,
+        ``pos``, ``pow``, ``dir`` (n_stored, 3) float32, ``emitter`` (its row) and ``key`` (the
+        radiance grid's) (tests and benchmarks; nothing in a pass reads the pool on the host)."""
+        d = self.device
+        n = self.photons_per_pass if n is None else int(n)
+        N = self.photons_per_pass
+        counts = (d.read(self.seg_count, N, np.uint32)[:n] >> np.uint32(constants.COUNT_SHIFT)).astype(np.int64)
+        path = np.repeat(np.arange(n), counts)
+        k = np.arange(len(path)) - np.repeat(np.cumsum(counts) - counts, counts)
+        table = d.read(self.pool_chunk, (-(-self.photon_slots // POOL_CHUNK), N), np.uint32)
+        entry = table[k // POOL_CHUNK, path].astype(np.int64) + k % POOL_CHUNK
+        entries = POOL_STRIPES * self.pool_region + 1
+        ph = d.read(self.ph, (entries, 3, 4), np.float32)[entry]
+        return {"path": path, "k": k, "entry": entry, "pos": ph[:, 0, :3], "pow": ph[:, 1, :3], "dir": ph[:, 2, :3],
+                "emitter": ph[:, 0, 3].astype(np.int64), "key": d.read(self.ph_key, entries, np.uint32)[entry]}
 
     def dump_rays(self, seed: int, pass_index: int, n_photons: int) -> tuple[np.ndarray, np.ndarray]:
         """The ray segments (origins, unit directions; (k, 3) float32) that the first ``n_photons``
@@ -413,6 +543,7 @@ class PassKernels:
         k = d.kernel("photons.cl", "trace_photons", {"PPM_DUMP_RAYS": 1, **(self.photon_defines or {})})
         self._traced = None                    # it overwrites the photon buffers
         ro, rd = d.empty(n * self.photon_depth * F4), d.empty(n * self.photon_depth * F4)
+        self._reset_pool()
         cl.enqueue_fill_buffer(d.queue, rd, np.float32(0), 0, n * self.photon_depth * F4)
         d.launch(k, n, *self._photon_args(seed, pass_index, 0, self.photons_per_pass), ro, rd)
         o = d.read(ro, (n * self.photon_depth, 4), np.float32)
@@ -426,13 +557,15 @@ class PassKernels:
         grid's sorted order holding each photon's luminance(flux)^2 in its group's plane."""
         d, g = self.device, self.grid
         chunks = learn.gather_chunks
-        if getattr(self, "_learn_planes", None) is None or len(self._learn_planes) != chunks:
+        if getattr(self, "_learn_planes", None) is None or len(self._learn_planes) != chunks \
+                or self._learn_stride != g.stride:                    # (the grid grew)
             self._learn_planes = [_zeros(d, 3 * 4 * g.stride) for _ in range(chunks)]
+            self._learn_stride = g.stride
             self._row_group = d.to_device(np.asarray(learn.row_group, np.int32))
             self._k_learn = d.kernel("gather.cl", "guided_planes")
-        if g.n_out:
+        if g.n:
             for c, planes in enumerate(self._learn_planes):
-                d.launch(self._k_learn, g.n_out, g.count, g.order, self.ph, self._row_group,
+                d.launch(self._k_learn, g.n, g.count, g.order, self.ph, self._row_group,
                          np.int32(c * GUIDED_GROUPS_PER_GATHER), np.uint32(g.stride), planes)
 
     def learn_gather(self, r2: np.ndarray, n_groups: int) -> np.ndarray:

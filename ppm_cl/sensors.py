@@ -241,7 +241,7 @@ class SensorKernels:
     @property
     def device_bytes(self) -> int:
         bufs = [self.sph, self.key, self.lkey, self.info, self.hp_pos, self.hp_nrm, self.r2_buf, self.rl2_buf,
-                self.out_flux, self.out_lap, *self.grid.scratch.keys, *self.grid.scratch.vals]
+                self.out_flux, self.out_lap, *self.grid.scratch.buffers()]
         for g in (self.grid, self.lgrid):
             bufs += [g.pos, g.flux, g.dir, g.cell_start, g.count]
         return int(sum(b.size for b in bufs))

@@ -96,7 +96,7 @@ def ray_ceiling(runner: Runner, n_photons: int, repeat: int = 3) -> dict:
 
     from ppm_cl.intersect import intersect
     r = runner.r
-    k = r.kernels[0]
+    k = r.pass_kernels
     o, d = k.dump_rays(r.options.seed, r.state.passes + 1, n_photons)
     mesh = scene_mesh(r.scene)
     t0 = time.perf_counter()

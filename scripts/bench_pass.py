@@ -98,14 +98,14 @@ class Runner:
                           passes=10**9, **options)
         self.setup_seconds = time.perf_counter() - t0
         self.photons = photons
-        for k in self.r.kernels:
+        for k in self.r.group.kernels:
             k.count_segments = True
         self.records: list[dict] = []
 
     def _times(self) -> dict:
         out = {"eye": 0.0, "trace": 0.0, "grid": 0.0, "gather": 0.0, "stored": 0, "segments": 0,
                "cpu_eye": 0.0, "cpu_trace": 0.0, "cpu_grid": 0.0, "cpu_gather": 0.0}
-        for k in self.r.kernels:
+        for k in self.r.group.kernels:
             t = k.times
             for ours, theirs in (("eye", "eye"), ("trace", "photons"), ("grid", "grid"), ("gather", "gather")):
                 out[ours] += getattr(t, theirs)
@@ -129,7 +129,7 @@ class Runner:
 
     @property
     def device_bytes(self) -> int:
-        return sum(k.device_bytes for k in self.r.kernels)
+        return sum(k.device_bytes for k in self.r.group.kernels)
 
     def summary(self) -> dict:
         """Medians over the timed passes (and derived rates)."""

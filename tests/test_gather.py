@@ -371,18 +371,15 @@ def test_rekeyed_pilot_equals_a_traced_one(device, devices):
         disc = np.full(r.width * r.height, r2)
         g.place_grids(disc, 9.0 * disc, eye.valid)       # the Laplacian grid's cells differ
         g.photons(o.seed, 0, reuse=True)
-        rekeyed = [(k.device.read(k.ph_key, k.photons_per_pass * k.photon_slots, np.uint32), k.grid.read(),
-                    k.lgrid.read()) for k in g.kernels]
+        rekeyed = [(k.read_photons()["key"], k.grid.read(), k.lgrid.read()) for k in g.kernels]
         assert all(k._traced is not None for k in g.kernels)
         for k in g.kernels:
             k._traced = None
         g.photons(o.seed, 0, reuse=True)                 # not in the buffers (forgotten): traced
         for k, (keys, grid, lgrid) in zip(g.kernels, rekeyed):
             n = k.grid.read_count()
-            counts = k.device.read(k.seg_count, k.photons_per_pass, np.uint32) >> 16
-            used = np.concatenate([np.arange(c) * k.photons_per_pass + i for i, c in enumerate(counts) if c])
-            now = k.device.read(k.ph_key, k.photons_per_pass * k.photon_slots, np.uint32)
-            assert n > 0 and np.array_equal(keys[used], now[used])
+            now = k.read_photons()["key"]                # in (path, k) order: the pool entries differ
+            assert n > 0 and np.array_equal(keys, now)
             for a, b in ((grid, k.grid.read()), (lgrid, k.lgrid.read())):
                 for name in a:
                     assert np.array_equal(a[name], b[name]), name

@@ -126,7 +126,7 @@ def _stored_flux(scene_path, n=50_000):
     r = Renderer(scene_path, passes=1, photons_per_pass=n, radius=0.1)
     k = r.pass_kernels
     stored = k.photons(1, 1)
-    pw = k.device.read(k.grid.pow, (k.photons_per_pass * k.photon_slots, 4), np.float32)[:stored, :3]
+    pw = k.device.read(k.grid.pow, (max(k.grid.capacity, 1), 4), np.float32)[:stored, :3]
     return r.scene.total_power(), pw.astype(np.float64).sum(axis=0), stored
 
 

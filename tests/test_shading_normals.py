@@ -167,10 +167,9 @@ def test_headlamp_photons_form_a_collimated_beam(device, tmp_path):
         r = Renderer(s, device=device, resolution=(8, 6), photons_per_pass=100_000, seed=5, passes=1)
         r.step()
         k = r.pass_kernels
-        N = k.photons_per_pass
-        ph = k.device.read(k.ph, (3 * k.photon_slots * N, 4), np.float32)[: 3 * N].reshape(N, 3, 4)
-        stored = k.device.read(k.seg_count, N, np.uint32) >> 16
-        p, came_from = ph[stored > 0, 0, :3].astype(float), ph[stored > 0, 2, :3].astype(float)
+        ph = k.read_photons()
+        first = ph["k"] == 0                                       # each path's first stored photon
+        p, came_from = ph["pos"][first].astype(float), ph["dir"][first].astype(float)
         wall = np.abs(p[:, 2] - 3.0) < 1e-3
         # the direct photons' lines pass through the focus; the reflected ones' at ~their radius
         miss = np.linalg.norm(np.cross(p[wall] - FOCUS, came_from[wall]), axis=1)
