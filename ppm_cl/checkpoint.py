@@ -72,7 +72,14 @@ def write_npz(f, arrays: dict, compress: bool) -> None:
             info = zipfile.ZipInfo(name + ".npy", date_time=stamp)
             info.compress_type = zipfile.ZIP_DEFLATED if compress and _deflates(a) else zipfile.ZIP_STORED
             with zf.open(info, "w", force_zip64=True) as out:
-                np.lib.format.write_array(out, a, allow_pickle=False)
+                if a.flags.c_contiguous and a.dtype.kind in "biuf" and a.size:
+                    # what write_array writes (header, then the bytes), without its full-size copy
+                    np.lib.format.write_array_header_1_0(out, np.lib.format.header_data_from_array_1_0(a))
+                    data = memoryview(a.reshape(-1)).cast("B")
+                    for i in range(0, len(data), 1 << 22):
+                        out.write(data[i:i + (1 << 22)])
+                else:
+                    np.lib.format.write_array(out, a, allow_pickle=False)
 
 
 def save(r, path: str | os.PathLike, compress: bool = True) -> Path:

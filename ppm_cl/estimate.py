@@ -182,45 +182,79 @@ def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str
         raise ValueError(f"confidence = {confidence}: must be in (0, 1)")
     if samples not in SAMPLES:
         raise ValueError(f"samples = {samples!r}: choose one of {SAMPLES}")
+    # in place where it can be (a handful of (P, 4) float64 arrays at the peak, not a dozen), each
+    # operation the one the formula above writes, in its order: the same bits
     s = prog.state
     i = s.passes
     L = prog.radiance()
-    nan = np.full_like(L, np.nan)
     covered = s.n_valid > 0
     if i < 1:
+        nan = np.full_like(L, np.nan)
         return ErrorEstimate(i, confidence, float("nan"), L, nan, nan, nan, nan, nan, covered)
     h = 0.5 * k2
     DL = s.s_d / i
     if samples == "paired":
-        bias = h * s.s_q / i
+        bias = np.multiply(s.s_q, h)                          # h s_q / i
+        bias /= i
     else:
-        bias = h * DL * prog.bias_radius_sq()[:, None]
+        bias = np.multiply(DL, h)                             # h DL Rbar^2
+        bias *= prog.bias_radius_sq()[:, None]
     if i < 2:
+        nan = np.full_like(L, np.nan)
         return ErrorEstimate(i, confidence, float("nan"), L, DL, bias, nan, nan, nan, covered)
+    t = np.empty_like(L)                                      # scratch
     if samples == "paired":
-        sx = s.s_l - h * s.s_q
-        sxx = s.s_ll - 2.0 * h * s.s_lq + h * h * s.s_qq
+        sx = np.multiply(s.s_q, h)                            # sx = s_l - h s_q
+        np.subtract(s.s_l, sx, out=sx)
+        sxx = np.multiply(s.s_lq, 2.0 * h)                    # sxx = s_ll - 2 h s_lq + h^2 s_qq
+        np.subtract(s.s_ll, sxx, out=sxx)
+        sxx += np.multiply(s.s_qq, h * h, out=t)
     else:
-        c = h * DL
-        sx = s.s_l - c * s.s_r2[:, None]
-        sxx = s.s_ll - 2.0 * c * s.s_rl + c * c * s.s_r4[:, None]
-    var = np.maximum(sxx - sx * sx / i, 0.0) / (i - 1)
+        c = np.multiply(DL, h)
+        sx = np.multiply(c, s.s_r2[:, None])                  # sx = s_l - c s_r2
+        np.subtract(s.s_l, sx, out=sx)
+        sxx = np.multiply(c, 2.0, out=t)                      # sxx = s_ll - 2 c s_rl + c^2 s_r4
+        sxx *= s.s_rl
+        sxx = np.subtract(s.s_ll, sxx)
+        np.multiply(c, c, out=c)
+        c *= s.s_r4[:, None]
+        sxx += c
+        del c
+    var = np.multiply(sx, sx, out=sx)                         # var = max(sxx - sx^2 / i, 0) / (i - 1)
+    var /= i
+    np.subtract(sxx, var, out=var)
+    del sxx
+    np.maximum(var, 0.0, out=var)
+    var /= i - 1
     tq = lazy.t_quantile(1.0 - (1.0 - confidence) / 2.0, i - 1)
-    noise = tq * np.sqrt(var / i)
+    var /= i                                                  # noise = tq sqrt(var / i)
+    noise = np.sqrt(var, out=var)
+    noise *= tq
     if photon_bound is not None:
         blind = covered & (s.s_count == 0)
         if blind.any():
             w = s.s_wy[blind] / np.maximum(s.n_valid[blind], 1)
             up = w * photon_bound * -np.log(1.0 - confidence) / np.maximum(s.s_r2[blind], 1e-300)
             noise[blind] = np.maximum(noise[blind], up[:, None])
-    var_d = np.maximum(s.s_dd - s.s_d * s.s_d / i, 0.0) / (i - 1)
-    se_d = np.sqrt(var_d / i)
+    se_d = np.multiply(s.s_d, s.s_d)                          # var_d = max(s_dd - s_d^2 / i, 0) / (i - 1)
+    se_d /= i
+    np.subtract(s.s_dd, se_d, out=se_d)
+    np.maximum(se_d, 0.0, out=se_d)
+    se_d /= i - 1
+    se_d /= i                                                 # se_d = sqrt(var_d / i)
+    np.sqrt(se_d, out=se_d)
     spread = h * prog.bias_radius_sq()[:, None] * tq * se_d
-    lap_lo = np.maximum(np.abs(DL) - tq * se_d, 0.0)
+    lap_lo = np.abs(DL)                                       # max(|DL| - tq se_d, 0)
+    lap_lo -= np.multiply(se_d, tq, out=t)
+    del se_d
+    np.maximum(lap_lo, 0.0, out=lap_lo)
     Lc = np.abs(L[covered, -1]).mean() if covered.any() else 1.0
-    curvature = h * prog.radii()[1][:, None] * lap_lo / np.maximum(np.abs(L), 0.05 * Lc + 1e-300)
+    curvature = np.multiply(h * prog.radii()[1][:, None], lap_lo, out=lap_lo)
+    curvature /= np.maximum(np.abs(L, out=t), 0.05 * Lc + 1e-300, out=t)
+    del t
     d_mean = (s.s_a - h * s.s_b) / i
     d_ss = s.s_aa - 2.0 * h * s.s_ab + h * h * s.s_bb - i * d_mean * d_mean
     d_se = np.sqrt(np.maximum(d_ss, 0.0) / (i - 1) / i)
-    return ErrorEstimate(i, confidence, tq, L, DL, bias, noise, np.abs(bias) + noise, spread, covered, curvature,
-                         d_mean, d_se)
+    bound = np.abs(bias)
+    bound += noise
+    return ErrorEstimate(i, confidence, tq, L, DL, bias, noise, bound, spread, covered, curvature, d_mean, d_se)

@@ -199,12 +199,42 @@ def _header_attributes(metadata: Mapping[str, Any]) -> dict[str, str]:
     return attributes
 
 
+class LayerStack(Mapping):
+    """EXR layers held as channel slices of one (H, W, C) float32 array, in the order
+    :func:`write_exr` writes them (``"rgb"`` first): it writes that array as it is, where a plain
+    mapping of layers is first concatenated into a copy. ``layout``: (name, 1 or 3 channels) pairs;
+    assign a layer with ``stack[name] = array`` (cast to float32 as ``np.asarray`` does)."""
+
+    def __init__(self, height: int, width: int, layout: list[tuple[str, int]]):
+        if layout and layout[0][0] != RGB_LAYER and any(n == RGB_LAYER for n, _ in layout):
+            raise ValueError(f"LayerStack: {RGB_LAYER!r} must come first")
+        self._slices: dict[str, tuple[int, int]] = {}
+        c0 = 0
+        for name, c in layout:
+            self._slices[name] = (c0, int(c))
+            c0 += int(c)
+        self.pixels = np.empty((int(height), int(width), c0), np.float32)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        c0, c = self._slices[name]
+        return self.pixels[:, :, c0] if c == 1 else self.pixels[:, :, c0:c0 + c]
+
+    def __setitem__(self, name: str, value) -> None:
+        self[name][...] = np.asarray(value, np.float32).reshape(self[name].shape)
+
+    def __iter__(self):
+        return iter(self._slices)
+
+    def __len__(self) -> int:
+        return len(self._slices)
+
+
 def write_exr(path: os.PathLike | str, layers: Mapping[str, np.ndarray],
               metadata: Mapping[str, Any] | None = None) -> Path:
     """Write ``layers`` to one FLOAT OpenEXR file and ``metadata`` to its header and sidecar.
 
     ``layers`` maps a layer name to an (H, W) or (H, W, 3) array, all with the same H and W; see
-    the module docstring for the channel names. The EXR and the ``.json`` sidecar (the metadata
+    the module docstring for the channel names (a :class:`LayerStack` is written without a copy). The EXR and the ``.json`` sidecar (the metadata
     plus a ``channels`` list; a ``channels`` key in ``metadata`` is overwritten there) are each
     written atomically. Returns the EXR path.
     """
@@ -230,7 +260,11 @@ def write_exr(path: os.PathLike | str, layers: Mapping[str, np.ndarray],
                                   f"but layer {first_layer!r} is {size[0]}x{size[1]} (HxW)")
         channels += names
         planes.append(data)
-    pixels = np.ascontiguousarray(np.concatenate(planes, axis=2))
+    if isinstance(layers, LayerStack):     # its array is these planes, in this order: no copy
+        pixels = layers.pixels
+    else:
+        pixels = np.ascontiguousarray(np.concatenate(planes, axis=2))
+    del planes
 
     try:
         attributes = {"compression": "zip", **_header_attributes(metadata)}
@@ -326,8 +360,16 @@ def srgb_encode(x: np.ndarray | float) -> np.ndarray:
     ``12.92 x`` for ``x <= 0.0031308``, else ``1.055 x^(1/2.4) - 0.055``.
     """
     x = np.asarray(x, dtype=np.float64)
-    high = 1.055 * np.power(np.maximum(x, 0.0031308), 1.0 / 2.4) - 0.055
-    return np.where(x <= 0.0031308, 12.92 * x, high)
+    high = np.maximum(x, 0.0031308, out=np.empty_like(x))      # 1.055 max(x, c)^(1/2.4) - 0.055, in place
+    np.power(high, 1.0 / 2.4, out=high)
+    high *= 1.055
+    high -= 0.055
+    np.copyto(high, np.multiply(x, 12.92), where=x <= 0.0031308)
+    return high
+
+
+#: Rows of the image that :func:`write_png` converts at a time.
+PNG_ROWS = 64
 
 
 def write_png(path: os.PathLike | str, rgb: np.ndarray, exposure: float = 0.0) -> Path:
@@ -337,15 +379,23 @@ def write_png(path: os.PathLike | str, rgb: np.ndarray, exposure: float = 0.0) -
     8 bits; NaN becomes black.
     """
     path = Path(path)
-    data = np.asarray(rgb, dtype=np.float64)
-    if data.ndim == 3 and data.shape[2] == 1:
-        data = data[:, :, 0]
-    if data.ndim == 2:
-        data = np.repeat(data[:, :, None], 3, axis=2)
-    if data.ndim != 3 or data.shape[2] != 3 or min(data.shape[:2]) < 1:
+    rgb = np.asarray(rgb)
+    if rgb.ndim == 3 and rgb.shape[2] == 1:
+        rgb = rgb[:, :, 0]
+    if rgb.ndim == 2:
+        rgb = rgb[:, :, None]
+    if rgb.ndim != 3 or rgb.shape[2] not in (1, 3) or min(rgb.shape[:2]) < 1:
         raise FilmError(path, f"preview needs an (H, W, 3) or (H, W) image, got shape {np.shape(rgb)}")
-    encoded = srgb_encode(np.nan_to_num(data * 2.0 ** exposure, nan=0.0, posinf=1.0, neginf=0.0))
-    pixels = np.ascontiguousarray(np.round(np.clip(encoded, 0.0, 1.0) * 255.0).astype(np.uint8))
+    pixels = np.empty((*rgb.shape[:2], 3), np.uint8)
+    for y in range(0, rgb.shape[0], PNG_ROWS):              # in strips of rows: no full-size float64 copies
+        data = np.array(rgb[y:y + PNG_ROWS], dtype=np.float64)
+        if data.shape[2] == 1:
+            data = np.repeat(data, 3, axis=2)
+        data *= 2.0 ** exposure
+        encoded = srgb_encode(np.nan_to_num(data, copy=False, nan=0.0, posinf=1.0, neginf=0.0))
+        np.clip(encoded, 0.0, 1.0, out=encoded)
+        encoded *= 255.0
+        pixels[y:y + PNG_ROWS] = np.round(encoded, out=encoded)
     with atomic_target(path) as tmp:
         _oiio_write(tmp, list(RGB), pixels, {}, oiio.UINT8)
     return path

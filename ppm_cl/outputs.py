@@ -21,6 +21,7 @@ from . import __version__, photometry
 from .constants import LUMINANCE_WEIGHTS
 from .errors import PpmClError
 from .estimate import ErrorEstimate
+from .film import LayerStack
 from .termination import StopPredictor, mean_error_estimate
 
 #: What ``-o`` may end in: the set is named by the stem, whichever of its members is given.
@@ -197,26 +198,35 @@ def predictor_records(log: list, o) -> list:
 
 # --- at the end -------------------------------------------------------------------------------
 
-def layers(r, est: ErrorEstimate | None = None) -> dict:
-    """The EXR layers (README's table); every value finite."""
-    est = est or r.estimate()
-    H, W = r.height, r.width
+#: The EXR layers (README's table) and their channels, in the order the EXR holds them.
+LAYERS = (("rgb", 3), ("bias", 3), ("noise", 3), ("error", 3), ("error_Y", 1), ("bias_Y", 1), ("noise_Y", 1),
+          ("noise_bias_ratio", 1), ("laplacian", 3), ("radius", 1), ("laplacian_radius", 1), ("photons", 1),
+          ("flagged", 1))
 
-    def img(a):
-        a = np.asarray(a, np.float32)
-        return a.reshape(H, W) if a.ndim == 1 else a.reshape(H, W, -1)
+
+def layers(r, est: ErrorEstimate | None = None) -> LayerStack:
+    """The EXR layers (README's table, :data:`LAYERS`), float32, every value finite: one
+    :class:`~ppm_cl.film.LayerStack`, which :func:`~ppm_cl.film.write_exr` writes without a copy."""
+    own = est is None                     # an estimate made here is dropped array by array as it is copied
+    est = est or r.estimate()
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = est.noise[:, 3] / np.abs(est.bias[:, 3])
     # no hitpoint, or no bound yet: UNDEFINED; no bias at all: the largest float32 (noise only)
     ratio = np.where(np.isnan(ratio), UNDEFINED, np.minimum(ratio, np.finfo(np.float32).max))
-    return {
-        "rgb": img(est.radiance[:, :3]), "bias": img(est.bias[:, :3]), "noise": img(est.noise[:, :3]),
-        "error": img(est.bound[:, :3]), "error_Y": img(est.bound[:, 3]), "bias_Y": img(est.bias[:, 3]),
-        "noise_Y": img(est.noise[:, 3]), "noise_bias_ratio": img(ratio),
-        "laplacian": img(est.laplacian[:, :3]), "radius": img(np.sqrt(r.progressive.bias_radius_sq())),
-        "laplacian_radius": img(np.sqrt(r.progressive.radii()[1])),
-        "photons": img(r.state.s_count), "flagged": img(r.flagged(est).astype(np.float32)),
-    }
+    out = LayerStack(r.height, r.width, list(LAYERS))
+    out["flagged"] = r.flagged(est).astype(np.float32)
+    out["noise_bias_ratio"] = ratio
+    for name, field, sl in (("rgb", "radiance", slice(0, 3)), ("bias", "bias", slice(0, 3)),
+                            ("bias_Y", "bias", 3), ("noise", "noise", slice(0, 3)), ("noise_Y", "noise", 3),
+                            ("error", "bound", slice(0, 3)), ("error_Y", "bound", 3),
+                            ("laplacian", "laplacian", slice(0, 3))):
+        out[name] = getattr(est, field)[:, sl]
+        if own and name in ("rgb", "bias_Y", "noise_Y", "error_Y", "laplacian"):   # its last use
+            setattr(est, field, None)
+    out["radius"] = np.sqrt(r.progressive.bias_radius_sq())
+    out["laplacian_radius"] = np.sqrt(r.progressive.radii()[1])
+    out["photons"] = r.state.s_count
+    return out
 
 
 def metadata(r) -> dict:

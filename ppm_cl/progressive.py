@@ -179,9 +179,8 @@ class Progressive:
         s = self.state
         r2, rl2 = self.radii()
         w = np.asarray(weight, np.float64)
-        phi = w * flux                                               # sum K f Phi W
-        L = self._per_pass(phi, r2, direct)
-        DL = self._per_pass(w * lap, rl2 * rl2, None)
+        L = self._per_pass(flux, r2, direct, w)                      # phi = w flux: sum K f Phi W
+        DL = self._per_pass(lap, rl2 * rl2, None, w)
         t = np.empty_like(L)                                         # scratch: no temporaries
         r2c = r2[:, None]
         s.s_l += L
@@ -195,10 +194,12 @@ class Progressive:
         s.s_q += q
         s.s_qq += np.multiply(q, q, out=t)
         s.s_lq += np.multiply(L, q, out=t)
-        s.s_wy += w @ LUMA
+        wy = w @ LUMA
+        s.s_wy += wy
         s.s_ir2 += 1.0 / r2
+        phi = w * flux if lap_k is not None or self.schedule == "per-pixel" else None   # (else not needed)
+        del w
         if lap_k is not None:
-            wy = w @ LUMA
             a = (phi @ LUMA) / r2 - wy * np.asarray(lap_k, np.float64) / rl2
             b = (r2 - rl2) * DL[:, 3] / r2          # DL was turned into q = R^2 DL in place above
             s.s_a += a
@@ -224,10 +225,16 @@ class Progressive:
             s.scale = self.adapt.scales(self)
 
     @staticmethod
-    def _per_pass(num, denom, direct) -> np.ndarray:
-        """(P, 4) float64 ``num / denom (+ direct)`` with its luminance in the last column."""
+    def _per_pass(num, denom, direct, w=None) -> np.ndarray:
+        """(P, 4) float64 ``num / denom (+ direct)``, or ``w num / denom (+ direct)`` (``w`` float64:
+        the product is float64, as ``w * num`` is, without a temporary), with its luminance in the
+        last column."""
         out = np.empty((len(num), 4))
-        np.divide(num, denom[:, None], out=out[:, :3])
+        if w is None:
+            np.divide(num, denom[:, None], out=out[:, :3])
+        else:
+            np.multiply(w, num, out=out[:, :3])
+            out[:, :3] /= denom[:, None]
         if direct is not None:
             out[:, :3] += direct
         out[:, 3] = out[:, :3] @ LUMA

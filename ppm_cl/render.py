@@ -321,6 +321,8 @@ class Renderer:
                                  self.progressive.radiance()[:, -1])
             g.learn(s)
             self.group.set_emission(*g.tables())
+        if o.mode == "sppm":
+            self._eye = None                 # traced again next pass (ppm keeps its fixed hitpoints)
         return r2, rl2, time.perf_counter() - t1
 
     def step(self) -> dict:

@@ -287,9 +287,9 @@ def write_outputs(r: Renderer, files: OutputSet, reason: str) -> tuple[dict, dic
         jobs = {"json": lambda: _write_text_atomic(files.json, _dumps(meta, indent=2) + "\n"),
                 "checkpoint": lambda: ckpt.save(r, files.checkpoint)}
     else:
-        est = r.estimate()
-        jobs = {"exr": lambda: write_exr(files.exr, outputs.layers(r, est), meta),
-                "png": lambda: write_png(files.png, r.image(est), exposure=r.options.exposure),
+        layers = outputs.layers(r)          # float32 (the estimate's float64 arrays are gone before the writes)
+        jobs = {"exr": lambda: write_exr(files.exr, layers, meta),
+                "png": lambda: write_png(files.png, layers["rgb"], exposure=r.options.exposure),   # = r.image()
                 "checkpoint": lambda: ckpt.save(r, files.checkpoint)}
     written, failed = {}, {}
     w2, f2 = {}, {}
