@@ -89,6 +89,7 @@ inline uint chunk_lo(uint n, int c, int chunks) { return (uint)(((ulong)n * (ulo
             const uint m = counts[g] >> PPM_COUNT_SHIFT;                                         \
             for (uint s = 0; s < m; ++s) {                                                       \
                 const uint i = mode == 2 ? s * slot_stride + g : pool_entry(pool_chunk, slot_stride, g, s); \
+                if (i == PPM_NO_SLOT) continue;     /* (never: the host traces a pass that overflowed again) */ \
                 const uint k = keys[mode == 3 ? i : s * key_stride + j];                         \
                 BODY                                                                             \
             }                                                                                    \
@@ -131,13 +132,16 @@ __kernel void radix_scatter(const int chunks, __global const uint* keys, __globa
                             const uint n_first, __global const uint* n_dev, __global const uint* counts,
                             __global const uint* pool_chunk, const uint key_stride, const uint slot_stride, const uint count_every,
                             const uint count_base, const uint shift, const uint digit_mask,
-                            __global const uint* hist, __global uint* keys_out, __global uint* vals_out)
+                            __global const uint* hist, __global uint* keys_out, __global uint* vals_out,
+                            const uint capacity)
 {
     const int c = get_global_id(0);
     if (c >= chunks) return;
     uint off[RADIX_MAX_BINS];
     for (uint b = 0; b <= digit_mask; ++b) off[b] = hist[b * (uint)chunks + (uint)c];
-    RADIX_FOR_EACH({ const uint p = off[(k >> shift) & digit_mask]++; keys_out[p] = k; vals_out[p] = mode ? i : vals[i]; })
+    /* p < capacity always (the host grows the grid first); the test keeps a mistake from writing past it */
+    RADIX_FOR_EACH({ const uint p = off[(k >> shift) & digit_mask]++;
+                     if (p < capacity) { keys_out[p] = k; vals_out[p] = mode ? i : vals[i]; } })
 }
 
 /* over i in [0, n_max): only i <= n (the sorted count) does anything */
@@ -161,7 +165,7 @@ __kernel void permute_photons(const int n_max, __global const uint* n_dev, __glo
 {
     const uint i = (uint)get_global_id(0);
     const uint n = n_dev[0];
-    if ((int)i >= n_max || i >= n + PPM_PLANE_PAD) return;
+    if ((int)i >= n_max || i >= n + PPM_PLANE_PAD || i >= stride) return;
     if (i >= n) {           /* the gather reads up to PPM_PLANE_PAD past the last run: finite zeros there */
         for (uint q = 0; q < 3u; ++q) spos[i + q * stride] = sflux[i + q * stride] = sdir[i + q * stride] = 0.0f;
         ((__global uint*)spos)[i + 3u * stride] = 0u;
@@ -239,6 +243,7 @@ __kernel void rekey_photons(const int n, const uint index_offset, const uint slo
     const int stored = (int)(ph_info[gid] >> PPM_COUNT_SHIFT);
     for (int k = 0; k < stored; ++k) {
         const uint s = pool_entry(pool_chunk, slot_stride, (uint)gid, (uint)k);
+        if (s == PPM_NO_SLOT) continue;
         const float3 p = ph[3u * s].xyz;
         ph_key[s] = grid_hash(grid_cell(p, grid), mask);
         if (in_lap) ph_lkey[(uint)k * lap_stride + lap_c] = grid_hash(grid_cell(p, lgrid), mask);

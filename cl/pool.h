@@ -36,9 +36,11 @@ inline uint pool_slot(POOL_PARAMS, const uint stride, const uint i, const int k,
     return *chunk_start == PPM_NO_SLOT ? PPM_POOL_STRIPES * pool_region : *chunk_start + r;
 }
 
-/* The pool entry of photon k of path i (a pass that fitted: never PPM_NO_SLOT). */
+/* The pool entry of photon k of path i; PPM_NO_SLOT where its chunk did not fit (never in a pass
+ * the host kept: it traces one that overflowed again). */
 inline uint pool_entry(__global const uint* chunk, const uint stride, const uint i, const uint k)
 {
-    return chunk[(k / PPM_POOL_CHUNK) * stride + i] + k % PPM_POOL_CHUNK;
+    const uint c = chunk[(k / PPM_POOL_CHUNK) * stride + i];
+    return c == PPM_NO_SLOT ? PPM_NO_SLOT : c + k % PPM_POOL_CHUNK;
 }
 #endif

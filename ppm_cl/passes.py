@@ -226,7 +226,7 @@ class PhotonGrid:
             # until the permutation), and so on back
             ok, ov = (sc.keys, sc.vals) if (last - p) % 2 == 0 else (self.pos, self.dir)
             d.launch(self.k_scatter, RADIX_CHUNKS, src_k, src_v, np.int32(mode), np.uint32(n_keys), self.count, *extra,
-                     np.uint32(shift), np.uint32(dmask), sc.hist, ok, ov, local=1)
+                     np.uint32(shift), np.uint32(dmask), sc.hist, ok, ov, np.uint32(self.capacity), local=1)
             src_k, src_v, mode = ok, ov, 0
         d.launch(self.k_starts, n + 1, self.count, src_k, np.uint32(self.table_size), self.cell_start)
         d.launch(self.k_permute, n + PLANE_PAD, self.count, src_v, *_slot_source(src), self.params,
