@@ -116,7 +116,11 @@ __kernel void radix_hist(const int chunks, __global const uint* keys, const int 
     for (uint b = 0; b <= digit_mask; ++b) hist[b * (uint)chunks + (uint)c] = h[b];
 }
 
-__kernel void radix_scan(const int one, __global uint* hist, const uint entries, __global uint* n_dev)
+/* n_dev[1] = the element count, n_dev[0] = the same but at most `capacity`: what every later kernel
+ * reads. The host grows a grid before it is exceeded, so the two are equal where it matters; a
+ * mistake could only truncate a grid, never make a kernel write or read past one. */
+__kernel void radix_scan(const int one, __global uint* hist, const uint entries, __global uint* n_dev,
+                         const uint capacity)
 {
     if (get_global_id(0) != 0) return;
     uint s = 0u;
@@ -125,7 +129,8 @@ __kernel void radix_scan(const int one, __global uint* hist, const uint entries,
         hist[i] = s;
         s += v;
     }
-    n_dev[0] = s;
+    n_dev[0] = min(s, capacity);
+    n_dev[1] = s;
 }
 
 __kernel void radix_scatter(const int chunks, __global const uint* keys, __global const uint* vals, const int mode,
@@ -139,7 +144,8 @@ __kernel void radix_scatter(const int chunks, __global const uint* keys, __globa
     if (c >= chunks) return;
     uint off[RADIX_MAX_BINS];
     for (uint b = 0; b <= digit_mask; ++b) off[b] = hist[b * (uint)chunks + (uint)c];
-    /* p < capacity always (the host grows the grid first); the test keeps a mistake from writing past it */
+    /* p < capacity always (the host grows the grid first); the test keeps a mistake from writing past it
+     * (radix_scan) */
     RADIX_FOR_EACH({ const uint p = off[(k >> shift) & digit_mask]++;
                      if (p < capacity) { keys_out[p] = k; vals_out[p] = mode ? i : vals[i]; } })
 }

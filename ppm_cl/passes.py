@@ -157,7 +157,7 @@ class PhotonGrid:
         self.device, self.table_size = device, int(table_size)
         self.mask = np.uint32(table_size - 1)
         self.cell_start = _zeros(device, (table_size + 1) * 4)
-        self.count = _zeros(device, 4)
+        self.count = _zeros(device, 8)              # photons in the grid; all the last build's sort found
         self.scratch = scratch if scratch is not None else GridScratch(device, capacity)
         self.grown = 0
         self.n = 0                                  # photons of the last build
@@ -215,12 +215,14 @@ class PhotonGrid:
         for p, (shift, dmask) in enumerate(self.digits):
             d.launch(self.k_hist, RADIX_CHUNKS, src_k, np.int32(mode), np.uint32(n_keys), self.count, *extra,
                      np.uint32(shift), np.uint32(dmask), sc.hist, local=1)
-            d.launch(self.k_scan, 1, sc.hist, np.uint32((dmask + 1) * RADIX_CHUNKS), self.count, local=1)
+            d.launch(self.k_scan, 1, sc.hist, np.uint32((dmask + 1) * RADIX_CHUNKS), self.count,
+                     np.uint32(self.capacity), local=1)
             if p == 0:
-                n = self.read_count()          # the photons to sort: grow before any is written
+                n = int(d.read(self.count, 2, np.uint32)[1])     # the photons to sort: grow before any is written
                 if n > self.capacity:
                     self._alloc(int(np.ceil(n * CAPACITY_MARGIN)))
                     self.grown += 1
+                    cl.enqueue_copy(d.queue, self.count, np.array([n], np.uint32))   # (the scan capped it)
                 sc = self.scratch
             # the last pass sorts into the scratch, the one before it into this grid's planes (unused
             # until the permutation), and so on back

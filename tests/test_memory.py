@@ -58,12 +58,12 @@ def test_grid_growth_before_the_scatter_keeps_every_photon(monkeypatch):
     tiny, est_t = _render(monkeypatch, 4, passes=2, grid_cap=64)
     norm, est_n = _render(monkeypatch, 4, passes=2)
     kt, kn = tiny.pass_kernels, norm.pass_kernels
-    assert kt.grid.grown == 1 and kt.lgrid.grown == 1 and kn.grid.grown == 0 and kn.lgrid.grown == 0
-    assert kt.grid.capacity >= kt.grid.n > 64 and kt.lgrid.capacity >= kt.lgrid.n > 64
     for a, b in ((kt.grid.read(), kn.grid.read()), (kt.lgrid.read(), kn.lgrid.read())):
         for name in a:
             assert np.array_equal(a[name], b[name]), name
     assert np.array_equal(est_t.radiance, est_n.radiance) and np.array_equal(est_t.bound, est_n.bound, equal_nan=True)
+    assert kt.grid.grown == 1 and kt.lgrid.grown == 1 and kn.grid.grown == 0 and kn.lgrid.grown == 0
+    assert kt.grid.capacity >= kt.grid.n > 64 and kt.lgrid.capacity >= kt.lgrid.n > 64
 
 
 def test_device_bytes_at_one_million_photons():
