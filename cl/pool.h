@@ -12,9 +12,11 @@
  * sorted grids, and the image, are the same bit for bit.
  *
  * A chunk that does not fit in its stripe's region is PPM_NO_SLOT in the table and its photons go to
- * the spill entry (PPM_POOL_STRIPES * region, one past the last, never read), but the counter still
- * counts it, so the host sees what the pass needed, grows the pool and traces the pass again (the
- * same random numbers, so the same photons): no photon is ever dropped.
+ * the stripe's spill entry (after the regions: PPM_POOL_STRIPES * region + stripe *
+ * PPM_POOL_COUNTER_STRIDE, apart so that the cores do not share its cache lines; never read), but the
+ * counter still counts it, so the host sees what the pass needed, grows the pool and traces the pass
+ * again (the same random numbers, so the same photons): no photon is ever dropped. Without the image
+ * (sensors only) the pool has no region at all and every photon goes there.
  */
 #ifndef PPM_POOL_H
 #define PPM_POOL_H
@@ -27,13 +29,14 @@
 inline uint pool_slot(POOL_PARAMS, const uint stride, const uint i, const int k, uint* chunk_start)
 {
     const uint q = (uint)k / PPM_POOL_CHUNK, r = (uint)k % PPM_POOL_CHUNK;
+    const uint stripe = (uint)get_group_id(0) % PPM_POOL_STRIPES;
     if (r == 0u) {
-        const uint stripe = (uint)get_group_id(0) % PPM_POOL_STRIPES;
         const uint e = atomic_inc(pool_ctr + stripe * PPM_POOL_COUNTER_STRIDE) * PPM_POOL_CHUNK;
         *chunk_start = e < pool_region && pool_region - e >= PPM_POOL_CHUNK ? stripe * pool_region + e : PPM_NO_SLOT;
         pool_chunk[q * stride + i] = *chunk_start;
     }
-    return *chunk_start == PPM_NO_SLOT ? PPM_POOL_STRIPES * pool_region : *chunk_start + r;
+    return *chunk_start != PPM_NO_SLOT ? *chunk_start + r
+                                       : PPM_POOL_STRIPES * pool_region + stripe * PPM_POOL_COUNTER_STRIDE;
 }
 
 /* The pool entry of photon k of path i; PPM_NO_SLOT where its chunk did not fit (never in a pass

@@ -47,6 +47,9 @@ POOL_INITIAL_PER_PATH = 4
 CAPACITY_MARGIN = 1.25
 #: "No pool entry": a chunk that did not fit (the pass is traced again into a larger pool).
 NO_SLOT = 0xFFFFFFFF
+#: Entries after the pool's stripes where the photons of chunks that did not fit go (one per stripe,
+#: POOL_COUNTER_STRIDE apart; never read).
+POOL_SPILL = POOL_STRIPES * POOL_COUNTER_STRIDE
 
 #: Work-items of the radix sort's histogram and scatter kernels (each sorts one chunk).
 RADIX_CHUNKS = 64

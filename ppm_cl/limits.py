@@ -9,14 +9,14 @@ when one buffer exceeds the device's ``max_mem_alloc_size``, the sum exceeds its
 numbers and the largest photon count that would fit, e.g. (a device-info object with 8 GiB of global
 memory and 2 GiB per allocation, ``host_memory=None``)::
 
-    photons_per_pass = 50000000 needs a 8.94 GiB photon buffer (200000001 entries x 48 B), but device
+    photons_per_pass = 50000000 needs a 8.94 GiB photon buffer (200000128 entries x 48 B), but device
     'fake-gpu' allows at most 2 GiB per allocation (max_mem_alloc_size); total 21.6 GiB
-    (23239922372 B) > global memory 8 GiB of device 'fake-gpu' (global_mem_size); at most 11184808
+    (23239928976 B) > global memory 8 GiB of device 'fake-gpu' (global_mem_size); at most 11184776
     photons per pass fit at 1920x1080 (--photons-per-pass)
 
 The sizes mirror ``passes.py`` (keep them in step when it changes); E = the photon pool's entries
-(``POOL_INITIAL_PER_PATH`` = 4 per path to begin with, never more than a pass can store, plus one
-spill entry), T = ``next_pow2(2 N)`` (at least 1024) the hash-table size:
+(``POOL_INITIAL_PER_PATH`` = 4 per path to begin with, never more than a pass can store, plus
+``POOL_SPILL`` spill entries), T = ``next_pow2(2 N)`` (at least 1024) the hash-table size:
 
 ================================  =====================================================
 buffer                            bytes
@@ -44,7 +44,7 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-from .constants import (F4, POOL_CHUNK, POOL_COUNTER_STRIDE, POOL_INITIAL_PER_PATH, POOL_STRIPES, RADIX_CHUNKS,
+from .constants import (F4, POOL_CHUNK, POOL_COUNTER_STRIDE, POOL_INITIAL_PER_PATH, POOL_SPILL, POOL_STRIPES, RADIX_CHUNKS,
                         RADIX_MAX_BINS, next_pow2, plane_stride, pool_region, pool_region_max)
 from .layouts import MATERIAL
 
@@ -103,8 +103,8 @@ def resources(width: int, height: int, photons_per_pass: int, photon_slots: int,
     r.add("hitpoints (float4)", P, F4, copies=4)
     r.add("per-pixel radius^2 (float)", P, 4, copies=2)
     r.add("gather output (float4)", P, F4, copies=2)
-    r.add("photon pool (3 float4)", E + 1, 3 * F4)
-    r.add("photon pool keys (uint)", E + 1, U32)
+    r.add("photon pool (3 float4)", E + POOL_SPILL, 3 * F4)
+    r.add("photon pool keys (uint)", E + POOL_SPILL, U32)
     r.add("photon pool table (uint)", N * -(-int(photon_slots) // POOL_CHUNK), U32)
     r.add("photon pool counters (uint)", POOL_STRIPES * POOL_COUNTER_STRIDE, U32)
     r.add("Laplacian grid keys (uint)", SL, U32)
@@ -117,7 +117,7 @@ def resources(width: int, height: int, photons_per_pass: int, photon_slots: int,
         r.add(f"{name} grid flux (3 float planes)", stride, 3 * 4)
         r.add(f"{name} grid directions (3 float planes)", stride, 3 * 4)
         r.add(f"{name} grid cell starts (uint)", T + 1, U32)
-        r.add(f"{name} grid count (uint)", 1, U32)
+        r.add(f"{name} grid count (2 uint)", 2, U32)
     if scene is not None:
         _scene_buffers(r, scene)
     r.host_bytes = host_bytes(P, S, T)

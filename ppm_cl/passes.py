@@ -25,7 +25,7 @@ import pyopencl as cl
 from . import smoothing
 from . import constants
 from .constants import (CAPACITY_MARGIN, F4, GUIDED_GROUPS_PER_GATHER, PLANE_PAD, POOL_CHUNK, POOL_COUNTER_STRIDE,
-                        POOL_STRIPES, RADIX_CHUNKS, RADIX_MAX_BINS, RADIX_MAX_BITS, SEGMENT_MASK, laplacian_subset,
+                        POOL_SPILL, POOL_STRIPES, RADIX_CHUNKS, RADIX_MAX_BINS, RADIX_MAX_BITS, SEGMENT_MASK, laplacian_subset,
                         next_pow2, plane_stride, pool_region, pool_region_max)
 from .device import Device
 from .scene.buffers import DeviceScene
@@ -315,7 +315,7 @@ class PassKernels:
         self.mask = np.uint32(table - 1)
         self.hp_pos, self.hp_nrm, self.hp_wgt, self.direct = (dev.empty(P * F4) for _ in range(4))
         # the photon pool (cl/pool.h): entries of 3 float4 (ph) and a radiance key (ph_key), stripes of
-        # pool_region entries, one spill entry after them; per path the start of each of its chunks
+        # pool_region entries, the spill entries after them; per path the start of each of its chunks
         per_path = constants.POOL_INITIAL_PER_PATH if self.pool_per_path is None else self.pool_per_path
         self.pool_region_max = pool_region_max(N, self.photon_slots, dev.local_size)
         self.pool_region = min(pool_region(per_path * N), self.pool_region_max) if self.surface_grids else 0
@@ -350,7 +350,7 @@ class PassKernels:
         self.cam = camera_vectors(self.scene, self.width, self.height)
 
     def _alloc_pool(self) -> None:
-        entries = POOL_STRIPES * self.pool_region + 1          # + the spill entry
+        entries = POOL_STRIPES * self.pool_region + POOL_SPILL  # + the spill entries
         _check_alloc(self.device, 3 * F4 * entries, "the photon pool")
         self.ph = self.device.empty(3 * F4 * entries)          # entry s: float4 3s .. 3s + 2
         self.ph_key = self.device.empty(4 * entries)
@@ -531,7 +531,7 @@ class PassKernels:
         k = np.arange(len(path)) - np.repeat(np.cumsum(counts) - counts, counts)
         table = d.read(self.pool_chunk, (-(-self.photon_slots // POOL_CHUNK), N), np.uint32)
         entry = table[k // POOL_CHUNK, path].astype(np.int64) + k % POOL_CHUNK
-        entries = POOL_STRIPES * self.pool_region + 1
+        entries = POOL_STRIPES * self.pool_region + POOL_SPILL
         ph = d.read(self.ph, (entries, 3, 4), np.float32)[entry]
         return {"path": path, "k": k, "entry": entry, "pos": ph[:, 0, :3], "pow": ph[:, 1, :3], "dir": ph[:, 2, :3],
                 "emitter": ph[:, 0, 3].astype(np.int64), "key": d.read(self.ph_key, entries, np.uint32)[entry]}

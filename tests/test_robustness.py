@@ -61,7 +61,7 @@ def test_resource_error_names_the_numbers():
         check_resources(FAKE, 1920, 1080, 50_000_000, 6, host_memory=None)
     msg = str(e.value)
     assert isinstance(e.value, ValueError)
-    for part in ("photons_per_pass = 50000000 needs a 8.94 GiB photon buffer (200000001 entries x 48 B)",
+    for part in ("photons_per_pass = 50000000 needs a 8.94 GiB photon buffer (200000128 entries x 48 B)",
                  "device 'fake-gpu' allows at most 2 GiB per allocation (max_mem_alloc_size)",
                  "total ", "> global memory 8 GiB", "photons per pass fit at 1920x1080"):
         assert part in msg, (part, msg)
