@@ -18,6 +18,8 @@ Segments are counted by the photon kernel itself (one uint per photon, read back
     python scripts/bench_pass.py            # cornell-caustics, smallppm; 512x384, 1024x768; 100k..1M
     python scripts/bench_pass.py --quick    # 512x384 only, 100k and 200k photons, 3 passes
     python scripts/bench_pass.py --scenes scenes/smallppm.toml --res 512x384 --photons 200k,1M --passes 8
+    python scripts/bench_pass.py --scenes scenes/smallppm.toml --res 512x384 --photons 200k,1M --passes 16 \
+        --baseline /tmp/base        # another version (git archive COMMIT | tar -x -C /tmp/base), interleaved
 
 Scaling sweeps (smallppm; a table, --json and a stacked-bar chart --plot, as in docs/performance.md):
 
@@ -34,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import sys
 import time
@@ -91,8 +94,9 @@ def reset_peak_rss() -> bool:
 class Runner:
     """One Renderer whose passes are timed stage by stage."""
 
-    def __init__(self, scene, resolution, photons, device=None, **options):
+    def __init__(self, scene, resolution, photons, device=None, renderer=None, **options):
         from ppm_cl.render import Renderer
+        Renderer = renderer or Renderer
         t0 = time.perf_counter()
         self.r = Renderer(scene, device=device, resolution=resolution, photons_per_pass=photons,
                           passes=10**9, **options)
@@ -175,6 +179,38 @@ def run_config(scene, res, photons, passes, device=None, **options) -> dict:
     s.update(scene=Path(scene).stem, resolution=list(res), device_bytes=run.device_bytes)
     del run
     return s
+
+
+def baseline_renderer(tree: str):
+    """The Renderer class of another version's source tree, imported as the package ``ppm_cl_base``
+    next to this one (relative imports only, so both live in one process; each finds its own
+    ``cl/`` next to its package)."""
+    import importlib
+    import importlib.util
+    init = Path(tree).resolve() / "ppm_cl" / "__init__.py"
+    spec = importlib.util.spec_from_file_location("ppm_cl_base", init, submodule_search_locations=[str(init.parent)])
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["ppm_cl_base"] = mod
+    spec.loader.exec_module(mod)
+    return importlib.import_module("ppm_cl_base.render").Renderer
+
+
+def run_ab(scene, res, photons, passes, tree, device=None, **options) -> dict:
+    """This tree's renderer and the baseline's (``tree``) in one process, their passes interleaved
+    (the order alternating), so that both see the same machine load: {"this": row, "baseline": row}."""
+    runs = {"baseline": Runner(scene, res, photons, device, renderer=baseline_renderer(tree), **options),
+            "this": Runner(scene, res, photons, device, **options)}
+    for run in runs.values():
+        run.step(keep=False)
+    for p in range(passes):
+        for name in (list(runs) if p % 2 == 0 else list(runs)[::-1]):
+            runs[name].step()
+    out = {}
+    for name, run in runs.items():
+        s = run.summary()
+        s.update(scene=f"{Path(scene).stem} ({name})", resolution=list(res), device_bytes=run.device_bytes)
+        out[name] = s
+    return out
 
 
 def print_table(rows: list[dict], file=sys.stdout, with_triangles: bool = False):
@@ -312,6 +348,9 @@ def main(argv=None):
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="a RenderOptions field, e.g. photon_slots=16")
     ap.add_argument("--scaling", choices=sorted(SWEEPS), default=None, help="run a scaling sweep on smallppm")
     ap.add_argument("--plot", default=None, help="with --scaling: write a chart (PNG) here")
+    ap.add_argument("--baseline", default=None, metavar="TREE",
+                    help="also time another version's source tree (git archive COMMIT | tar -x -C TREE) in the same "
+                         "process, passes interleaved; prints both and this / baseline")
     args = ap.parse_args(argv)
     if args.scaling:
         print(device_line(args.device), flush=True)
@@ -332,6 +371,27 @@ def main(argv=None):
     scenes = [str(ROOT / s) if not Path(s).is_absolute() and (ROOT / s).exists() else s for s in args.scenes.split(",")]
     print(device_line(args.device), flush=True)
     rows = []
+    if args.baseline:
+        for scene in scenes:
+            for wh in res:
+                for n in photons:
+                    ab = run_ab(scene, wh, n, passes, args.baseline, args.device, estimate_error=not args.no_estimate,
+                                **parse_sets(args.set))
+                    rows += [ab["baseline"], ab["this"]]
+                    b, t = ab["baseline"], ab["this"]
+                    ratio = {k: t["stage_seconds"][k] / b["stage_seconds"][k] if b["stage_seconds"][k] else float("nan")
+                             for k in STAGES}
+                    print(f"  {Path(scene).stem} {wh[0]}x{wh[1]} {fmt_count(n)}: this / baseline pass "
+                          f"{t['pass_seconds'] / b['pass_seconds']:.3f}, cpu {t['cpu_seconds'] / b['cpu_seconds']:.3f}; "
+                          + ", ".join(f"{k} {v:.2f}" for k, v in ratio.items()), flush=True)
+        print()
+        print_table(rows)
+        print(f"\nmedian of {passes} interleaved passes each after one warm-up pass; load average "
+              f"{os.getloadavg()[0]:.2f}")
+        if args.json:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps(rows, indent=1))
+        return
     for scene in scenes:
         for wh in res:
             for n in photons:
