@@ -11,7 +11,7 @@ memory and 2 GiB per allocation, ``host_memory=None``)::
 
     photons_per_pass = 50000000 needs a 8.94 GiB photon buffer (200000128 entries x 48 B), but device
     'fake-gpu' allows at most 2 GiB per allocation (max_mem_alloc_size); total 21.6 GiB
-    (23239928976 B) > global memory 8 GiB of device 'fake-gpu' (global_mem_size); at most 11184776
+    (23239928984 B) > global memory 8 GiB of device 'fake-gpu' (global_mem_size); at most 11184776
     photons per pass fit at 1920x1080 (--photons-per-pass)
 
 The sizes mirror ``passes.py`` (keep them in step when it changes); E = the photon pool's entries
@@ -94,7 +94,6 @@ def resources(width: int, height: int, photons_per_pass: int, photon_slots: int,
               laplacian_every: int = 8, scene=None) -> Resources:
     """The buffers of :class:`~ppm_cl.passes.PassKernels` (and of the scene, if given)."""
     P, N = int(width) * int(height), int(photons_per_pass)
-    S = N * int(photon_slots)
     L = max(int(laplacian_every), 1)
     SL = -(-N // L) * int(photon_slots)
     T = next_pow2(2 * N)
@@ -120,15 +119,19 @@ def resources(width: int, height: int, photons_per_pass: int, photon_slots: int,
         r.add(f"{name} grid count (2 uint)", 2, U32)
     if scene is not None:
         _scene_buffers(r, scene)
-    r.host_bytes = host_bytes(P, S, T)
+    r.host_bytes = host_bytes(P)
     return r
 
 
-def host_bytes(pixels: int, slots: int, table: int) -> int:
-    """Host memory at the peak of a pass, measured with tracemalloc: the float64 progressive state
-    (46 doubles = 368 B per pixel) plus the pass's and the estimate's temporaries (~400 B per
-    pixel), the two key arrays and PhotonGrid.build's sort (~32 B per slot), the bucket counts."""
-    return 800 * pixels + 32 * slots + 12 * table
+#: Host bytes per pixel at the peak of a render: the float64 progressive state (54 doubles, 432 B)
+#: and the estimate and outputs at the end (512x384: 176 MiB of numpy at the peak, tracemalloc).
+HOST_BYTES_PER_PIXEL = 950
+
+
+def host_bytes(pixels: int) -> int:
+    """Host memory at the peak of a render (:data:`HOST_BYTES_PER_PIXEL` a pixel); the host holds no
+    photon data (the grids are built on the device)."""
+    return HOST_BYTES_PER_PIXEL * int(pixels)
 
 
 def _scene_buffers(r: Resources, scene) -> None:
@@ -220,8 +223,8 @@ def _problems(lim: _Limits, width: int, height: int, n: int, slots: int, lap_eve
     host_short = bool(lim.host_memory) and need > lim.host_memory
     if host_short:
         parts = (["the device buffers (a CPU device's live in host memory)"] if lim.cpu else []) + [
-            f"~800 B per pixel ({width}x{height}) for the float64 progressive state and its temporaries",
-            f"~32 B per photon slot ({S}) for the grid keys and their sort"]
+            f"~{HOST_BYTES_PER_PIXEL} B per pixel ({width}x{height}) for the float64 progressive state, the "
+            f"estimate and the outputs"]
         problems.append(f"the host needs about {fmt_bytes(need)} ({' + '.join(parts)}) > host memory "
                         f"{fmt_bytes(lim.host_memory)}")
     return problems, device_short, host_short, r
