@@ -279,10 +279,16 @@ class Progressive:
             s.scale = self.adapt.scales(self)
 
     @staticmethod
-    def _per_pass(num, denom, direct) -> np.ndarray:
-        """(P, 4) float64 ``num / denom (+ direct)`` with its luminance in the last column."""
+    def _per_pass(num, denom, direct, w=None) -> np.ndarray:
+        """(P, 4) float64 ``num / denom (+ direct)``, or ``w num / denom (+ direct)`` (``w`` float64:
+        the product is float64, as ``w * num`` is, without a temporary), with its luminance in the
+        last column."""
         out = np.empty((len(num), 4))
-        np.divide(num, denom[:, None], out=out[:, :3])
+        if w is None:
+            np.divide(num, denom[:, None], out=out[:, :3])
+        else:
+            np.multiply(w, num, out=out[:, :3])
+            out[:, :3] /= denom[:, None]
         if direct is not None:
             out[:, :3] += direct
         out[:, 3] = out[:, :3] @ LUMA
