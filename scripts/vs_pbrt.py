@@ -174,6 +174,7 @@ def chart(result: dict, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
     names = list(result["scenes"])
     fig, axes = plt.subplots(len(names), 3, figsize=(13, 3.6 * len(names)), squeeze=False)
     for i, name in enumerate(names):
@@ -187,6 +188,7 @@ def chart(result: dict, path: Path) -> None:
                 ax.loglog([r["cpu2"] for r in runs], [r[m] for r in runs], "o-", label=f"ppm-cl {v}")
             ax.set_title(f"{name}: {LABEL[m]}", fontsize=9)
             ax.set_xlabel("CPU seconds / 2 (whole process)")
+            ax.xaxis.set_minor_formatter(NullFormatter())
             ax.grid(True, which="both", alpha=0.3)
             ax.legend(fontsize=7)
     fig.tight_layout()
