@@ -73,7 +73,8 @@ eye ray's, identical in both renders. Writes
 ``--pixels`` and ``--edges`` do the same for the pixel samples (``pixel_sampling`` independent
 against sobol, issue 15) and the edge rays (``edge_rays`` 0 against 4, issue 16 part 3) on
 ``ADAPT_SCENES``, but over every pixel, those that see emission included: the eye ray is what they
-change. Write ``OUT/pixels.{json,md}``, ``OUT/edges.{json,md}``.
+change. Write ``OUT/pixels.{json,md}``, ``OUT/edges.{json,md}``; ``--combined`` the adaptive radius
+and the edge rays together against neither (``OUT/combined.{json,md}``).
 
 ``--guided`` does the same for guided emission (``guided_emission``, issue 16 part 2) on
 ``GUIDED_SCENES``, the shipped scenes with more than one light plus ``doorway`` (most of its light
@@ -618,7 +619,8 @@ GUIDED_SCENES = {
 }
 #: mode: (the option each comparison switches, its value off, on; whether pixels that see emission count)
 SWITCH = {"adaptive": ("adaptive_radius", False, True, False), "guided": ("guided_emission", False, True, False),
-          "pixels": ("pixel_sampling", "independent", "sobol", True), "edges": ("edge_rays", 0, 4, True)}
+          "pixels": ("pixel_sampling", "independent", "sobol", True), "edges": ("edge_rays", 0, 4, True),
+          "combined": (("adaptive_radius", "edge_rays"), (False, 0), (True, 4), True)}
 #: --pixels / --edges compare on ADAPT_SCENES at the other default (edges: with sobol pixel samples)
 
 
@@ -644,8 +646,9 @@ def adapt_run(name, res, extra, L, photons, passes, value, seed, switch="adaptiv
     sampling's comparisons, whose point is the eye ray); at the end the bound's coverage over the
     covered pixels (those).  ``switch = value`` is the option compared."""
     from ppm_cl.estimate import estimate
+    opts = dict(zip(switch, value)) if isinstance(switch, tuple) else {switch: value}
     r = Renderer(ROOT / "scenes" / f"{name}.toml", passes=passes, photons_per_pass=photons, resolution=res,
-                 seed=seed, **{switch: value}, **extra)
+                 seed=seed, **opts, **extra)
     t, e = [], []
     for _ in range(passes):
         r.step()
@@ -719,7 +722,8 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
               f"{what}; reference: {note}", flush=True)
     title = {"adaptive": "adaptive radius", "guided": "guided emission",
              "pixels": "pixel samples: independent (off) / sobol (on), every pixel",
-             "edges": "edge rays: 0 (off) / 4 (on), every pixel"}[mode]
+             "edges": "edge rays: 0 (off) / 4 (on), every pixel",
+             "combined": "adaptive radius and 4 edge rays together, off / on, every pixel"}[mode]
     col = "Q learnt (power share)" if mode == "guided" else "s (5/50/95 %)"
     lines = [f"{title}, {passes} passes of {a.photons} photons per render, seed {a.first_seed}; "
              f"RMSE of the luminance at equal time (the faster render's end)", "",
@@ -782,8 +786,10 @@ def main(argv=None) -> int:
                     help="Sobol pixel samples against independent ones at equal time (ADAPT_SCENES, every pixel)")
     ap.add_argument("--edges", action="store_true",
                     help="edge_rays = 4 against 0 at equal time (ADAPT_SCENES, every pixel)")
+    ap.add_argument("--combined", action="store_true",
+                    help="adaptive_radius and edge_rays = 4 together against neither (ADAPT_SCENES, every pixel)")
     a = ap.parse_args(argv)
-    for mode in ("pixels", "edges"):
+    for mode in ("pixels", "edges", "combined"):
         if getattr(a, mode):
             if a.scenes and set(a.scenes) - set(ADAPT_SCENES):
                 raise SystemExit(f"--{mode} scenes: choose from {sorted(ADAPT_SCENES)}")
