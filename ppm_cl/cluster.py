@@ -122,7 +122,7 @@ def refuse_unsplittable(o: RenderOptions) -> None:
         raise OptionError("--cluster with adaptive_radius = true: each block's radius scale comes from the merged "
                           "statistics of every block before it, so blocks cannot run ahead on the workers; render "
                           "without --cluster or without adaptive_radius")
-    if o.edge_rays and o.mode == "sppm":
+    if o.edge_rays_on:
         raise OptionError(f"--cluster with edge_rays = {o.edge_rays}: each block's edge-ray pixels come from the merged "
                           "statistics of every block before it, so blocks cannot run ahead on the workers; render "
                           "without --cluster or with edge_rays = 0")

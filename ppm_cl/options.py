@@ -309,6 +309,11 @@ class RenderOptions:
         return not self.image
 
     @property
+    def edge_rays_on(self) -> bool:
+        """Whether the eye pass traces edge rays: ``edge_rays`` > 0 in ``sppm`` with an image."""
+        return self.edge_rays > 0 and self.mode == "sppm" and not self.no_image
+
+    @property
     def pass_cap(self) -> float:
         """``passes``, or 64 without an error target; with a target only ``max_time`` or an
         explicit ``passes`` caps the render."""

@@ -74,7 +74,7 @@ class PassGroup:
                 eye_depth=o.eye_depth, photon_depth=o.photon_depth, laplacian_every=o.laplacian_every,
                 laplacian=o.estimate_error, dscene=DeviceScene(dev, scene, bvh=bvh),
                 sensor_set=sensor_set, sensor_slots=o.sensor_slots, surface_grids=not o.no_image,
-                edge_rays=o.edge_rays if o.mode == "sppm" else 0))
+                edge_rays=o.edge_rays if o.edge_rays_on else 0))
         self._pool = ThreadPoolExecutor(len(self.kernels)) if len(self.kernels) > 1 else None
 
     def each(self, fn) -> list:
@@ -183,8 +183,7 @@ class Renderer:
             adapt = RadiusAdaptation(self.radiance_kernel.k2, o.block_passes, o.alpha, shape=(self.height, self.width),
                                      dilate=self.flag_dilation)
         self.progressive = Progressive(state, o.radius_schedule, o.alpha, o.alpha_laplacian, adapt)
-        self.edge_rays = o.edge_rays > 0 and o.mode == "sppm" and not o.no_image
-        if self.edge_rays and state.edge.any():     # a resumed render: the current block's marks
+        if o.edge_rays_on and state.edge.any():     # a resumed render: the current block's marks
             self.group.set_edge_pixels(state.edge > 0)
         self.guided = None
         if o.guided_emission:               # ppm_cl/guided.py: after the pilot passes, which emit by power
@@ -381,7 +380,7 @@ class Renderer:
                                 o.photons_per_pass, emission=eye.direct)
         if sg is not None:
             self.sensors.update(sg, j, o.photons_per_pass)
-        if self.edge_rays and j % o.block_passes == 0:     # the next block's edge-ray pixels
+        if o.edge_rays_on and j % o.block_passes == 0:     # the next block's edge-ray pixels
             from .footprint import edge_pixels
             st.edge = edge_pixels(st).astype(np.float64)
             self.group.set_edge_pixels(st.edge > 0)

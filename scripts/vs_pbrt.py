@@ -265,8 +265,9 @@ def main(argv=None) -> int:
                     curves.append(c)
                     sources.append(Path(path).name)
             for v in runs:
-                ratios(runs[v], curves, "seconds" if pbrt_bin else "cpu2")   # a shipped curve's wall time is another load's
                 ratios(runs[v], curves, "cpu2")
+                if pbrt_bin:          # the wall clock only against a pbrt of the same run: a shipped curve's is another load's
+                    ratios(runs[v], curves, "seconds")
             result["scenes"][name] = {"res": s["res"], "reference": Path(s["ref"]).name, "pbrt": curves,
                                       "pbrt_sources": sources, "ppmcl": runs}
     result["loadavg_end"] = os.getloadavg()

@@ -46,6 +46,21 @@ def small_render(scene, passes: int = 4, **kw):
     return r, layers(r), recs
 
 
+#: A grey (albedo 0.5) diffuse 4 x 4 floor at y = 0 facing +y, as TOML: the point-plane scenes' surface.
+GREY_FLOOR = """
+[materials.grey]
+type = "diffuse"
+albedo = 0.5
+
+[[shapes]]
+type = "quad"
+material = "grey"
+corner = [-2.0, 0.0, -2.0]
+u = [0.0, 0.0, 4.0]
+v = [4.0, 0.0, 0.0]
+"""
+
+
 def closed_box_walls(material: str) -> str:
     """The six inward quads of the closed box [-1, 1]^3 in ``material``, as ``[[shapes]]`` TOML."""
     walls = []

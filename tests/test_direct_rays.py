@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import write_scene
+from conftest import GREY_FLOOR, write_scene
 
 from ppm_cl.options import OptionError, RenderOptions
 from ppm_cl.render import Renderer
@@ -116,24 +116,13 @@ def test_point_plane_render_is_the_closed_form_within_its_noise(pixel_sampling):
 
 
 POINT_PLANE_BODY = """
-    [camera]
-    position = [0.0, 3.0, 0.0]
-    look_at = [0.0, 0.0, 0.0]
-    up = [0.0, 0.0, -1.0]
-    fov = 50.0
-    resolution = [32, 32]
-
-    [materials.grey]
-    type = "diffuse"
-    albedo = 0.5
-
-    [[shapes]]
-    type = "quad"
-    material = "grey"
-    corner = [-2.0, 0.0, -2.0]
-    u = [0.0, 0.0, 4.0]
-    v = [4.0, 0.0, 0.0]
-    """
+[camera]
+position = [0.0, 3.0, 0.0]
+look_at = [0.0, 0.0, 0.0]
+up = [0.0, 0.0, -1.0]
+fov = 50.0
+resolution = [32, 32]
+""" + GREY_FLOOR
 
 
 def test_a_light_on_the_surface_gives_no_nan(tmp_path):
@@ -183,32 +172,21 @@ def test_rays_and_photons_agree_on_the_cornell_box():
 # --- (c) an area light: unbiased against its closed form ----------------------------------------
 
 AREA_PLANE = """
-    [camera]
-    position = [0.0, 3.0, 1.2]
-    look_at = [0.0, 0.0, 0.0]
-    up = [0.0, 1.0, 0.0]
-    fov = 40.0
-    resolution = [24, 24]
-
-    [materials.grey]
-    type = "diffuse"
-    albedo = 0.5
-
-    [[shapes]]
-    type = "quad"
-    material = "grey"
-    corner = [-2.0, 0.0, -2.0]
-    u = [0.0, 0.0, 4.0]
-    v = [4.0, 0.0, 0.0]
-
-    # 0.6 x 0.4 at y = 0.5, emitting down (u x v = x x z = -y); its back is black
-    [[lights]]
-    type = "area"
-    radiance = 10.0
-    corner = [-0.3, 0.5, -0.2]
-    u = [0.6, 0.0, 0.0]
-    v = [0.0, 0.0, 0.4]
-    """
+[camera]
+position = [0.0, 3.0, 1.2]
+look_at = [0.0, 0.0, 0.0]
+up = [0.0, 1.0, 0.0]
+fov = 40.0
+resolution = [24, 24]
+""" + GREY_FLOOR + """
+# 0.6 x 0.4 at y = 0.5, emitting down (u x v = x x z = -y); its back is black
+[[lights]]
+type = "area"
+radiance = 10.0
+corner = [-0.3, 0.5, -0.2]
+u = [0.6, 0.0, 0.0]
+v = [0.0, 0.0, 0.4]
+"""
 
 
 def test_area_light_is_unbiased_against_lambert(tmp_path):

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import write_scene
+from conftest import GREY_FLOOR, write_scene
 from ppm_cl import checkpoint
 from ppm_cl.guided import GuidedEmission
 from ppm_cl.options import OptionError
@@ -37,15 +37,7 @@ look_at = [0.0, 0.0, 0.0]
 up = [0.0, 0.0, -1.0]
 fov = 50.0
 resolution = [32, 32]
-[materials.grey]
-type = "diffuse"
-albedo = 0.5
-[[shapes]]
-type = "quad"
-material = "grey"
-corner = [-2.0, 0.0, -2.0]
-u = [0.0, 0.0, 4.0]
-v = [4.0, 0.0, 0.0]
+""" + GREY_FLOOR + """
 [[lights]]
 type = "point"
 position = [-0.5, 1.0, 0.0]
