@@ -44,6 +44,7 @@ from typing import Callable
 
 import numpy as np
 
+from .constants import GRAZING_COS
 from .scene.types import AreaLight, PointLight, SpotLight
 
 #: The numpy Philox streams of the area-light samples (keyed with the seed and the pass): at the
@@ -242,7 +243,7 @@ class DirectLight:
             r, r2 = np.where(near, 1.0, r), np.where(near, 1.0, r2)
             cx = np.einsum("...k,...k->...", d, np.broadcast_to(normals[:, None, :], d.shape)) / r
             cy = -np.einsum("...k,...k->...", d, ny) / r
-            g = np.where((cx > 0) & (cy > 0) & ~near, cx * cy / r2, 0.0)
+            g = np.where((cx > GRAZING_COS) & (cy > GRAZING_COS) & ~near, cx * cy / r2, 0.0)
             sel = np.flatnonzero(g.ravel() > 0)
             if len(sel):
                 vis = self._visible(x.reshape(-1, 3)[sel], y.reshape(-1, 3)[sel])

@@ -53,6 +53,14 @@ class ErrorEstimate:
     #: R_lap,j^2) DL_j (luminance, photon part) and (P,) its standard error
     two_radius: np.ndarray | None = None
     two_radius_se: np.ndarray | None = None
+    #: with ``photon_bound`` (:func:`estimate`): (P,) the covered pixels no photon has reached in any
+    #: pass ("dark": their photon part is exactly 0 at every pass), and for those rows, in order,
+    #: (k, C) their sample noise (the spread of what else they hold: emission seen, the shadow rays'
+    #: direct light) and (k,) the Poisson bound on the photon part they have not seen; ``noise`` is
+    #: their sum there
+    dark: np.ndarray | None = None
+    dark_noise: np.ndarray | None = None
+    poisson: np.ndarray | None = None
 
     def per_pixel(self, which: str = "bound", channel: str = "luminance", relative: bool = False,
                   floor: float | None = None) -> np.ndarray:
@@ -183,11 +191,16 @@ def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str
       ``point-plane`` makes the centred interval cover less than its nominal rate (see
       docs/error-framework.md).
 
-    ``photon_bound`` = K(0) times the largest flux one photon carries: pixels that saw a
-    hitpoint but not a single photon in i passes have zero sample variance, which says nothing.
-    There, with confidence 1 - beta the expected photon count over all passes is at most
-    -ln(beta) (Poisson), so L <= W K(0) Phi (-ln beta) / sum_j R_j^2, and that is their noise
-    bound (W the mean eye weight). Without it such pixels would report a bound of exactly 0.
+    ``photon_bound`` = K(0) times the largest flux one photon carries: in pixels that saw a
+    hitpoint but not a single photon in i passes (``dark``) the photon part is 0 at every pass, and
+    its zero sample variance says nothing about it. There, with confidence 1 - beta the expected
+    photon count over all passes is at most -ln(beta) (Poisson), so the photon part is at most
+    U = W K(0) Phi (-ln beta) / sum_j R_j^2 (W the mean eye weight), and their noise bound is U plus
+    the sample noise of the rest of their estimate (emission seen; with ``direct_light = "rays"``
+    the shadow rays' direct light, which varies with the hitpoint across the pixel): the two errors
+    add. Without it such pixels would report a bound of exactly 0 (or only the direct light's
+    noise). The mean-error target counts the dark pixels' photon parts jointly instead
+    (``termination.mean_error_estimate(blind=)``), which is much tighter where many are dark.
     """
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence = {confidence}: must be in (0, 1)")
@@ -241,12 +254,13 @@ def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str
     var /= i                                                  # noise = tq sqrt(var / i)
     noise = np.sqrt(var, out=var)
     noise *= tq
+    dark = dark_noise = up = None
     if photon_bound is not None:
-        blind = covered & (s.s_count == 0)
-        if blind.any():
-            w = s.s_wy[blind] / np.maximum(s.n_valid[blind], 1)
-            up = w * photon_bound * -np.log(1.0 - confidence) / np.maximum(s.s_r2[blind], 1e-300)
-            noise[blind] = np.maximum(noise[blind], up[:, None])
+        dark = covered & (s.s_count == 0)
+        w = s.s_wy[dark] / np.maximum(s.n_valid[dark], 1)
+        up = w * photon_bound * -np.log(1.0 - confidence) / np.maximum(s.s_r2[dark], 1e-300)
+        dark_noise = noise[dark]
+        noise[dark] = dark_noise + up[:, None]
     se_d = np.multiply(s.s_d, s.s_d)                          # var_d = max(s_dd - s_d^2 / i, 0) / (i - 1)
     se_d /= i
     np.subtract(s.s_dd, se_d, out=se_d)
@@ -271,4 +285,5 @@ def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str
         d_mean, d_se = np.zeros_like(s.s_a), np.zeros_like(s.s_a)
     bound = np.abs(bias)
     bound += noise
-    return ErrorEstimate(i, confidence, tq, L, DL, bias, noise, bound, spread, covered, curvature, d_mean, d_se)
+    return ErrorEstimate(i, confidence, tq, L, DL, bias, noise, bound, spread, covered, curvature, d_mean, d_se,
+                         dark, dark_noise, up)

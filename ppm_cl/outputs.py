@@ -123,15 +123,11 @@ def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
 
 
 def blind_pixels(r) -> np.ndarray:
-    """(P,) covered pixels that no photon and no emission has reached in any pass: their estimate
-    is exactly 0 (``termination.mean_error_estimate(blind=)``)."""
+    """(P,) covered pixels that no photon has reached in any pass: their photon part is exactly 0
+    (``termination.mean_error_estimate(blind=)``; emission seen and shadow-ray direct light there
+    count by their own spread)."""
     st = r.state
-    out = st.s_count == 0
-    out &= st.n_valid > 0
-    idx = np.flatnonzero(out)                  # usually few: the direct terms of those only
-    if idx.size:
-        out[idx] = ~np.any(st.direct_sum[idx] != 0, axis=1)
-    return out
+    return (st.s_count == 0) & (st.n_valid > 0)
 
 
 def probes(r) -> list:

@@ -59,9 +59,10 @@ in 96 / 92.5 / 92 % at 90 % (the normal plug-in: 59 % at i = 4; ``upper = value`
 Assumptions: Gaussian per-pass samples, independent pixels, the bias model (it fails on the
 ``flagged`` pixels, where the bound fails too), and radiance noise independent of the Laplacian's.
 
-4. Pixels no photon (and no emission) has reached (``blind=``): their estimate is exactly 0, so
-   their error is their radiance itself, whose unbiased estimate from a count of 0 is 0; they add
-   0 to ``value`` and ``se`` and their joint Poisson limit to ``upper`` (see
+4. Pixels no photon has reached (``blind=``): their photon part is exactly 0, so its error is
+   the photon light itself, whose unbiased estimate from a count of 0 is 0; it adds 0 to
+   ``value`` and ``se`` (the rest of such a pixel -- emission, the shadow rays' direct light --
+   counts by its own spread) and the photon parts' joint Poisson limit to ``upper`` (see
    :func:`mean_error_estimate`). Without this, the Laplacian's bias estimate (from a 3x larger
    disc reaching lit neighbours) and the Poisson *bound* in their noise made the relative mean
    error of shadowed scenes 3-7x too large.
@@ -282,17 +283,20 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
     how the estimate's noise was formed (``paired``: s^2 carries the bias noise twice over).
     ``footprint``: pixels per independent error (1: independent pixels).
 
-    ``blind``: a (P,) mask of the covered pixels that no photon and no emission has reached in any
-    pass (``Progressive.blind()``-style: ``s_count == 0`` and no direct term). Their estimate is
-    exactly 0 at every pass, so their actual error is their radiance L_p >= 0 itself, and the
-    count 0 is its unbiased estimate: they add 0 to ``value`` and to ``se`` (the Laplacian's bias
-    estimate, gathered over a 3x larger disc that reaches lit neighbours, and the Poisson *bound*
-    that ``estimate`` puts in their noise are no estimate of it). ``upper`` gets their joint
-    Poisson limit instead: no photon landed in the union of their discs, so with confidence
-    1 - beta the expected count there is below -ln(beta), and summed over pixels, each photon
-    counted in at most ``footprint`` discs, ``sum_p L_p <= footprint max_p U_p`` (U_p the per-pixel
-    Poisson bound, ``est.noise`` there); relative, each term is also at most 1 (``|0 - L| / max(L,
-    floor)``). Measured (docs/validation.md): on ``fail-tiny-light`` (19 % of the pixels in true
+    ``blind``: a (P,) mask of the covered pixels that no photon has reached in any pass
+    (``outputs.blind_pixels``: ``s_count == 0``). Their photon part is exactly 0 at every pass, so
+    its actual error is the photon light L_p >= 0 itself, and the count 0 is its unbiased estimate:
+    the photon part adds 0 to ``value`` and to ``se`` (the Laplacian's bias estimate, gathered over
+    a 3x larger disc that reaches lit neighbours, and the Poisson *bound* that ``estimate`` puts in
+    their noise are no estimate of it); what else they hold -- emission seen, and with
+    ``direct_light = "rays"`` the shadow rays' direct light -- counts by its own sample spread
+    (``est.dark_noise``; 0 where they hold nothing else, and without it). ``upper`` gets the photon
+    parts' joint Poisson limit instead: no photon landed in the union of their discs, so with
+    confidence 1 - beta the expected count there is below -ln(beta), and summed over pixels, each
+    photon counted in at most ``footprint`` discs, ``sum_p L_p <= footprint max_p U_p`` (U_p the
+    per-pixel Poisson bound, ``est.poisson``; for a mapping, ``noise`` there); relative, each term
+    is also at most 1 (``L_p / max(L, floor)``, L_p part of L), divided by the pixel's estimate
+    (floored) as the rest. Measured (docs/validation.md): on ``fail-tiny-light`` (19 % of the pixels in true
     shadow) the relative ``value`` was 3.0x the actual mean error without this, 1.00x with it; on
     ``fail-caustic`` (27 %) 6.6x. ``None``: no pixel is treated so (the former behaviour).
 
@@ -324,6 +328,20 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
         return nan
     b = est.bias
     tau = np.nan_to_num(tau, nan=0.0)
+    bl = np.zeros_like(sel) if blind is None else (np.asarray(blind, bool).reshape(-1) & sel)
+    fl = np.zeros_like(sel) if flagged is None else (np.asarray(flagged, bool).reshape(-1) & sel & ~bl)
+    pois = None
+    if bl.any():
+        # no photon part at any pass: bias 0 and the spread of the rest (est.dark_noise, 0 without it)
+        b, s, tau = b.copy(), s.copy(), tau.copy()
+        b[bl] = 0.0
+        tau[bl] = 0.0
+        s[bl] = 0.0
+        if est.dark is not None:
+            pos = np.cumsum(est.dark) - 1                     # row of each dark pixel in dark_noise
+            dk = bl & est.dark
+            s[dk] = est.dark_noise[pos[dk]] / est.t_quantile
+            pois = est.poisson[pos[bl & est.dark]] if (bl & ~est.dark).sum() == 0 else None
     k = 2.0 if samples == "paired" else 1.0
     sp2 = np.maximum(s * s - k * tau * tau, 0.0)
     sp = np.sqrt(sp2)
@@ -337,12 +355,6 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
     # E[B^2 + s^2 - k tau^2] = beta^2 + sigma_u^2 = E e^2, and E[m_hat^2] = m^2 + Var m_hat
     var_e = np.maximum(b * b + s * s - k * tau * tau - mhat * mhat + var_m, 0.0)
     var = var_e + var_m
-    bl = np.zeros_like(sel) if blind is None else (np.asarray(blind, bool).reshape(-1) & sel)
-    fl = np.zeros_like(sel) if flagged is None else (np.asarray(flagged, bool).reshape(-1) & sel & ~bl)
-    if bl.any():
-        mhat = mhat.copy()
-        mhat[bl] = 0.0
-        var[bl] = 0.0
     e2 = dataclasses.replace(est, bound=mhat)
     v = e2.per_pixel("bound", channel, relative, floor)
     if channel == "rgb":
@@ -362,7 +374,13 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
     se = float(math.sqrt(max(footprint, 1.0) * np.nansum(var_sel[sel])) / n)
     extra = 0.0
     if bl.any():
-        u = est.per_pixel("noise", channel, relative, floor)[bl]       # the Poisson bound (relative: / floor)
+        if pois is None:                 # no separate Poisson bounds (a mapping): noise is that bound
+            u = est.per_pixel("noise", channel, relative, floor)[bl]
+        else:                            # the photon part's Poisson bound, relative to the pixel's estimate
+            u = pois.copy()
+            if relative:
+                Lb = np.abs(est.radiance[bl, -1] if channel == "luminance" else est.radiance[bl, :3].min(axis=1))
+                u /= np.maximum(Lb, floor)
         u = u[np.isfinite(u)]
         if u.size:
             total = max(footprint, 1.0) * float(u.max())

@@ -617,49 +617,77 @@ GUIDED_SCENES = {
     "luminaires": ((64, 48), {}, "long"),
     "office": ((64, 48), {}, "long"),
 }
+#: direct light by shadow rays (--direct): every shipped scene with a reference and a light the rays
+#: handle -- the closed forms (point-plane's photon part is empty with rays: its bound is then the
+#: zero-photon Poisson limit), the Mitsuba-referenced Cornell boxes, and long renders for the rest
+DIRECT_SCENES = {
+    "point-plane": ((64, 64), {}, "closed"),
+    "sphere-point": ((48, 48), {"photon_slots": 16}, "closed"),
+    "fail-caustic": ((64, 64), {}, "closed"),
+    "fail-shadow": ((64, 64), {}, "closed"),
+    "fail-tiny-light": ((64, 48), {}, "closed"),
+    "fail-stripes": ((64, 64), {}, "closed"),
+    "cornell-diffuse": ((64, 48), {"photon_slots": 16}, "mitsuba"),
+    "cornell-caustics": ((64, 48), {"photon_slots": 16}, "mitsuba"),
+    "ring": ((64, 48), {}, "long"),
+    "doorway": ((64, 48), {}, "long"),
+    "luminaires": ((64, 48), {}, "long"),
+}
 #: mode: (the option each comparison switches, its value off, on; whether pixels that see emission count)
 SWITCH = {"adaptive": ("adaptive_radius", False, True, False), "guided": ("guided_emission", False, True, False),
           "pixels": ("pixel_sampling", "independent", "sobol", True), "edges": ("edge_rays", 0, 4, True),
-          "combined": (("adaptive_radius", "edge_rays"), (False, 0), (True, 4), True)}
+          "combined": (("adaptive_radius", "edge_rays"), (False, 0), (True, 4), True),
+          "direct": ("direct_light", "photons", "rays", False)}
 #: --pixels / --edges compare on ADAPT_SCENES at the other default (edges: with sobol pixel samples)
 
 
-def adapt_reference(name, res, extra, kind, photons, ref_passes):
-    """(L, note): the closed form, the shipped Mitsuba EXR, or a long non-adaptive render."""
+def adapt_reference(name, res, extra, kind, photons, ref_passes, ref_options=None):
+    """(L, note): the closed form, the shipped Mitsuba EXR, or a long non-adaptive render (with
+    ``ref_options`` besides the defaults)."""
     if kind != "long":
         L, _ = term_reference(name, res, None)
         return L, "closed form" if kind == "closed" else "Mitsuba (shipped EXR)"
+    ref_options = ref_options or {}
     r = Renderer(ROOT / "scenes" / f"{name}.toml", passes=ref_passes, photons_per_pass=photons, resolution=res,
-                 seed=999, **extra)
+                 seed=999, **extra, **ref_options)
     for _ in range(ref_passes):
         r.step()
     est = r.estimate()
     cov = est.covered
     own = float(np.sqrt(np.mean(est.bound[cov, 3] ** 2)))
-    return est.radiance[:, 3], f"default options, {ref_passes} passes, seed 999 (its RMS 90 % bound {own:.4f})"
+    what = ", ".join(f"{k} {v}" for k, v in ref_options.items()) or "default options"
+    return est.radiance[:, 3], f"{what}, {ref_passes} passes, seed 999 (its RMS 90 % bound {own:.4f})"
 
 
-def adapt_run(name, res, extra, L, photons, passes, value, seed, switch="adaptive_radius", emission=False):
+def adapt_run(name, res, extra, L, photons, passes, value, seed, switch="adaptive_radius", emission=False,
+              seen=None):
     """Per pass: wall time and RMSE over the covered pixels that never see emission directly (or
     through mirrors and glass: their error is the eye ray's, the same in both renders, and the
     lamp's 80x radiance would swamp the RMSE) or, with ``emission``, over every pixel (the pixel
     sampling's comparisons, whose point is the eye ray); at the end the bound's coverage over the
-    covered pixels (those).  ``switch = value`` is the option compared."""
+    covered pixels (those).  ``switch = value`` is the option compared. ``seen``: per pass the (P,)
+    mask of the pixels that have seen emission, from another render of the same eye rays (with
+    ``direct_light = "rays"`` the direct sums hold the rays' light too, so they cannot tell); a
+    photons render returns its own as ``seen``."""
     from ppm_cl.estimate import estimate
     opts = dict(zip(switch, value)) if isinstance(switch, tuple) else {switch: value}
     r = Renderer(ROOT / "scenes" / f"{name}.toml", passes=passes, photons_per_pass=photons, resolution=res,
                  seed=seed, **opts, **extra)
-    t, e = [], []
+    t, e, masks = [], [], []
     for _ in range(passes):
         r.step()
         Y = r.progressive.radiance()[:, 3]
-        cov = (r.state.n_valid > 0) & ~(r.state.direct_sum > 0).any(axis=1)
+        if r.options.direct_light == "photons":
+            masks.append((r.state.direct_sum > 0).any(axis=1))
+        elif seen is None:
+            raise ValueError("adapt_run: with direct_light = 'rays' pass the emission masks 'seen' of a photons render")
+        cov = (r.state.n_valid > 0) & ~(masks[-1] if seen is None else seen[len(t)])
         t.append(r.elapsed)
         e.append(float(np.sqrt(np.mean(((Y - L) if emission else (Y - L)[cov]) ** 2))))
     if emission:
         cov = r.state.n_valid > 0
     out = {"time": t, "rmse": e, "scale": np.percentile(r.state.scale[cov], [5, 50, 95]).tolist(),
-           "pixels": int(cov.sum())}
+           "pixels": int(cov.sum()), "seen": masks}
     if getattr(r, "guided", None) is not None:
         out["q"], out["share"] = r.guided.q.tolist(), r.guided.share.tolist()
     for c in (0.9, 0.95):
@@ -667,6 +695,7 @@ def adapt_run(name, res, extra, L, photons, passes, value, seed, switch="adaptiv
                        r.photon_bound)
         d = est.radiance[:, 0] - L
         out[f"bound{int(100 * c)}"] = float(np.mean((np.abs(d) <= est.bound[:, 0])[cov]))
+        out[f"tight{int(100 * c)}"] = float(np.mean(est.bound[cov, 0]) / max(np.mean(np.abs(d[cov])), 1e-300))
         out[f"centred{int(100 * c)}"] = float(np.mean((np.abs(d - est.bias[:, 0]) <= est.noise[:, 0])[cov]))
     return out
 
@@ -700,16 +729,20 @@ def switch_chart(rows, title: str, path: Path) -> None:
 def main_adaptive(a, mode: str = "adaptive") -> int:
     a.out.mkdir(parents=True, exist_ok=True)
     switch, v_off, v_on, emission = SWITCH[mode]
-    table = GUIDED_SCENES if mode == "guided" else ADAPT_SCENES
+    table = {"guided": GUIDED_SCENES, "direct": DIRECT_SCENES}.get(mode, ADAPT_SCENES)
+    # the direct rays' long references use the rays: their direct part has no density-estimation
+    # bias, so the reference's own bias is the photon part's alone (the same in both renders)
+    ref_options = {"direct_light": "rays"} if mode == "direct" else None
     passes = a.passes or (64 if a.quick else 256)
     ref_passes = a.ref_passes or (16 * passes)
     t0 = time.perf_counter()
     rows = []
     for name in a.scenes or list(table):
         res, extra, kind = table[name]
-        L, note = adapt_reference(name, res, extra, kind, a.photons, ref_passes)
+        L, note = adapt_reference(name, res, extra, kind, a.photons, ref_passes, ref_options)
         off = adapt_run(name, res, extra, L, a.photons, passes, v_off, a.first_seed, switch, emission)
-        on = adapt_run(name, res, extra, L, a.photons, passes, v_on, a.first_seed, switch, emission)
+        on = adapt_run(name, res, extra, L, a.photons, passes, v_on, a.first_seed, switch, emission, off.pop("seen"))
+        on.pop("seen")
         T = min(off["time"][-1], on["time"][-1])
         row = {"scene": name, "reference": note, "passes": passes, "T": T, "rmse_off": at_time(off, T),
                "rmse_on": at_time(on, T), "off": off, "on": on}
@@ -723,8 +756,9 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
     title = {"adaptive": "adaptive radius", "guided": "guided emission",
              "pixels": "pixel samples: independent (off) / sobol (on), every pixel",
              "edges": "edge rays: 0 (off) / 4 (on), every pixel",
-             "combined": "adaptive radius and 4 edge rays together, off / on, every pixel"}[mode]
-    col = "Q learnt (power share)" if mode == "guided" else "s (5/50/95 %)"
+             "combined": "adaptive radius and 4 edge rays together, off / on, every pixel",
+             "direct": "direct light: photons (off) / shadow rays (on)"}[mode]
+    col = {"guided": "Q learnt (power share)", "direct": "mean 90 % bound / mean error, off / on"}.get(mode, "s (5/50/95 %)")
     lines = [f"{title}, {passes} passes of {a.photons} photons per render, seed {a.first_seed}; "
              f"RMSE of the luminance at equal time (the faster render's end)", "",
              f"| scene | seconds | RMSE off | RMSE on | change | change at equal passes | {col} | 90 % bound off / on | 95 % bound off / on "
@@ -734,7 +768,8 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
         f, n = r["off"], r["on"]
         cell = lambda k: f"{f[k]:.3f} / {n[k]:.3f}"  # noqa: E731
         what = (f"{'/'.join(f'{x:.2f}' for x in n['q'])} ({'/'.join(f'{x:.2f}' for x in n['share'])})"
-                if mode == "guided" else '/'.join(f'{x:.2f}' for x in n['scale']))
+                if mode == "guided" else f"{f['tight90']:.2f} / {n['tight90']:.2f}" if mode == "direct"
+                else '/'.join(f'{x:.2f}' for x in n['scale']))
         lines.append(f"| {r['scene']} | {r['T']:.1f} | {r['rmse_off']:.5f} | {r['rmse_on']:.5f} | "
                      f"{100 * r['change']:+.1f} % | {100 * r['change_passes']:+.1f} % | {what} | {cell('bound90')} | "
                      f"{cell('bound95')} | {cell('centred90')} | {cell('centred95')} | {r['reference']} |")
@@ -768,7 +803,7 @@ def main(argv=None) -> int:
     ap.add_argument("--termination", action="store_true",
                     help="the termination study: both targets on every scene with a reference")
     ap.add_argument("--scenes", nargs="+", default=None,
-                    choices=sorted(set(TERM_SCENES) | set(ADAPT_SCENES) | set(GUIDED_SCENES)),
+                    choices=sorted(set(TERM_SCENES) | set(ADAPT_SCENES) | set(GUIDED_SCENES) | set(DIRECT_SCENES)),
                     help="--termination / --adaptive: these scenes (default all)")
     ap.add_argument("--seeds", type=int, default=None, help="--termination: seeds per scene (default 8; quick 3)")
     ap.add_argument("--first-seed", type=int, default=1, help="--termination: seeds from this one (default 1)")
@@ -788,7 +823,13 @@ def main(argv=None) -> int:
                     help="edge_rays = 4 against 0 at equal time (ADAPT_SCENES, every pixel)")
     ap.add_argument("--combined", action="store_true",
                     help="adaptive_radius and edge_rays = 4 together against neither (ADAPT_SCENES, every pixel)")
+    ap.add_argument("--direct", action="store_true",
+                    help="direct_light = rays against photons at equal time (DIRECT_SCENES)")
     a = ap.parse_args(argv)
+    if a.direct:
+        if a.scenes and set(a.scenes) - set(DIRECT_SCENES):
+            raise SystemExit(f"--direct scenes: choose from {sorted(DIRECT_SCENES)}")
+        return main_adaptive(a, "direct")
     for mode in ("pixels", "edges", "combined"):
         if getattr(a, mode):
             if a.scenes and set(a.scenes) - set(ADAPT_SCENES):

@@ -46,6 +46,13 @@ def small_render(scene, passes: int = 4, **kw):
     return r, layers(r), recs
 
 
+#: Render options of the tests whose subject is the photons' density estimate of *direct* light
+#: (radiometry and energy through photons, the bias and its Laplacian, the shadow-edge flags, the
+#: photon-density radius rule, photon emission from luminaires and headlamps): the default
+#: ``direct_light = "rays"`` computes direct light by shadow rays and leaves the photons only
+#: what bounced, which on these scenes is little or nothing.
+PHOTON_DIRECT = {"direct_light": "photons"}
+
 #: A grey (albedo 0.5) diffuse 4 x 4 floor at y = 0 facing +y, as TOML: the point-plane scenes' surface.
 GREY_FLOOR = """
 [materials.grey]

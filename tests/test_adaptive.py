@@ -8,6 +8,8 @@ so each check is deterministic; the tolerances say what they allow for.
 from __future__ import annotations
 
 import numpy as np
+
+from conftest import PHOTON_DIRECT
 import pytest
 
 from ppm_cl.adaptive import RadiusAdaptation, balance_scale, choose_scale, schedule_means
@@ -152,7 +154,7 @@ def test_adaptive_render_bias_corrected_value_within_the_bound_at_the_nominal_ra
     from ppm_cl.render import Renderer
     from test_render import point_plane_truth
     r = Renderer("scenes/point-plane.toml", passes=48, photons_per_pass=50_000, resolution=(64, 64), seed=2,
-                 adaptive_radius=True)
+                 adaptive_radius=True, **PHOTON_DIRECT)
     for _ in range(48):
         r.step()
     L = point_plane_truth(r)

@@ -54,7 +54,8 @@ RENDER = textwrap.dedent("""
     res = {}
     for k, seed in enumerate(seeds):
         r = Renderer("scenes/point-plane.toml", device=spec, resolution=(32, 32), passes=8,
-                     photons_per_pass=20000, seed=seed, radius=0.2, confidence=%r)
+                     photons_per_pass=20000, seed=seed, radius=0.2, confidence=%r,
+                     direct_light="photons")     # the photons carry the light the devices compare
         loop(r)
         for name, a in layers(r).items():
             res[f"{k}/{name}"] = a

@@ -321,6 +321,6 @@ def test_the_option_validates_its_value(tmp_path):
         RenderOptions(direct_area_samples=0)
     with pytest.raises(OptionError, match=r"\[render\] field direct_light = 'shadow-rays'"):
         from_sources({"direct_light": "shadow-rays"}, "x.toml")
-    assert RenderOptions().direct_light == "photons"
-    assert from_sources({"direct_light": "rays"}, "x.toml").direct_light == "rays"
+    assert RenderOptions().direct_light == "rays"
+    assert from_sources({"direct_light": "photons"}, "x.toml").direct_light == "photons"
     assert resume_conflicts({"direct_light": "photons"}, {"direct_light": "rays"})

@@ -12,6 +12,8 @@ About 15 s on 2 cores.
 """
 from __future__ import annotations
 
+from conftest import PHOTON_DIRECT
+
 import pytest
 from scipy import ndimage
 
@@ -27,7 +29,7 @@ PASSES = 64
 
 @pytest.fixture(scope="module")
 def shadow():
-    r = Renderer(SCENE, passes=PASSES, photons_per_pass=50_000, resolution=RES, seed=4)
+    r = Renderer(SCENE, passes=PASSES, photons_per_pass=50_000, resolution=RES, seed=4, **PHOTON_DIRECT)
     for _ in range(PASSES):
         r.step()
     L, Lerr = analytic.reference_luminance(r.scene, *RES, "sppm", ss=16, return_error=True)

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from conftest import closed_box_walls
+from conftest import closed_box_walls, PHOTON_DIRECT
 from ppm_cl import photometry
 from ppm_cl.photometry import PhotometryError, PhotometryWarning, SamplingTable, read_photometry
 from ppm_cl.render import Renderer
@@ -94,7 +94,7 @@ def box_scene(folder: Path, lights: str, albedo: float = 0.0, resolution=(16, 16
 def photon_pass(scene_path, device, n: int, seed: int = SEED):
     """One photon pass of ``n`` photons: (scene, stored positions (k, 3), stored RGB flux (k, 3)),
     float64, read back from the radiance grid."""
-    r = Renderer(scene_path, passes=1, photons_per_pass=n, radius=0.1, device=device, photon_slots=1)
+    r = Renderer(scene_path, passes=1, photons_per_pass=n, radius=0.1, device=device, photon_slots=1, **PHOTON_DIRECT)
     k = r.pass_kernels
     stored = k.photons(seed, 1)
     g = k.grid.read(stored)
@@ -366,7 +366,8 @@ def test_image_luminance_reads_in_cd_per_m2(device, tmp_path):
     assert abs(nits.mean() / truth.mean() - 1.0) < 0.01
 
 
-def test_luminaire_over_a_plane_matches_the_direct_closed_form(device, tmp_path):
+@pytest.mark.parametrize("direct_light", ["photons", "rays"])
+def test_luminaire_over_a_plane_matches_the_direct_closed_form(device, tmp_path, direct_light):
     """point-plane with its point light replaced by the (asymmetric, tilted and rolled) wall-washer:
     the plane's radiance is direct light only, rho / pi x I(w) cos / d^2 with I the table's
     bilinear intensity towards each point (ppm_cl.validation.closed_form.direct_radiance, pixel
@@ -376,7 +377,13 @@ def test_luminaire_over_a_plane_matches_the_direct_closed_form(device, tmp_path)
     the estimated bias, over the estimated noise) have a spread in 0.7..1.4, as tests/test_render.py
     asks of the radiometric point-plane (measured 1.07..1.11). The beam's dark fringe, a few photons
     per disc in 16 passes, is left out: its per-pixel statistics are not yet normal (spread 1.8
-    there). A wrong frame or weighting moves the beam and breaks both."""
+    there). A wrong frame or weighting moves the beam and breaks both.
+
+    With ``direct_light = "rays"`` (the default) the image is the shadow rays' exact direct light at
+    the jittered hitpoints, nothing bounces, and no photon is stored: the mean within 0.5 % (the
+    Sobol hitpoints average the pixel; measured 0.001 %), and every pixel within its bound, which is
+    there the direct light's spread over the pixel plus the Poisson limit on the unseen photon part
+    (conservative: z-spread ~0.02)."""
     from ppm_cl.validation.closed_form import reference_image
     shutil.copy(EXAMPLES / "wall-washer.ldt", tmp_path / "ww.ldt")
     text = (ROOT / "scenes/point-plane.toml").read_text().replace(
@@ -385,13 +392,19 @@ def test_luminaire_over_a_plane_matches_the_direct_closed_form(device, tmp_path)
     assert "ww.ldt" in text
     path = tmp_path / "lp.toml"
     path.write_text(text)
-    r = Renderer(path, passes=16, photons_per_pass=50_000, resolution=(48, 48), seed=21, device=device)
+    r = Renderer(path, passes=16, photons_per_pass=50_000, resolution=(48, 48), seed=21, device=device,
+                 direct_light=direct_light)
     loop(r)
     est = r.estimate()
     ref = reference_image(r.scene, ss=4, device=device).reshape(-1, 3)
     Yref = ref @ np.array(photometry.LUMINANCE_WEIGHTS)
     Y = est.radiance[:, 3]
     assert est.covered.all()
+    if direct_light == "rays":
+        assert r.state.s_count.sum() == 0
+        assert abs(Y.mean() / Yref.mean() - 1.0) < 0.005, (Y.mean(), Yref.mean())
+        assert np.all(np.abs(Y - Yref) <= est.bound[:, 3])
+        return
     assert abs(Y.mean() / Yref.mean() - 1.0) < 0.015, (Y.mean(), Yref.mean())
     z = (Y - Yref - est.bias[:, 3]) / (est.noise[:, 3] / est.t_quantile)
     lit = Yref > 0.05 * Yref.max()                 # 54 % of the pixels: the beam, not its dark fringe

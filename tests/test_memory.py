@@ -118,7 +118,8 @@ def test_estimate_in_place_is_the_formula(monkeypatch):
         noise = tq * np.sqrt(var / i)
         blind = (s.n_valid > 0) & (s.s_count == 0)
         up = s.s_wy[blind] / np.maximum(s.n_valid[blind], 1) * 0.5 * -np.log(1.0 - conf) / np.maximum(s.s_r2[blind], 1e-300)
-        noise[blind] = np.maximum(noise[blind], up[:, None])
+        dark_noise = noise[blind].copy()
+        noise[blind] = noise[blind] + up[:, None]       # the rest's spread plus the photon part's Poisson limit
         se_d = np.sqrt(np.maximum(s.s_dd - s.s_d * s.s_d / i, 0.0) / (i - 1) / i)
         lap_lo = np.maximum(np.abs(DL) - tq * se_d, 0.0)
         Lc = np.abs(L[s.n_valid > 0, -1]).mean()
@@ -127,6 +128,7 @@ def test_estimate_in_place_is_the_formula(monkeypatch):
                 "bias_spread": h * prog.bias_radius_sq()[:, None] * tq * se_d, "curvature": curvature}
         for name, a in want.items():
             assert np.array_equal(getattr(e, name), a), (samples, name)
+        assert np.array_equal(e.dark, blind) and np.array_equal(e.dark_noise, dark_noise) and np.array_equal(e.poisson, up)
 
 
 @pytest.mark.parametrize("schedule", ["global", "per-pixel"])

@@ -90,9 +90,10 @@ def test_output_set_paths():
         OutputSet.for_output("x.tif")
 
 
-def test_blind_pixels_are_covered_dark_and_without_emission():
-    """outputs.blind_pixels: covered, no photon in any pass, no direct term in any channel (it looks
-    at the direct terms of the photon-less pixels only)."""
+def test_blind_pixels_are_covered_and_photonless():
+    """outputs.blind_pixels: covered and no photon in any pass, whatever their direct terms (emission
+    seen, the shadow rays' light: those count by their own spread in the mean error). Fails if the
+    direct terms still exclude pixels (the former rule) or uncovered pixels count."""
     import numpy as np
 
     from ppm_cl.outputs import blind_pixels
@@ -106,8 +107,8 @@ def test_blind_pixels_are_covered_dark_and_without_emission():
 
     class R:
         state = st
-    want = (st.n_valid > 0) & (st.s_count == 0) & ~np.any(st.direct_sum != 0, axis=1)
-    assert want.any() and not want.all()
+    want = (st.n_valid > 0) & (st.s_count == 0)
+    assert want.any() and not want.all() and (want & np.any(st.direct_sum != 0, axis=1)).any()
     assert np.array_equal(blind_pixels(R), want)
     st.s_count = st.s_count + 1.0                  # every pixel has a photon: none is blind
     assert not blind_pixels(R).any()

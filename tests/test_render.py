@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import closed_box_walls
+from conftest import closed_box_walls, PHOTON_DIRECT
 from ppm_cl.validation.closed_form import point_plane_radiance
 from ppm_cl.render import Renderer
 from ppm_cl.run import loop
@@ -30,7 +30,11 @@ def point_plane_truth(r: Renderer) -> np.ndarray:
 
 
 def run(scene=SCENE, passes=16, **kw):
+    """A render of ``passes`` passes, its photons carrying the direct light (PHOTON_DIRECT: these
+    tests check the photons' density estimate) unless ``direct_light`` says otherwise."""
     kw.setdefault("photons_per_pass", 50_000)
+    for k, v in PHOTON_DIRECT.items():
+        kw.setdefault(k, v)
     kw.setdefault("resolution", (64, 64))
     r = Renderer(scene, passes=passes, **kw)
     loop(r)
@@ -124,7 +128,7 @@ ior = 1.5
 
 
 def _stored_flux(scene_path, n=50_000):
-    r = Renderer(scene_path, passes=1, photons_per_pass=n, radius=0.1)
+    r = Renderer(scene_path, passes=1, photons_per_pass=n, radius=0.1, **PHOTON_DIRECT)     # every first hit stored
     k = r.pass_kernels
     stored = k.photons(1, 1)
     pw = k.device.read(k.grid.pow, (max(k.grid.capacity, 1), 4), np.float32)[:stored, :3]
@@ -188,8 +192,8 @@ intensity = [1.0, 1.0, 1.0]
 
 def test_default_radius_follows_photon_density():
     """The default radius holds ~radius_photons photons per pass: quadrupling the photons halves it."""
-    a = Renderer(SCENE, photons_per_pass=20_000, resolution=(16, 16))
-    b = Renderer(SCENE, photons_per_pass=80_000, resolution=(16, 16))
+    a = Renderer(SCENE, photons_per_pass=20_000, resolution=(16, 16), **PHOTON_DIRECT)
+    b = Renderer(SCENE, photons_per_pass=80_000, resolution=(16, 16), **PHOTON_DIRECT)
     ra, rb = np.sqrt(a.state.r1_sq[0]), np.sqrt(b.state.r1_sq[0])
     assert rb / ra == pytest.approx(0.5, rel=0.03)
     assert 0.01 < ra < 0.5

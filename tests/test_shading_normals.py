@@ -19,6 +19,8 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+
+from conftest import PHOTON_DIRECT
 import pytest
 
 from ppm_cl.constants import MATERIAL_KINDS
@@ -164,7 +166,7 @@ def test_headlamp_photons_form_a_collimated_beam(device, tmp_path):
     for normals in ("file", "flat"):
         s = headlamp(tmp_path, normals)
         s.lights = s.lights[:1]                                    # the focus only (no fill light)
-        r = Renderer(s, device=device, resolution=(8, 6), photons_per_pass=100_000, seed=5, passes=1)
+        r = Renderer(s, device=device, resolution=(8, 6), photons_per_pass=100_000, seed=5, passes=1, **PHOTON_DIRECT)
         r.step()
         k = r.pass_kernels
         ph = k.read_photons()

@@ -19,6 +19,8 @@ import math
 from pathlib import Path
 
 import numpy as np
+
+from conftest import PHOTON_DIRECT
 import pytest
 from scipy import stats
 
@@ -90,7 +92,7 @@ def test_pppm_factor_after_a_million_passes(alpha):
 
 def test_render_continued_at_pass_one_million_stays_finite():
     """Passes 10^6 + 1.. with the radii the schedules give there (R x 0.105, R_lap x 0.26)."""
-    r = Renderer(SCENE, resolution=(16, 16), photons_per_pass=20_000, seed=6)
+    r = Renderer(SCENE, resolution=(16, 16), photons_per_pass=20_000, seed=6, **PHOTON_DIRECT)
     r.state.passes = 10**6                   # the sums are those of 0 passes; only the radii matter here
     r2, rl2 = r.progressive.radii()
     assert np.allclose(r2, r.state.r1_sq * schedule_factor(10**6 + 1, 2 / 3))

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from conftest import PHOTON_DIRECT
+
 from ppm_cl.render import Renderer
 from ppm_cl.run import loop, verdict
 
@@ -14,7 +16,7 @@ BIG = "scenes/fail-big-ground.toml"
 def test_default_radius_follows_what_is_seen(device):
     """A 1000 m ground around a 1 m set-up: the whole-area rule gives a radius of ~7 m (measured
     7.04); the seen photon density gives ~4 cm, the scale of the small shipped scenes."""
-    r = Renderer(BIG, device=device, resolution=(48, 36), photons_per_pass=100_000, passes=1)
+    r = Renderer(BIG, device=device, resolution=(48, 36), photons_per_pass=100_000, passes=1, **PHOTON_DIRECT)
     whole = np.sqrt(r.options.radius_photons * r.scene.diffuse_area() / (np.pi * r.group.photons(1, 0)))
     seen = float(np.sqrt(r.state.r1_sq[0]))
     assert whole > 3.0 and seen < 0.15, (whole, seen)
@@ -24,7 +26,7 @@ def test_mostly_flagged_render_is_not_done(device):
     """Forced to the whole-area radius, the image is a smear and most pixels are flagged: the
     target must not count as met, and the verdict says why."""
     r = Renderer(BIG, device=device, resolution=(48, 36), photons_per_pass=50_000, passes=8, radius=7.0,
-                 error=0.5, relative=True)
+                 error=0.5, relative=True, **PHOTON_DIRECT)
     reason = loop(r)
     assert reason == "passes" and r.log[-1]["flagged"] > r.options.max_flagged
     assert verdict(r, reason).startswith("not converged:") and "flagged" in verdict(r, reason)

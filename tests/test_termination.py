@@ -27,6 +27,8 @@ import math
 from pathlib import Path
 
 import numpy as np
+
+from conftest import PHOTON_DIRECT
 import pytest
 from scipy import integrate, stats
 from test_estimate import H, K2, R1_SQ, Synthetic, binom_tol
@@ -409,7 +411,7 @@ def test_mean_error_flagged_on_the_cornell_box(device, pixel_sampling):
     scene = Path(__file__).resolve().parents[1] / "scenes" / "cornell-diffuse.toml"
     L, _, _ = references.load_reference(references.shipped_reference(scene, res), scene, res)
     r = Renderer("scenes/cornell-diffuse.toml", device=device, passes=48, photons_per_pass=50_000, resolution=res,
-                 seed=6, photon_slots=16, pixel_sampling=pixel_sampling)
+                 seed=6, photon_slots=16, pixel_sampling=pixel_sampling, **PHOTON_DIRECT)
     for _ in range(48):
         rec = r.step()
     est = r.estimate(luminance_only=True)
@@ -439,7 +441,7 @@ def test_mean_error_blind_pixels_on_a_render(device):
     res = (64, 48)
     L = closed_form.reference_luminance(load_scene("scenes/fail-tiny-light.toml", resolution=res), *res, "sppm")
     r = Renderer("scenes/fail-tiny-light.toml", device=device, passes=64, photons_per_pass=50_000,
-                 resolution=res, seed=1)
+                 resolution=res, seed=1, **PHOTON_DIRECT)
     for _ in range(64):
         rec = r.step()
     est = r.estimate(luminance_only=True)
@@ -451,6 +453,43 @@ def test_mean_error_blind_pixels_on_a_render(device):
     assert me.value == pytest.approx(actual, rel=0.05)
     assert mean_error_estimate(est, relative=True).value > 2 * actual
     assert rec["mean_error"]["blind"] == int(bl.sum())         # the log record uses them too
+
+
+def test_mean_error_dark_pixels_with_shadow_rays(device):
+    """point-plane with ``direct_light = "rays"`` stores no photon at all (every photon's first hit
+    comes straight from the light and nothing else is hit), so every pixel is dark: its per-pixel
+    noise bound is the Poisson limit on the photon light it has not seen, tens of times the actual
+    error. The mean-error target counts the dark pixels by the spread of their direct light plus
+    the photon parts' joint Poisson limit (``ErrorEstimate.dark_noise``, ``poisson``): at 16 passes
+    of 20k photons (64x64, seed 1) measured actual 0.00004, value 0.0025, upper 0.0026 (relative);
+    without the dark rows (the per-pixel Poisson bounds) 0.05. Fails if dark pixels count at their
+    per-pixel bound again, or if their direct light's spread is dropped (value 0), or if the joint
+    limit leaves ``upper``."""
+    from ppm_cl.outputs import blind_pixels
+    from ppm_cl.render import Renderer
+    from ppm_cl.scene.format import load_scene
+    from ppm_cl.validation import closed_form
+
+    res = (64, 64)
+    L = closed_form.reference_luminance(load_scene("scenes/point-plane.toml", resolution=res), *res, "sppm")
+    r = Renderer("scenes/point-plane.toml", device=device, passes=16, photons_per_pass=20_000, resolution=res,
+                 seed=1, direct_light="rays")
+    for _ in range(16):
+        rec = r.step()
+    est = r.estimate(luminance_only=True)
+    cov, bl = est.covered, blind_pixels(r)
+    assert bl[cov].all() and np.array_equal(est.dark, bl)
+    d, Lc = np.abs(est.radiance[:, -1] - L)[cov], np.abs(L[cov])
+    actual = float((d / np.maximum(Lc, 1e-3 * Lc.mean())).mean())
+    me = mean_error_estimate(est, relative=True, blind=bl)
+    per_pixel = mean_error_estimate(est, relative=True)
+    assert actual < me.value < me.upper < 0.01, (actual, me.value, me.upper)
+    assert per_pixel.value > 10 * me.upper
+    assert me.blind_upper > 0 and me.upper >= me.value + me.blind_upper
+    # the per-pixel bound stays true: the sample noise plus the Poisson limit
+    assert np.allclose(est.noise[bl, 0], est.dark_noise[:, 0] + est.poisson)
+    assert np.all(np.abs(est.radiance[cov, -1] - L[cov]) <= est.bound[cov, -1])
+    assert rec["mean_error"]["blind"] == int(bl.sum())
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,0 +1,229 @@
+#!/usr/bin/env python3
+"""Photons per pass and the initial radius: actual error against time for several settings.
+
+    python scripts/defaults_sweep.py --quick            # ~15 min on 2 cores
+    python scripts/defaults_sweep.py --quick --docs     # also docs/img/defaults-sweep-quick.png
+    python scripts/defaults_sweep.py --scenes cornell-diffuse sphere-point --budget 6
+
+What the two options trade (docs/performance.md, "Defaults by measurement"). The initial radius
+comes from ``radius_photons`` = k, the photons of one pass in a disc on average, so with N photons
+a pass R_1^2 ~ k / N, and the pppm schedule shrinks it as R_i^2 ~ R_1^2 i^(alpha - 1). After M = N i
+photons in all, with alpha = 2/3,
+
+    R_i^2 ~ k / (N^(2/3) M^(1/3)),   bias^2 ~ R^4 ~ u^2 M^(-2/3),   variance ~ 1 / (M R^2) ~ M^(-2/3) / u,
+
+with u = k / N^(2/3): at equal photons in all the density estimate's error depends on N and k only
+through u. So each row of ``SETTINGS`` either keeps u at the default's (k scaled as N^(2/3): what
+more photons per pass buy is then only the per-pass costs that do not depend on N -- eye pass,
+gather, statistics -- spread over more photons, against fewer passes, i.e. fewer eye samples per
+pixel and a coarser stop), or moves u at the default N (the bias/noise balance itself).
+
+Each scene is rendered with every setting, one after the other, in this process; the clock is
+the process's CPU time over 2 (the renderer's threads; on a loaded machine a steadier estimate of
+a quiet machine's wall time than the wall clock, which is recorded too) spent in
+``Renderer.step`` -- the passes with their statistics and estimate, not the pilot passes nor the
+error measurement. Per pass it records that clock and the RMSE of the luminance against the
+scene's reference (and RGB RMSE and relative MSE for the pbrt-referenced scenes, the metrics of
+``scripts/vs_pbrt.py``); the table gives each setting's RMSE at the budget's end and at half of
+it (log-log interpolation between passes), relative to the default's, and the geometric mean of
+those ratios over the scenes. References: pbrt-v4 SPPM's 1024-iteration renders (smallppm's from
+the shared bench folder, cornell-caustics' in scenes/pbrt), the shipped Mitsuba EXR for
+cornell-diffuse (pixels that see the lamp left out, as in scripts/speed_accuracy.py), closed forms
+for sphere-point and fail-caustic. Writes ``OUT/defaults.{json,md,png}``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from ppm_cl.options import RenderOptions  # noqa: E402
+from ppm_cl.render import Renderer  # noqa: E402
+
+DEFAULT_N = RenderOptions.__dataclass_fields__["photons_per_pass"].default
+DEFAULT_K = RenderOptions.__dataclass_fields__["radius_photons"].default
+
+
+def k_at(n: int) -> float:
+    """radius_photons that keeps u = k / N^(2/3) at the defaults' value."""
+    return DEFAULT_K * (n / DEFAULT_N) ** (2.0 / 3.0)
+
+
+#: (label, photons_per_pass, radius_photons)
+SETTINGS = [
+    ("100k, u x1", 100_000, k_at(100_000)),
+    ("200k, u x1 (default)", DEFAULT_N, DEFAULT_K),
+    ("500k, u x1", 500_000, k_at(500_000)),
+    ("1M, u x1", 1_000_000, k_at(1_000_000)),
+    ("1M, k 32 (u x0.34)", 1_000_000, DEFAULT_K),
+    ("200k, u x0.5", DEFAULT_N, DEFAULT_K / 2),
+    ("200k, u x2", DEFAULT_N, DEFAULT_K * 2),
+]
+DEFAULT_LABEL = SETTINGS[1][0]
+
+#: name: (resolution, options besides the swept ones, reference kind, CPU budget factor)
+SCENES = {
+    "smallppm": ((512, 384), {}, "pbrt", 2.0),
+    "cornell-caustics": ((256, 192), {"photon_slots": 16}, "pbrt", 2.0),
+    "cornell-diffuse": ((64, 48), {"photon_slots": 16}, "mitsuba", 0.5),
+    "sphere-point": ((128, 128), {"photon_slots": 16}, "closed", 1.0),
+    "fail-caustic": ((64, 64), {}, "closed", 0.5),
+}
+
+
+def reference(name: str, res, kind: str, bench: Path):
+    """(reference RGB (H, W, 3) or None, reference luminance (P,), mask of the pixels measured)."""
+    from pbrt_curve import luminance, read_rgb
+    W, H = res
+    if kind == "pbrt":
+        path = (bench / "smallppm_pbrt4_sppm_1024x200k.exr" if name == "smallppm"
+                else ROOT / "scenes" / "pbrt" / f"{name}_pbrt4_sppm_1024x200k.exr")
+        if not path.exists():
+            raise SystemExit(f"{path}: the pbrt-v4 reference of {name} is missing")
+        rgb = read_rgb(path)
+        return rgb, luminance(rgb).reshape(-1), np.ones(W * H, bool)
+    from speed_accuracy import term_reference
+    L, _ = term_reference(name, res, None)
+    mask = L <= 5.0 * L.mean() if kind == "mitsuba" else np.ones(len(L), bool)     # the lamp left out
+    return None, L, mask
+
+
+def render(name, res, extra, n, k, budget, seed, ref):
+    """Per pass: the CPU/2 clock, wall, and the metrics."""
+    import resource
+    from pbrt_curve import metrics
+    rgb_ref, L, mask = ref
+    W, H = res
+    r = Renderer(ROOT / "scenes" / f"{name}.toml", resolution=res, photons_per_pass=n, radius_photons=k,
+                 seed=seed, passes=1_000_000, **extra)
+    clock = wall = 0.0
+    rows = []
+    while clock < budget:
+        u0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+        r.step()
+        u1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+        clock += ((u1.ru_utime - u0.ru_utime) + (u1.ru_stime - u0.ru_stime)) / 2.0
+        wall += w1 - w0
+        img = r.progressive.radiance()
+        row = {"pass": r.state.passes, "cpu2": clock, "wall": wall,
+               "rmse_luminance": float(np.sqrt(np.mean((img[mask, 3] - L[mask]) ** 2)))}
+        if rgb_ref is not None:
+            m = metrics(img[:, :3].reshape(H, W, 3), rgb_ref)
+            row.update(rmse=m["rmse"], relmse=m["relmse"])
+        rows.append(row)
+    return {"rows": rows}
+
+
+def at(rows, t: float, metric: str) -> float:
+    """``metric`` at clock ``t``, log-log between passes (clamped to the run's ends)."""
+    x = np.log([q["cpu2"] for q in rows])
+    y = np.log([max(q[metric], 1e-300) for q in rows])
+    return float(np.exp(np.interp(np.log(t), x, y)))
+
+
+def summary(data: dict) -> str:
+    scenes = list(data["scenes"])
+    lines = [f"RMSE of the luminance at the end of each scene's budget (and at half of it), relative to "
+             f"the default ({DEFAULT_LABEL}); clock = process CPU / 2; seed {data['seed']}", "",
+             "| setting | photons | k | " + " | ".join(scenes) + " | geometric mean (end) | geometric mean (half) |",
+             "|---|---|---|" + "---|" * (len(scenes) + 2)]
+    for label, n, k in SETTINGS:
+        cells, g_end, g_half = [], [], []
+        for s in scenes:
+            runs, T = data["scenes"][s]["runs"], data["scenes"][s]["budget"]
+            if label not in runs:
+                cells.append("-")
+                continue
+            ratio = at(runs[label]["rows"], T, "rmse_luminance") / at(runs[DEFAULT_LABEL]["rows"], T, "rmse_luminance")
+            half = (at(runs[label]["rows"], T / 2, "rmse_luminance")
+                    / at(runs[DEFAULT_LABEL]["rows"], T / 2, "rmse_luminance"))
+            g_end.append(ratio)
+            g_half.append(half)
+            cells.append(f"{ratio:.3f} ({half:.3f}), {runs[label]['rows'][-1]['pass']} passes")
+        gm = lambda v: f"{np.exp(np.mean(np.log(v))):.3f}" if v else "-"  # noqa: E731
+        lines.append(f"| {label} | {n} | {k:.1f} | " + " | ".join(cells) + f" | {gm(g_end)} | {gm(g_half)} |")
+    lines += ["", "Absolute RMSE (luminance) of the default at the end: " + ", ".join(
+        f"{s} {at(data['scenes'][s]['runs'][DEFAULT_LABEL]['rows'], data['scenes'][s]['budget'], 'rmse_luminance'):.5f}"
+        f" at {data['scenes'][s]['budget']:.1f} s" for s in scenes)]
+    return "\n".join(lines) + "\n"
+
+
+def chart(data: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    scenes = list(data["scenes"])
+    fig, axes = plt.subplots(1, len(scenes), figsize=(3.3 * len(scenes), 3.2), squeeze=False)
+    for ax, s in zip(axes[0], scenes):
+        for label, _, _ in SETTINGS:
+            run = data["scenes"][s]["runs"].get(label)
+            if run is None:
+                continue
+            rows = run["rows"]
+            ax.loglog([q["cpu2"] for q in rows], [q["rmse_luminance"] for q in rows],
+                      "-" if "u x1" in label else "--", lw=2.0 if label == DEFAULT_LABEL else 1.0, label=label)
+        ax.set_title(s, fontsize=9)
+        ax.set_xlabel("CPU s / 2")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("RMSE (luminance)")
+    axes[0][-1].legend(fontsize=6)
+    fig.suptitle("photons per pass and radius_photons: error against time (solid: u = k / N^(2/3) as the default's)",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="budget 8 CPU s per unit (default 30)")
+    ap.add_argument("--budget", type=float, default=None, help="CPU/2 seconds per render per unit of SCENES' factor")
+    ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
+    ap.add_argument("--settings", nargs="+", default=None, help="labels of SETTINGS to run (default all)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--bench", type=Path, default=ROOT.parent / "shared" / "bench")
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "defaults")
+    ap.add_argument("--docs", action="store_true")
+    ap.add_argument("--from-json", type=Path, default=None, help="only summarise and redraw")
+    a = ap.parse_args(argv)
+    a.out.mkdir(parents=True, exist_ok=True)
+    if a.from_json:
+        data = json.loads(a.from_json.read_text())
+    else:
+        unit = a.budget or (8.0 if a.quick else 30.0)
+        chosen = [s for s in SETTINGS if a.settings is None or s[0] in a.settings or s[0] == DEFAULT_LABEL]
+        data = {"seed": a.seed, "unit": unit, "scenes": {}}
+        t0 = time.perf_counter()
+        for name in a.scenes:
+            res, extra, kind, factor = SCENES[name]
+            ref = reference(name, res, kind, a.bench)
+            entry = data["scenes"][name] = {"budget": unit * factor, "res": list(res), "runs": {}}
+            for label, n, k in chosen:
+                run = render(name, res, extra, n, k, unit * factor, a.seed, ref)
+                entry["runs"][label] = run
+                last = run["rows"][-1]
+                print(f"{name} {label}: {last['pass']} passes, RMSE {last['rmse_luminance']:.5f} at "
+                      f"{last['cpu2']:.1f} CPU/2 s ({last['wall']:.1f} wall s)  [{time.perf_counter() - t0:.0f} s]",
+                      flush=True)
+            (a.out / "defaults.json").write_text(json.dumps(data))
+    md = summary(data)
+    print(md)
+    (a.out / "defaults.md").write_text(md)
+    chart(data, a.out / "defaults.png")
+    if a.docs:
+        shutil.copy(a.out / "defaults.png", ROOT / "docs" / "img" / f"defaults-sweep{'-quick' if a.quick else ''}.png")
+    print(f"wrote {a.out}/defaults.json, .md, .png")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
