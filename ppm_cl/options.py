@@ -223,11 +223,11 @@ class RenderOptions:
                                check=_at_least(1))
     eye_depth: int = option(16, "specular bounces of an eye ray before its diffuse hitpoint", kind="int",
                             unit="bounces", check=_at_least(1))
-    direct_light: str = option("rays", "the image's direct light: photons (every photon is stored at its first "
-                               "diffuse hit) or rays (shadow rays at each pass's hitpoints: exact for point, spot and "
-                               "luminaire lights, direct_area_samples per hitpoint for area lights; photons then "
-                               "carry only light that bounced, caustics included; docs/error-framework.md, 'Direct "
-                               "light by shadow rays')", kind="str", choices=DIRECT_LIGHT)
+    direct_light: str = option("rays", "the image's direct light: rays (shadow rays at each pass's hitpoints: "
+                               "exact for point, spot and luminaire lights, direct_area_samples per hitpoint for area "
+                               "lights; photons then carry only light that bounced, caustics included; "
+                               "docs/error-framework.md, 'Direct light by shadow rays') or photons (every photon is "
+                               "stored at its first diffuse hit, as classic PPM)", kind="str", choices=DIRECT_LIGHT)
     direct_area_samples: int = option(1, "direct_light = rays: shadow rays per hitpoint, area light and pass",
                                       kind="int", unit="rays", check=_at_least(1))
     # --- radii ---------------------------------------------------------------------------------
