@@ -18,10 +18,11 @@ more photons per pass buy is then only the per-pass costs that do not depend on 
 gather, statistics -- spread over more photons, against fewer passes, i.e. fewer eye samples per
 pixel and a coarser stop), or moves u at the default N (the bias/noise balance itself).
 
-Each scene is rendered with every setting, one after the other, in this process; the clock is
-the process's CPU time over 2 (the renderer's threads; on a loaded machine a steadier estimate of
-a quiet machine's wall time than the wall clock, which is recorded too) spent in
-``Renderer.step`` -- the passes with their statistics and estimate, not the pilot passes nor the
+Each scene is rendered with every setting at once, in this process, interleaved (the setting
+whose clock is furthest behind runs the next pass), so load from other work falls on all alike;
+the clock is the process's CPU time over 2 (the renderer's threads; on a loaded machine a
+steadier estimate of a quiet machine's wall time than the wall clock, which is recorded too; it
+counts single-threaded host work at half its wall time) spent in ``Renderer.step`` -- the passes with their statistics and estimate, not the pilot passes nor the
 error measurement. Per pass it records that clock and the RMSE of the luminance against the
 scene's reference (and RGB RMSE and relative MSE for the pbrt-referenced scenes, the metrics of
 ``scripts/vs_pbrt.py``); the table gives each setting's RMSE at the budget's end and at half of
@@ -97,30 +98,42 @@ def reference(name: str, res, kind: str, bench: Path):
     return None, L, mask
 
 
-def render(name, res, extra, n, k, budget, seed, ref):
-    """Per pass: the CPU/2 clock, wall, and the metrics."""
-    import resource
-    from pbrt_curve import metrics
-    rgb_ref, L, mask = ref
-    W, H = res
-    r = Renderer(ROOT / "scenes" / f"{name}.toml", resolution=res, photons_per_pass=n, radius_photons=k,
-                 seed=seed, passes=1_000_000, **extra)
-    clock = wall = 0.0
-    rows = []
-    while clock < budget:
+class Run:
+    """One setting's renderer and its per-pass rows (the CPU/2 clock, wall, the metrics)."""
+
+    def __init__(self, name, res, extra, n, k, seed, ref):
+        self.res, self.ref, self.rows = res, ref, []
+        self.clock = self.wall = 0.0
+        self.r = Renderer(ROOT / "scenes" / f"{name}.toml", resolution=res, photons_per_pass=n, radius_photons=k,
+                          seed=seed, passes=1_000_000, **extra)
+
+    def step(self) -> None:
+        import resource
+        from pbrt_curve import metrics
+        rgb_ref, L, mask = self.ref
+        W, H = self.res
         u0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
-        r.step()
+        self.r.step()
         u1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
-        clock += ((u1.ru_utime - u0.ru_utime) + (u1.ru_stime - u0.ru_stime)) / 2.0
-        wall += w1 - w0
-        img = r.progressive.radiance()
-        row = {"pass": r.state.passes, "cpu2": clock, "wall": wall,
+        self.clock += ((u1.ru_utime - u0.ru_utime) + (u1.ru_stime - u0.ru_stime)) / 2.0
+        self.wall += w1 - w0
+        img = self.r.progressive.radiance()
+        row = {"pass": self.r.state.passes, "cpu2": self.clock, "wall": self.wall,
                "rmse_luminance": float(np.sqrt(np.mean((img[mask, 3] - L[mask]) ** 2)))}
         if rgb_ref is not None:
             m = metrics(img[:, :3].reshape(H, W, 3), rgb_ref)
             row.update(rmse=m["rmse"], relmse=m["relmse"])
-        rows.append(row)
-    return {"rows": rows}
+        self.rows.append(row)
+
+
+def interleaved(runs: dict, budget: float) -> None:
+    """Step the run whose clock is furthest behind until every run has spent ``budget``: the
+    settings of a scene progress together, so load from other work falls on all of them alike."""
+    while True:
+        behind = [r for r in runs.values() if r.clock < budget]
+        if not behind:
+            return
+        min(behind, key=lambda r: r.clock).step()
 
 
 def at(rows, t: float, metric: str) -> float:
@@ -207,13 +220,15 @@ def main(argv=None) -> int:
             res, extra, kind, factor = SCENES[name]
             ref = reference(name, res, kind, a.bench)
             entry = data["scenes"][name] = {"budget": unit * factor, "res": list(res), "runs": {}}
-            for label, n, k in chosen:
-                run = render(name, res, extra, n, k, unit * factor, a.seed, ref)
-                entry["runs"][label] = run
-                last = run["rows"][-1]
+            runs = {label: Run(name, res, extra, n, k, a.seed, ref) for label, n, k in chosen}
+            interleaved(runs, unit * factor)
+            for label, run in runs.items():
+                entry["runs"][label] = {"rows": run.rows}
+                last = run.rows[-1]
                 print(f"{name} {label}: {last['pass']} passes, RMSE {last['rmse_luminance']:.5f} at "
                       f"{last['cpu2']:.1f} CPU/2 s ({last['wall']:.1f} wall s)  [{time.perf_counter() - t0:.0f} s]",
                       flush=True)
+            del runs
             (a.out / "defaults.json").write_text(json.dumps(data))
     md = summary(data)
     print(md)
