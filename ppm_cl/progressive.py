@@ -36,6 +36,33 @@ LUMA = np.array(LUMINANCE_WEIGHTS)
 #: Pixels per block of :meth:`Progressive.update`: its per-pass terms (three (rows, 4) float64
 #: buffers and a few (rows, 3) ones, ~0.5 MB) stay in a core's L2 cache.
 UPDATE_ROWS = 4096
+#: Threads of :meth:`Progressive.update` (the device waits for it, so on a 2-core CPU device a
+#: second thread is a free core): its blocks split into this many contiguous runs of rows, each
+#: thread with its own buffers, every operation still elementwise on its own rows, so the sums are
+#: the same bit for bit whatever the split (tests/test_progressive.py). Images smaller than
+#: ``UPDATE_THREADS * UPDATE_ROWS * 2`` pixels stay on one thread (the hand-off costs more).
+UPDATE_THREADS = 2
+_POOL = None
+
+
+def update_pool():
+    """The update's worker threads, started at the first large update."""
+    global _POOL
+    if _POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+        _POOL = ThreadPoolExecutor(UPDATE_THREADS, thread_name_prefix="ppm-cl-update")
+    return _POOL
+
+
+def split_blocks(bounds: list, threads: int) -> list[list]:
+    """``bounds`` in ``threads`` contiguous runs of about equal length (one run when there are
+    fewer than 2 blocks per thread)."""
+    if threads < 2 or len(bounds) < 2 * threads:
+        return [bounds]
+    k = -(-len(bounds) // threads)
+    return [bounds[i:i + k] for i in range(0, len(bounds), k)]
+
+
 #: The radius schedules: "global" (Knaus & Zwicker 2011: one radius sequence R_j^2 = R_1^2 prod
 #: (k + alpha)/(k + 1), so passes are independent) and "per-pixel" (Hachisuka et al. 2008: each
 #: hitpoint shrinks its own radius by its photon count). "pppm" and "ppm" are the older spellings.
@@ -215,49 +242,56 @@ class Progressive:
             ratio = np.where(s.n_acc + M > 0, n_new / np.maximum(s.n_acc + M, 1e-300), 1.0)
             tau = np.empty_like(s.tau)
         bounds = block_bounds(P, UPDATE_ROWS)
-        bufs = [np.empty((max((b - a for a, b in bounds), default=0), 4)) for _ in range(3)]
         sums4 = (s.s_l, s.s_ll, s.s_rl, s.s_d, s.s_dd, s.s_q, s.s_qq, s.s_lq)
-        for a, b in bounds:
-            rs = slice(a, b)
-            L, DL, t = (x[:b - a] for x in bufs)
-            s_l, s_ll, s_rl, s_d, s_dd, s_q, s_qq, s_lq = (x[rs] for x in sums4)
-            r2b = r2[rs]
-            r2c = r2b[:, None]
-            w = np.asarray(weight[rs], np.float64)
-            phi = w * flux[rs]                                       # sum K f Phi W
-            d = direct[rs]
-            for c in range(3):                                       # per channel: long loops, not (rows, 3)
-                np.divide(phi[:, c], r2b, out=L[:, c])               # L_j = phi / R_j^2 + direct_j
-                np.add(L[:, c], d[:, c], out=L[:, c])
-            L[:, 3] = L[:, :3] @ LUMA
-            np.add(s_l, L, out=s_l)
-            np.add(s_ll, np.multiply(L, L, out=t), out=s_ll)
-            np.add(s_rl, np.multiply(L, r2c, out=t), out=s_rl)
-            wy = w @ LUMA
-            s.s_wy[rs] += wy
-            if lap is not None:
-                rl2b = rl2[rs]
-                rl4 = rl2b * rl2b
-                wl = w * lap[rs]
-                for c in range(3):
-                    np.divide(wl[:, c], rl4, out=DL[:, c])           # DL_j = W lap / R_lap^4
-                DL[:, 3] = DL[:, :3] @ LUMA
-                np.add(s_d, DL, out=s_d)
-                np.add(s_dd, np.multiply(DL, DL, out=t), out=s_dd)
-                q = np.multiply(DL, r2c, out=DL)                     # q_j = R_j^2 DL_j
-                np.add(s_q, q, out=s_q)
-                np.add(s_qq, np.multiply(q, q, out=t), out=s_qq)
-                np.add(s_lq, np.multiply(L, q, out=t), out=s_lq)
-                if lap_k is not None:
-                    ka = (phi @ LUMA) / r2b - wy * lap_k[rs] / rl2b
-                    kb = (r2b - rl2b) * q[:, 3] / r2b
-                    s.s_a[rs] += ka
-                    s.s_aa[rs] += ka * ka
-                    s.s_b[rs] += kb
-                    s.s_bb[rs] += kb * kb
-                    s.s_ab[rs] += ka * kb
-            if self.schedule == "per-pixel":
-                np.multiply(s.tau[rs] + phi, ratio[rs, None], out=tau[rs])
+
+        def rows(bounds):                    # the blocks of one thread: disjoint rows, its own buffers
+            bufs = [np.empty((max((b - a for a, b in bounds), default=0), 4)) for _ in range(3)]
+            for a, b in bounds:
+                rs = slice(a, b)
+                L, DL, t = (x[:b - a] for x in bufs)
+                s_l, s_ll, s_rl, s_d, s_dd, s_q, s_qq, s_lq = (x[rs] for x in sums4)
+                r2b = r2[rs]
+                r2c = r2b[:, None]
+                w = np.asarray(weight[rs], np.float64)
+                phi = w * flux[rs]                                       # sum K f Phi W
+                d = direct[rs]
+                for c in range(3):                                       # per channel: long loops, not (rows, 3)
+                    np.divide(phi[:, c], r2b, out=L[:, c])               # L_j = phi / R_j^2 + direct_j
+                    np.add(L[:, c], d[:, c], out=L[:, c])
+                L[:, 3] = L[:, :3] @ LUMA
+                np.add(s_l, L, out=s_l)
+                np.add(s_ll, np.multiply(L, L, out=t), out=s_ll)
+                np.add(s_rl, np.multiply(L, r2c, out=t), out=s_rl)
+                wy = w @ LUMA
+                s.s_wy[rs] += wy
+                if lap is not None:
+                    rl2b = rl2[rs]
+                    rl4 = rl2b * rl2b
+                    wl = w * lap[rs]
+                    for c in range(3):
+                        np.divide(wl[:, c], rl4, out=DL[:, c])           # DL_j = W lap / R_lap^4
+                    DL[:, 3] = DL[:, :3] @ LUMA
+                    np.add(s_d, DL, out=s_d)
+                    np.add(s_dd, np.multiply(DL, DL, out=t), out=s_dd)
+                    q = np.multiply(DL, r2c, out=DL)                     # q_j = R_j^2 DL_j
+                    np.add(s_q, q, out=s_q)
+                    np.add(s_qq, np.multiply(q, q, out=t), out=s_qq)
+                    np.add(s_lq, np.multiply(L, q, out=t), out=s_lq)
+                    if lap_k is not None:
+                        ka = (phi @ LUMA) / r2b - wy * lap_k[rs] / rl2b
+                        kb = (r2b - rl2b) * q[:, 3] / r2b
+                        s.s_a[rs] += ka
+                        s.s_aa[rs] += ka * ka
+                        s.s_b[rs] += kb
+                        s.s_bb[rs] += kb * kb
+                        s.s_ab[rs] += ka * kb
+                if self.schedule == "per-pixel":
+                    np.multiply(s.tau[rs] + phi, ratio[rs, None], out=tau[rs])
+        halves = split_blocks(bounds, UPDATE_THREADS)
+        if len(halves) > 1:
+            list(update_pool().map(rows, halves))
+        else:
+            rows(bounds)
         s.s_r2 += r2
         s.s_r4 += r2 * r2
         s.s_ir2 += 1.0 / r2

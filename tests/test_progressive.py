@@ -311,15 +311,24 @@ def float32_pass(rng, P):
 
 @pytest.mark.parametrize("schedule", ["global", "per-pixel"])
 @pytest.mark.parametrize("two_radius", [False, True])
-def test_blocked_update_equals_the_whole_array_update(schedule, two_radius):
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_blocked_update_equals_the_whole_array_update(schedule, two_radius, threads, monkeypatch):
     """The blocked update (UPDATE_ROWS pixels at a time) is the same, bit for bit, as the whole-array
     one for any image size: 1 pixel, a block and a row over (whose last block would be a single
     row, which numpy's matmul sums as a dot product with another rounding, so it joins the block
-    before), several blocks, and sizes that are not multiples of anything."""
-    from ppm_cl.progressive import UPDATE_ROWS, block_bounds
+    before), several blocks, and sizes that are not multiples of anything; and with the blocks split
+    over 1, 2 or 3 threads (UPDATE_THREADS; sizes of 4 to 9 blocks split). Fails if two threads
+    share a buffer or a row, or a split drops or repeats a block."""
+    from ppm_cl import progressive
+    from ppm_cl.progressive import UPDATE_ROWS, block_bounds, split_blocks
+    monkeypatch.setattr(progressive, "UPDATE_THREADS", threads)
     rng = np.random.default_rng(7)
     for n in (1, 2, 3, UPDATE_ROWS - 1, UPDATE_ROWS, UPDATE_ROWS + 1, 2 * UPDATE_ROWS + 1, 3 * UPDATE_ROWS + 2,
-              int(rng.integers(10_000, 40_000))):
+              4 * UPDATE_ROWS + 3, 9 * UPDATE_ROWS + 1, int(rng.integers(10_000, 40_000))):
+        blocks = block_bounds(n, UPDATE_ROWS)
+        runs = split_blocks(blocks, threads)
+        assert [x for run in runs for x in run] == blocks
+        assert len(runs) == (threads if len(blocks) >= 2 * threads else 1)
         r1 = rng.random(n) * 1e-2 + 1e-4
         a = Progressive(ProgressiveState.new(r1, 9 * r1), schedule)
         b = Progressive(ProgressiveState.new(r1, 9 * r1), schedule)
