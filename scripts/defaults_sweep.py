@@ -61,6 +61,7 @@ def k_at(n: int) -> float:
 
 #: (label, photons_per_pass, radius_photons)
 SETTINGS = [
+    ("50k, u x1", 50_000, k_at(50_000)),
     ("100k, u x1", 100_000, k_at(100_000)),
     ("200k, u x1 (default)", DEFAULT_N, DEFAULT_K),
     ("500k, u x1", 500_000, k_at(500_000)),
@@ -69,7 +70,7 @@ SETTINGS = [
     ("200k, u x0.5", DEFAULT_N, DEFAULT_K / 2),
     ("200k, u x2", DEFAULT_N, DEFAULT_K * 2),
 ]
-DEFAULT_LABEL = SETTINGS[1][0]
+DEFAULT_LABEL = next(label for label, n, k in SETTINGS if n == DEFAULT_N and k == DEFAULT_K)
 
 #: name: (resolution, options besides the swept ones, reference kind, CPU budget factor)
 SCENES = {
