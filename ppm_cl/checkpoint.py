@@ -42,6 +42,12 @@ class CheckpointError(PpmClError, ValueError):
 
 #: A member is deflated when a sample of it shrinks to less than this fraction (:func:`write_npz`).
 DEFLATE_BELOW = 0.8
+#: zlib level of the deflated members (:func:`write_npz`): 1, not zlib's default 6. At 512x384 after
+#: 1 pass of smallppm the 20 deflated members (constant radii and zero sums, 1.6-4.7 MB each, and
+#: the counts) take 73 ms at level 1 against 162 ms at level 6 (the constants 2.2 vs 4.7 ms per
+#: 1.6 MB, the counts 8 vs 44 ms) and come to 50.79 against 50.58 MB of archive (+0.4 %), the
+#: stored sums being most of it (docs/performance.md, start-up).
+DEFLATE_LEVEL = 1
 
 
 def _deflates(a: np.ndarray) -> bool:
@@ -61,16 +67,21 @@ def _deflates(a: np.ndarray) -> bool:
 def write_npz(f, arrays: dict, compress: bool) -> None:
     """``arrays`` as an ``.npz`` archive (what ``np.savez`` writes, readable by ``np.load``) on the
     open binary file ``f``. With ``compress`` each member that :func:`_deflates` is zip-deflated
-    (zlib's default level, as ``np.savez_compressed``) and the others are stored: at 512x384 the
-    nine per-pass sums of noisy float64 shrink by 6 % for 2.1 s of compression
-    (docs/performance.md), while the zeros and constants, most of the gain, take milliseconds."""
+    (at :data:`DEFLATE_LEVEL`; ``np.savez_compressed`` uses zlib's default, 6) and the others are
+    stored: at 512x384 the nine per-pass sums of noisy float64 shrink by 6 % for 2.1 s of
+    compression (docs/performance.md), while the zeros and constants, most of the gain, take
+    milliseconds."""
     import time
     stamp = time.localtime(time.time())[:6]
     with zipfile.ZipFile(f, mode="w", allowZip64=True) as zf:
         for name, value in arrays.items():
             a = np.asanyarray(value)
             info = zipfile.ZipInfo(name + ".npy", date_time=stamp)
-            info.compress_type = zipfile.ZIP_DEFLATED if compress and _deflates(a) else zipfile.ZIP_STORED
+            if compress and _deflates(a):
+                info.compress_type = zipfile.ZIP_DEFLATED
+                info._compresslevel = DEFLATE_LEVEL        # what ZipFile.open(info, "w") passes to zlib
+            else:
+                info.compress_type = zipfile.ZIP_STORED
             with zf.open(info, "w", force_zip64=True) as out:
                 if a.flags.c_contiguous and a.dtype.kind in "biuf" and a.size:
                     # what write_array writes (header, then the bytes), without its full-size copy
