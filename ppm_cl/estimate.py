@@ -29,6 +29,33 @@ METRICS = ("mean", "median", "p95", "max")
 CHANNELS = ("luminance", "rgb")
 
 
+def percentiles(v, qs=(50, 95)) -> list[float]:
+    """``np.percentile(v, qs)`` (method "linear") of a 1-d array of finite values, the same doubles,
+    without its cost at start-up: ``np.percentile`` picks its order statistics' indices with
+    ``np.unique``, whose first call imports ``numpy.ma`` (20-25 ms, once per process: a tenth of
+    ppm-cl's own imports). The steps are numpy's (``_quantile``, numpy 1.22-2.x): virtual index
+    ``(n - 1) q`` with ``q = qs / 100``, its floor ``i`` and ``i + 1`` (both the last element from
+    ``n - 1`` on), the order statistics by ``np.partition``, and ``_lerp``: ``a + (b - a) g``, or
+    ``b - (b - a) (1 - g)`` where ``g = index - i >= 1/2``
+    (``tests/test_estimate.py::test_percentiles_are_numpy_percentile``)."""
+    v = np.asarray(v).reshape(-1)
+    n = v.size
+    if n == 0:
+        raise ValueError("percentiles of an empty array")
+    q = np.true_divide(np.asarray(qs, np.float64), 100)
+    virtual = (n - 1) * q
+    lo = [n - 1 if x >= n - 1 else int(np.floor(x)) for x in virtual]
+    hi = [n - 1 if x >= n - 1 else i + 1 for x, i in zip(virtual, lo)]
+    part = np.partition(v, sorted({0, n - 1, *lo, *hi}))
+    out = []
+    for x, i, j in zip(virtual, lo, hi):
+        a, b = part[i], part[j]
+        g = x - i if x < n - 1 else x + 1.0         # numpy's gamma there (index -1); a == b: any g gives a
+        d = b - a
+        out.append(float(b - d * (1 - g) if g >= 0.5 else a + d * g))
+    return out
+
+
 #: The two-radius check (:meth:`ErrorEstimate.structure`): flag where |mean d| is above
 #: ``STRUCTURE_FRACTION`` of the bound at ``STRUCTURE_Z`` standard errors (about 1 in 10^4 by
 #: noise alone on one point).
@@ -85,7 +112,7 @@ class ErrorEstimate:
         v = self.per_pixel(which, channel, relative, floor)[self.covered]
         if v.size == 0 or not np.all(np.isfinite(v)):
             return {m: float("nan") for m in METRICS}
-        med, p95 = np.percentile(v, [50, 95])
+        med, p95 = percentiles(v, (50, 95))
         return {"mean": float(v.mean()), "median": float(med), "p95": float(p95), "max": float(v.max())}
 
     def summaries(self, which=("bound", "bias", "noise"), channel: str = "luminance",

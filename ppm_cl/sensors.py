@@ -92,7 +92,7 @@ from . import lazy
 from .constants import COUNT_SHIFT, F4, SEGMENT_MASK, SHADOW_SENSORS, next_pow2
 from .direct import DirectLight
 from .errors import PpmClError
-from .estimate import ErrorEstimate, estimate
+from .estimate import ErrorEstimate, estimate, percentiles
 from .passes import GatherResult, GridScratch, PhotonGrid
 from .photometry import LUMINOUS_EFFICACY
 from .progressive import LUMA, Progressive, ProgressiveState
@@ -522,7 +522,7 @@ class SensorStats:
             if not np.all(np.isfinite(v)) or not len(v):
                 out[which] = dict.fromkeys(("mean", "median", "p95", "max", "simultaneous"), float("nan"))
                 continue
-            med, p95 = np.percentile(v, [50, 95])
+            med, p95 = percentiles(v, (50, 95))
             out[which] = {"mean": float(v.mean()), "median": float(med), "p95": float(p95), "max": float(v.max())}
         sb = sim.per_point("bound", relative)
         if len(sb) and np.all(np.isfinite(sb)):

@@ -270,6 +270,24 @@ def test_summary_ignores_uncovered_nan():
     assert all(np.isnan(v) for v in e.summary().values())
 
 
+def test_percentiles_are_numpy_percentile():
+    """estimate.percentiles (the summaries' median and p95, without np.percentile's numpy.ma
+    import) gives np.percentile's doubles bit for bit: sizes 1 to 40 and larger, odd and even,
+    ties, signed zeros, a huge dynamic range, quantiles at 0, 100 and where the interpolation
+    weight is above and below 1/2 (numpy's two lerp forms)."""
+    from ppm_cl.estimate import percentiles
+    rng = np.random.default_rng(11)
+    for n in [*range(1, 41), 999, 1000, 4097]:
+        for v in (rng.normal(size=n), rng.integers(0, 4, n).astype(np.float64),
+                  np.exp(30 * rng.normal(size=n)), np.where(rng.random(n) < 0.5, -0.0, 0.0)):
+            for qs in ((50, 95), (0, 100), (12.5, 37.5, 62.5, 99.9)):
+                got = np.array(percentiles(v, qs))
+                want = np.percentile(v, qs)
+                assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want)), (n, qs)
+    with pytest.raises(ValueError, match="empty"):
+        percentiles(np.zeros(0))
+
+
 def test_flagged_pooled_rate():
     """pooled samples: a pixel whose Laplacian is pure noise (DeltaL = 0, huge sigma_D) against a
     nearly noiseless radiance is flagged exactly when its mean Laplacian is not significant:

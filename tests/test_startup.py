@@ -1,5 +1,5 @@
 """Start-up (issue 15, docs/performance.md): what a render imports. A 1-pass render imports no
-scipy at all (the bound needs two passes); a longer one only scipy.special, at start-up, before the
+scipy at all (the bound needs two passes) and no numpy.ma; a longer one only scipy.special, at start-up, before the
 first pass (so that no pass's time includes it); none imports matplotlib without sensors. A top-level
 ``from scipy import stats`` creeping back into a module on the render's path fails here."""
 from __future__ import annotations
@@ -24,7 +24,7 @@ def step(self):
     return real(self)
 R.step = step
 rc = ppm_cl.cli.main(sys.argv[1:])
-mods = sorted(m for m in sys.modules if m.split(".")[0] in ("scipy", "matplotlib"))
+mods = sorted(m for m in sys.modules if m.split(".")[0] in ("scipy", "matplotlib") or m == "numpy.ma")
 print(json.dumps({"rc": rc, "mods": mods, **seen}))
 """
 
@@ -38,6 +38,8 @@ def probe(tmp_path, *args) -> dict:
 
 
 def test_a_one_pass_render_imports_no_scipy(tmp_path):
+    """... nor numpy.ma (20-25 ms), which np.percentile imports through np.unique: the summaries
+    use estimate.percentiles."""
     r = probe(tmp_path, "--passes", "1")
     assert r["rc"] == 0 and r["mods"] == [], r["mods"]
 
