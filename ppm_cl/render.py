@@ -30,6 +30,10 @@ from .scene.format import load_scene
 from .scene.types import Scene
 
 
+#: The pilot pass traces at most this many photons (:meth:`Renderer.default_radius`), see there.
+PILOT_PHOTONS = 50_000
+
+
 def photon_shares(n: int, n_devices: int) -> list[int]:
     """Photons per device: an equal split, the remainder to the first devices."""
     base, extra = divmod(int(n), n_devices)
@@ -86,14 +90,19 @@ class PassGroup:
     def eye(self, seed: int, pass_index: int, jitter: int) -> EyeResult:
         return self.each(lambda i, k: k.eye(seed, pass_index, jitter))[0]    # the same on every device
 
-    def photons(self, seed: int, pass_index: int, learn=None, reuse: bool = False) -> int:
+    def photons(self, seed: int, pass_index: int, learn=None, reuse: bool = False, n_photons: int | None = None) -> int:
         """Trace pass ``pass_index``'s photons and build the grids; returns the photons stored.
         ``learn``: a ppm_cl.guided.GuidedEmission whose learning planes to fill (:meth:`learn_gather`);
         ``reuse``: re-key the photons instead where the devices still hold that pass
-        (:meth:`PassKernels.photons`)."""
-        n = self.options.photons_per_pass
-        return sum(self.each(lambda i, k: k.photons(seed, pass_index, self.shares[i], self.offsets[i], n, learn,
-                                                    reuse)))
+        (:meth:`PassKernels.photons`); ``n_photons``: trace only that many (at most
+        ``photons_per_pass``: the pass's first paths, split over the devices as a pass is, each
+        photon carrying 1/``n_photons`` of the power; the pilot, :data:`PILOT_PHOTONS`)."""
+        n = self.options.photons_per_pass if n_photons is None else int(n_photons)
+        if not 0 < n <= self.options.photons_per_pass:
+            raise ValueError(f"n_photons = {n_photons!r}: must be 1 to photons_per_pass = {self.options.photons_per_pass}")
+        shares = self.shares if n == self.options.photons_per_pass else photon_shares(n, len(self.kernels))
+        offsets = [int(x) for x in np.concatenate([[0], np.cumsum(shares)[:-1]])]
+        return sum(self.each(lambda i, k: k.photons(seed, pass_index, shares[i], offsets[i], n, learn, reuse)))
 
     def learn_gather(self, r2, n_groups: int) -> np.ndarray:
         """(P, n_groups) float64: the learning gather of the last pass, summed over devices."""
@@ -273,26 +282,38 @@ class Renderer:
             raise OptionError(f"render option radius = {radius!r}: must be between {1e-6 * diag:.3g} and "
                               f"{10 * diag:.3g} (1e-6 to 10 times the scene's diagonal {diag:.3g})")
 
-    def scene_radius_sq(self) -> float | None:
-        """R^2 = k A / (pi n): the radius at which a disc holds k = ``radius_photons`` photons of one
-        pass on average over the whole diffuse area A, from the n photons a pilot photon pass
-        (pass index 0, which no render pass uses) stores; None when it stores none."""
-        stored = self.group.photons(self.options.seed, 0)
-        area = self.scene.diffuse_area()
-        return None if stored == 0 or area <= 0 else self.options.radius_photons * area / (np.pi * stored)
+    @property
+    def pilot_photons(self) -> int:
+        """The photons of the pilot pass: ``photons_per_pass``, at most :data:`PILOT_PHOTONS`."""
+        return min(self.options.photons_per_pass, PILOT_PHOTONS)
 
-    def pilot_count(self, r2: float) -> float:
-        """The mean photon count of the pilot pass within radius sqrt(r2) of the pixel-centre
-        hitpoints (0 where the camera sees no diffuse surface); with ``direct_light = "rays"``, of
-        the hitpoints that see at least one (0 where none does)."""
+    def scene_radius_sq(self, n_photons: int | None = None) -> float | None:
+        """R^2 = k A / (pi n): the radius at which a disc holds k = ``radius_photons`` photons of one
+        pass on average over the whole diffuse area A, from the n photons per pass that a pilot
+        photon pass (pass index 0, which no render pass uses) stores: it traces the pass's first
+        ``n_photons`` paths (default :attr:`pilot_photons`), and their stored count times
+        ``photons_per_pass / n_photons`` is n. None when it stores none."""
+        m = self.pilot_photons if n_photons is None else int(n_photons)
+        stored = self.group.photons(self.options.seed, 0, n_photons=m)
+        area = self.scene.diffuse_area()
+        return None if stored == 0 or area <= 0 else \
+            self.options.radius_photons * area / (np.pi * stored * (self.options.photons_per_pass / m))
+
+    def pilot_count(self, r2: float, n_photons: int | None = None) -> float:
+        """The mean photon count of one pass within radius sqrt(r2) of the pixel-centre hitpoints,
+        from the pilot pass of ``n_photons`` paths (default :attr:`pilot_photons`; its counts times
+        ``photons_per_pass / n_photons``), 0 where the camera sees no diffuse surface; with
+        ``direct_light = "rays"``, of the hitpoints that see at least one pilot photon (0 where
+        none does)."""
         o, g = self.options, self.group
+        m = self.pilot_photons if n_photons is None else int(n_photons)
         eye = g.eye(o.seed, 0, jitter=0)
         if not eye.valid.any():
             return 0.0
         disc = np.full(self.width * self.height, r2)
         g.place_grids(disc, disc, eye.valid)
-        g.photons(o.seed, 0, reuse=True)      # pass 0 is usually in the buffers already: re-keyed, not traced
-        count = g.gather(disc, disc).count[eye.valid]
+        g.photons(o.seed, 0, reuse=True, n_photons=m)   # pass 0 is usually in the buffers already: re-keyed
+        count = g.gather(disc, disc).count[eye.valid] * (o.photons_per_pass / m)
         if self.direct_light is not None:
             # direct light by rays: only light that bounced is stored, and a hitpoint may rightly see
             # none (a caustic is all fail-caustic stores); the radius is for where photons are
@@ -312,7 +333,17 @@ class Renderer:
         exceeds that average either: where what is seen is dim (the outside of a lit box, a
         shadow) a larger disc would only leak light across edges. It follows the photon count and
         the scale of what is seen, so one default fits every scene; where no hitpoint sees a photon
-        the trial radius stays."""
+        the trial radius stays.
+
+        The pilot traces at most :data:`PILOT_PHOTONS` = 50k paths (:attr:`pilot_photons`), the
+        first of pass 0's, and scales its counts to a pass's ``photons_per_pass``: the density is
+        what is estimated, and its accuracy is set by the photons counted, not by the pass size.
+        Measured (5 seeds each; 512x384 smallppm and 256x192 cornell-caustics, 200k photons per
+        pass): the radius's seed-to-seed spread is 0.17 % and 0.24 % with 50k pilot photons
+        against 0.09 % and 0.15 % with all 200k (25k: 0.20 %, 0.38 %), its mean the same to
+        0.05 % (1.0876 vs 1.0881; 0.02238 vs 0.02237), all far inside the iteration's own 10 %
+        tolerance; the pilot takes 0.13 s instead of 0.33 s on smallppm (docs/performance.md,
+        start-up). Up to 50k photons per pass the pilot is the whole pass 0, as before."""
         r2_scene = self.scene_radius_sq()
         if r2_scene is None:
             lo, hi = self.scene.bounds()
@@ -333,9 +364,15 @@ class Renderer:
     def pilot_dark(self) -> bool:
         """No photon of the pilot pass lies within the scene-average radius of any pixel-centre
         hitpoint (or the pilot stores none): what the camera sees gets no light, whatever the
-        render's own radius (a tiny user radius finds no photon in lit scenes too)."""
-        r2 = self.scene_radius_sq()
-        return r2 is None or self.pilot_count(r2) == 0
+        render's own radius (a tiny user radius finds no photon in lit scenes too). A pilot of
+        fewer photons than a pass (:attr:`pilot_photons`) that finds none is checked again with
+        the whole pass 0, so that "dark" means what it did with a full pilot: no photon of a
+        whole pass (dark scenes pay that trace; lit ones stop at the first)."""
+        for m in dict.fromkeys((self.pilot_photons, self.options.photons_per_pass)):
+            r2 = self.scene_radius_sq(m)
+            if r2 is not None and self.pilot_count(r2, m) > 0:
+                return False
+        return True
 
     # one pass ---------------------------------------------------------------------------
     def run_pass(self) -> tuple[np.ndarray, np.ndarray, float]:
