@@ -284,7 +284,13 @@ class Renderer:
 
     @property
     def pilot_photons(self) -> int:
-        """The photons of the pilot pass: ``photons_per_pass``, at most :data:`PILOT_PHOTONS`."""
+        """The photons of the pilot pass: ``photons_per_pass``, at most :data:`PILOT_PHOTONS`; all of
+        them with ``direct_light = "rays"``, whose pilot averages over the hitpoints that see a photon
+        (:meth:`pilot_count`), a mean that a scaled subset does not keep: measured with 50k of 200k,
+        -1.5 % on fail-caustic's radius (3 seeds, 0.0558 -> 0.0550) and -20 % on fail-tiny-light's,
+        against at most 0.3 % (within the seeds' spread) on the same scenes with direct photons."""
+        if self.direct_light is not None:
+            return self.options.photons_per_pass
         return min(self.options.photons_per_pass, PILOT_PHOTONS)
 
     def scene_radius_sq(self, n_photons: int | None = None) -> float | None:
@@ -343,7 +349,9 @@ class Renderer:
         against 0.09 % and 0.15 % with all 200k (25k: 0.20 %, 0.38 %), its mean the same to
         0.05 % (1.0876 vs 1.0881; 0.02238 vs 0.02237), all far inside the iteration's own 10 %
         tolerance; the pilot takes 0.13 s instead of 0.33 s on smallppm (docs/performance.md,
-        start-up). Up to 50k photons per pass the pilot is the whole pass 0, as before."""
+        start-up); on fail-caustic, fail-tiny-light and doorway the means moved by at most 0.3 %,
+        within the seeds' spread. Up to 50k photons per pass the pilot is the whole pass 0, as
+        before, and always with ``direct_light = "rays"`` (:attr:`pilot_photons`)."""
         r2_scene = self.scene_radius_sq()
         if r2_scene is None:
             lo, hi = self.scene.bounds()

@@ -199,7 +199,8 @@ def test_pilot_traces_at_most_pilot_photons(monkeypatch):
     """The pilot traces only the first PILOT_PHOTONS paths of pass 0 and scales its counts to the
     pass: the radius is a full pilot's to within the counts' noise (measured within 1 % here; with
     the gather's counts left unscaled it comes out 15 % larger). A capped pilot that
-    sees no photon is checked again with the whole pass before the view counts as dark."""
+    sees no photon is checked again with the whole pass before the view counts as dark. With
+    direct_light = "rays" the pilot is the whole pass 0."""
     import importlib
     render_module = importlib.import_module("ppm_cl.render")       # (ppm_cl.render is also a function)
     kw = dict(photons_per_pass=60_000, resolution=(32, 24), seed=2)
@@ -209,6 +210,8 @@ def test_pilot_traces_at_most_pilot_photons(monkeypatch):
     part = Renderer(SCENE, **kw)
     assert part.pilot_photons == 15_000 and part.pass_kernels._traced == (2, 0, 15_000, 0, 15_000)
     assert full.pass_kernels._traced == (2, 0, 60_000, 0, 60_000)
+    rays = Renderer(SCENE, direct_light="rays", **kw)      # its pilot's mean is not a scaled subset's
+    assert rays.pilot_photons == 60_000 and rays.pass_kernels._traced[2] == 60_000
     assert np.sqrt(part.state.r1_sq[0] / full.state.r1_sq[0]) == pytest.approx(1.0, rel=0.03)
     real, asked = Renderer.pilot_count, []
 
