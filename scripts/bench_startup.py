@@ -39,6 +39,11 @@ the phases add up to the total:
     python scripts/bench_startup.py --scene scenes/office.toml --args "--no-image --max-time 2" --passes 0
 
 Timings are wall-clock on a possibly shared machine: compare variants of one run, not runs.
+
+Before the runs, the ``ppm_cl`` packages of this tree and of ``--baseline`` are byte-compiled
+(``compileall``, into their ``__pycache__``), as ``pip install`` leaves an installed package:
+without it, and with ``PYTHONDONTWRITEBYTECODE`` set (as in some CI and agent shells), every run
+compiles ppm_cl's sources again and its imports take twice as long (0.27 instead of 0.13 s here).
 """
 from __future__ import annotations
 
@@ -166,6 +171,9 @@ def main() -> None:
     env0 = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
     for k in ("PPM_CL_NO_CACHE", "PPM_CL_CACHE_DIR", "POCL_CACHE_DIR", "POCL_KERNEL_CACHE"):
         env0.pop(k, None)
+    import compileall
+    for tree in (ROOT, *([Path(a.baseline)] if a.baseline else [])):
+        compileall.compile_dir(str(Path(tree) / "ppm_cl"), quiet=1)
     records = []
     with tempfile.TemporaryDirectory(prefix="ppm-bench-startup-") as td:
         tmp = Path(td)
