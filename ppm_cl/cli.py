@@ -138,5 +138,33 @@ def main(argv=None) -> int:
         return 1
 
 
+def exit_now(code) -> None:
+    """End the process with ``code`` (``main``'s return value) once all is out, skipping the
+    interpreter's teardown: what ``sys.exit`` would do up to the point where only freeing is left.
+    Every output is closed by then (written atomically, the checkpoint fsynced, the output lock
+    released: :func:`ppm_cl.run.run`), so the teardown, which frees the modules' objects, the
+    OpenCL buffers and context and PoCL's threads one by one, changes nothing on disk; it took
+    50-140 ms after a 1-pass smallppm render here, 5-30 ms with this (docs/performance.md,
+    start-up). As ``Py_FinalizeEx`` does first, the atexit handlers run (logging's flush, weakref
+    finalizers, tempfile clean-ups, coverage) and stdout and stderr are flushed (an error there,
+    a closed pipe, raises as it would at a normal exit); a non-daemon thread still running (none
+    of ppm-cl's) gets the normal exit, which waits for it."""
+    import atexit
+    import os
+    import threading
+    code = 0 if code is None else code if isinstance(code, int) else 1
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        sys.exit(code)
+    atexit._run_exitfuncs()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+def entry() -> None:
+    """The ``ppm-cl`` command and ``python -m ppm_cl.cli``: :func:`main`, then :func:`exit_now`."""
+    exit_now(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -31,7 +31,8 @@ the phases add up to the total:
   pass      the render's pass(es) (``Renderer.step``)
   outputs   EXR, PNG, JSON and checkpoint (``run.write_outputs``)
   other     everything else in the process (option checks, buffers, the log, the progress bar)
-  exit      from the end of ``main`` until the process is gone (interpreter and PoCL teardown)
+  exit      from the end of ``main`` until the process is gone (``cli.exit_now`` where the tree has
+            it, as the command does; the interpreter's and PoCL's teardown where not)
 
     python scripts/bench_startup.py                          # smallppm 512x384, office --no-image
     python scripts/bench_startup.py --repeat 5 --variants warm
@@ -122,6 +123,8 @@ def child(argv: list[str]) -> None:
     builds = [b for b in T.builds if b["new"]]
     Path(out_path).write_text(json.dumps({"rc": rc, "t_start": t_start, "t_end": time.time(), "phases": T.acc,
                                           "builds": builds}))
+    if hasattr(cli, "exit_now"):             # the command's own exit (python -m ppm_cl.cli, ppm-cl)
+        cli.exit_now(rc)
 
 
 # --- the parent: fresh processes, variants interleaved ---------------------------------------------

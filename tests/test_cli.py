@@ -18,6 +18,47 @@ def test_devices_lists_pocl(capsys):
     assert "Portable Computing Language" in out and "(default)" in out
 
 
+def _command(args, cwd, code=None):
+    """``python -m ppm_cl.cli ARGS`` (or ``python -c CODE``) as a user runs it: stdout a pipe, block
+    buffered (PYTHONUNBUFFERED unset)."""
+    import os
+    import subprocess
+    import sys
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    cmd = [sys.executable, "-c", code] if code is not None else [sys.executable, "-m", "ppm_cl.cli", *args]
+    return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+
+
+def test_the_command_exits_with_everything_out(tmp_path):
+    """cli.exit_now (the command's exit, without the interpreter's teardown) loses nothing: the
+    buffered stdout of ``devices`` and a render's files are all there, the output lock is gone, the
+    status is main's; atexit handlers run; a non-daemon thread still working is waited for. An
+    exit_now that skipped the flush, the atexit handlers or the thread check fails here."""
+    from pathlib import Path
+    from ppm_cl import checkpoint
+    root = Path(__file__).resolve().parent.parent
+    p = _command(["devices"], root)
+    assert p.returncode == 0 and "Portable Computing Language" in p.stdout, p.stderr
+    out = tmp_path / "x"
+    p = _command(["render", "scenes/point-plane.toml", "-o", str(out), "--passes", "1", "--resolution", "16x12",
+                  "--photons-per-pass", "5000", "-q"], root)
+    assert p.returncode == 0 and "passes: 1 passes" in p.stderr, p.stderr
+    for suffix in (".exr", ".png", ".json", ".jsonl"):
+        assert out.with_suffix(suffix).stat().st_size > 0, suffix
+    assert checkpoint.read(tmp_path / "x.ckpt.npz")[1].passes == 1
+    assert not list(tmp_path.glob("*.lock")) and not list(tmp_path.glob(".*.tmp"))
+    p = _command(["render", str(tmp_path / "none.toml"), "-o", str(out)], root)
+    assert p.returncode == 2 and "none.toml" in p.stderr
+    flag, late = tmp_path / "atexit.txt", tmp_path / "thread.txt"
+    head = "import atexit, pathlib, threading, time\nfrom ppm_cl.cli import exit_now\n"
+    p = _command(None, root, head + f"atexit.register(lambda: pathlib.Path({str(flag)!r}).write_text('ran'))\n"
+                                    f"print('buffered')\nexit_now(3)\n")
+    assert p.returncode == 3 and p.stdout == "buffered\n" and flag.read_text() == "ran", p.stderr
+    p = _command(None, root, head + f"threading.Thread(target=lambda: (time.sleep(0.3), "
+                                    f"pathlib.Path({str(late)!r}).write_text('done'))).start()\nexit_now(0)\n")
+    assert p.returncode == 0 and late.read_text() == "done", p.stderr
+
+
 def test_render_writes_image_layers_log_and_metadata(tmp_path, capsys):
     out = tmp_path / "pp.exr"
     rc = main(["render", "scenes/point-plane.toml", "-o", str(out), "--passes", "5", "--photons-per-pass", "20000",
