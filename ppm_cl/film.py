@@ -139,7 +139,7 @@ def _write_text_atomic(path: Path, text: str) -> None:
         tmp.write_text(text, encoding="utf-8")
 
 
-def _oiio_write(path: Path, channels: list[str], pixels: np.ndarray, attributes: dict[str, str],
+def _oiio_write(path: Path, channels: list[str], pixels: np.ndarray, attributes: dict[str, str | int],
                 fmt: Any) -> None:
     """Write ``pixels`` (H, W, C) with the given channel names and string attributes to ``path``."""
     height, width, nchannels = pixels.shape
@@ -373,6 +373,10 @@ def srgb_encode(x: np.ndarray | float) -> np.ndarray:
 
 #: Rows of the image that :func:`write_png` converts at a time.
 PNG_ROWS = 64
+#: zlib level of the PNG preview (libpng's default is 6): :func:`write_png` of a 512x384 smallppm
+#: render takes 40 ms instead of 58 ms (CPU) and the file is 0.2 % larger (428.3 against 427.6 kB;
+#: the noisy pixels barely deflate at any level); the pixels are the same.
+PNG_LEVEL = 1
 
 
 def write_png(path: os.PathLike | str, rgb: np.ndarray, exposure: float = 0.0) -> Path:
@@ -400,7 +404,7 @@ def write_png(path: os.PathLike | str, rgb: np.ndarray, exposure: float = 0.0) -
         encoded *= 255.0
         pixels[y:y + PNG_ROWS] = np.round(encoded, out=encoded)
     with atomic_target(path) as tmp:
-        _oiio_write(tmp, list(RGB), pixels, {}, oiio.UINT8)
+        _oiio_write(tmp, list(RGB), pixels, {"png:compressionLevel": PNG_LEVEL}, oiio.UINT8)
     return path
 
 
