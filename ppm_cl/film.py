@@ -139,7 +139,7 @@ def _write_text_atomic(path: Path, text: str) -> None:
         tmp.write_text(text, encoding="utf-8")
 
 
-def _oiio_write(path: Path, channels: list[str], pixels: np.ndarray, attributes: dict[str, str],
+def _oiio_write(path: Path, channels: list[str], pixels: np.ndarray, attributes: dict[str, str | int],
                 fmt: Any) -> None:
     """Write ``pixels`` (H, W, C) with the given channel names and string attributes to ``path``."""
     height, width, nchannels = pixels.shape
@@ -203,7 +203,9 @@ class LayerStack(Mapping):
     """EXR layers held as channel slices of one (H, W, C) float32 array, in the order
     :func:`write_exr` writes them (``"rgb"`` first): it writes that array as it is, where a plain
     mapping of layers is first concatenated into a copy. ``layout``: (name, 1 or 3 channels) pairs;
-    assign a layer with ``stack[name] = array`` (cast to float32 as ``np.asarray`` does)."""
+    assign a layer with ``stack[name] = array`` (cast to float32 as ``np.asarray`` does, straight
+    into the stack: no float32 temporary, half the time of ``asarray`` and a copy, 21 -> 10 ms for
+    the 13 layers of a 512x384 render)."""
 
     def __init__(self, height: int, width: int, layout: list[tuple[str, int]]):
         if layout and layout[0][0] != RGB_LAYER and any(n == RGB_LAYER for n, _ in layout):
@@ -220,7 +222,8 @@ class LayerStack(Mapping):
         return self.pixels[:, :, c0] if c == 1 else self.pixels[:, :, c0:c0 + c]
 
     def __setitem__(self, name: str, value) -> None:
-        self[name][...] = np.asarray(value, np.float32).reshape(self[name].shape)
+        dst = self[name]
+        np.copyto(dst, np.reshape(value, dst.shape), casting="unsafe")     # float64 -> float32 rounds as astype
 
     def __iter__(self):
         return iter(self._slices)
@@ -370,6 +373,10 @@ def srgb_encode(x: np.ndarray | float) -> np.ndarray:
 
 #: Rows of the image that :func:`write_png` converts at a time.
 PNG_ROWS = 64
+#: zlib level of the PNG preview (libpng's default is 6): :func:`write_png` of a 512x384 smallppm
+#: render takes 40 ms instead of 58 ms (CPU) and the file is 0.2 % larger (428.3 against 427.6 kB;
+#: the noisy pixels barely deflate at any level); the pixels are the same.
+PNG_LEVEL = 1
 
 
 def write_png(path: os.PathLike | str, rgb: np.ndarray, exposure: float = 0.0) -> Path:
@@ -397,7 +404,7 @@ def write_png(path: os.PathLike | str, rgb: np.ndarray, exposure: float = 0.0) -
         encoded *= 255.0
         pixels[y:y + PNG_ROWS] = np.round(encoded, out=encoded)
     with atomic_target(path) as tmp:
-        _oiio_write(tmp, list(RGB), pixels, {}, oiio.UINT8)
+        _oiio_write(tmp, list(RGB), pixels, {"png:compressionLevel": PNG_LEVEL}, oiio.UINT8)
     return path
 
 

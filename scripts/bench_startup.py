@@ -31,7 +31,8 @@ the phases add up to the total:
   pass      the render's pass(es) (``Renderer.step``)
   outputs   EXR, PNG, JSON and checkpoint (``run.write_outputs``)
   other     everything else in the process (option checks, buffers, the log, the progress bar)
-  exit      from the end of ``main`` until the process is gone (interpreter and PoCL teardown)
+  exit      from the end of ``main`` until the process is gone (``cli.exit_now`` where the tree has
+            it, as the command does; the interpreter's and PoCL's teardown where not)
 
     python scripts/bench_startup.py                          # smallppm 512x384, office --no-image
     python scripts/bench_startup.py --repeat 5 --variants warm
@@ -39,6 +40,11 @@ the phases add up to the total:
     python scripts/bench_startup.py --scene scenes/office.toml --args "--no-image --max-time 2" --passes 0
 
 Timings are wall-clock on a possibly shared machine: compare variants of one run, not runs.
+
+Before the runs, the ``ppm_cl`` packages of this tree and of ``--baseline`` are byte-compiled
+(``compileall``, into their ``__pycache__``), as ``pip install`` leaves an installed package:
+without it, and with ``PYTHONDONTWRITEBYTECODE`` set (as in some CI and agent shells), every run
+compiles ppm_cl's sources again and its imports take twice as long (0.27 instead of 0.13 s here).
 """
 from __future__ import annotations
 
@@ -117,6 +123,8 @@ def child(argv: list[str]) -> None:
     builds = [b for b in T.builds if b["new"]]
     Path(out_path).write_text(json.dumps({"rc": rc, "t_start": t_start, "t_end": time.time(), "phases": T.acc,
                                           "builds": builds}))
+    if hasattr(cli, "exit_now"):             # the command's own exit (python -m ppm_cl.cli, ppm-cl)
+        cli.exit_now(rc)
 
 
 # --- the parent: fresh processes, variants interleaved ---------------------------------------------
@@ -166,6 +174,9 @@ def main() -> None:
     env0 = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
     for k in ("PPM_CL_NO_CACHE", "PPM_CL_CACHE_DIR", "POCL_CACHE_DIR", "POCL_KERNEL_CACHE"):
         env0.pop(k, None)
+    import compileall
+    for tree in (ROOT, *([Path(a.baseline)] if a.baseline else [])):
+        compileall.compile_dir(str(Path(tree) / "ppm_cl"), quiet=1)
     records = []
     with tempfile.TemporaryDirectory(prefix="ppm-bench-startup-") as td:
         tmp = Path(td)
