@@ -207,14 +207,14 @@ def test_pilot_traces_at_most_pilot_photons(monkeypatch):
     direct_light = "rays" the pilot is the whole pass 0."""
     import importlib
     render_module = importlib.import_module("ppm_cl.render")       # (ppm_cl.render is also a function)
-    kw = dict(photons_per_pass=60_000, resolution=(32, 24), seed=2)
+    kw = dict(photons_per_pass=60_000, resolution=(32, 24), seed=2, **PHOTON_DIRECT)
     monkeypatch.setattr(render_module, "PILOT_PHOTONS", 10**9)
     full = Renderer(SCENE, **kw)
     monkeypatch.setattr(render_module, "PILOT_PHOTONS", 15_000)
     part = Renderer(SCENE, **kw)
     assert part.pilot_photons == 15_000 and part.pass_kernels._traced == (2, 0, 15_000, 0, 15_000)
     assert full.pass_kernels._traced == (2, 0, 60_000, 0, 60_000)
-    rays = Renderer(SCENE, direct_light="rays", **kw)      # its pilot's mean is not a scaled subset's
+    rays = Renderer(SCENE, **{**kw, "direct_light": "rays"})      # its pilot's mean is not a scaled subset's
     assert rays.pilot_photons == 60_000 and rays.pass_kernels._traced[2] == 60_000
     assert np.sqrt(part.state.r1_sq[0] / full.state.r1_sq[0]) == pytest.approx(1.0, rel=0.03)
     real, asked = Renderer.pilot_count, []
