@@ -200,7 +200,8 @@ class RenderOptions:
                                           check=lambda v: None if 0 <= v <= 1 else "must be in [0, 1]",
                                           group="termination")
     # --- sampling ------------------------------------------------------------------------------
-    photons_per_pass: int = option(200_000, "photons emitted per pass", kind="int", unit="photons",
+    photons_per_pass: int = option(100_000, "photons emitted per pass (the default by measurement: "
+                                   "docs/performance.md, 'Defaults by measurement')", kind="int", unit="photons",
                                    check=_at_least(1))
     resolution: tuple[int, int] | None = option(None, "image size, overrides the scene's camera", kind="resolution",
                                                 unit="WxH pixels")
@@ -248,7 +249,8 @@ class RenderOptions:
     guided_floor: float = option(GUIDED_FLOOR, "guided emission: this fraction of the photons is emitted by power "
                                  "whatever was learnt (a light's photon weight is at most 1 / floor)", kind="float",
                                  check=lambda v: None if 0 < v <= 1 else "must be in (0, 1]")
-    radius_photons: float = option(32.0, "default initial radius: this many photons of one pass per disc on average",
+    radius_photons: float = option(20.0, "default initial radius: this many photons of one pass per disc on average "
+                                   "(20 at 100k photons a pass: docs/performance.md, 'Defaults by measurement')",
                                    kind="float", unit="photons", check=_positive)
     # --- the error estimate --------------------------------------------------------------------
     radiance_kernel: str = option("biweight", "smoothing kernel of the radiance estimate", kind="str",

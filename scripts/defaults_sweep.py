@@ -54,23 +54,21 @@ DEFAULT_N = RenderOptions.__dataclass_fields__["photons_per_pass"].default
 DEFAULT_K = RenderOptions.__dataclass_fields__["radius_photons"].default
 
 
-def k_at(n: int) -> float:
-    """radius_photons that keeps u = k / N^(2/3) at the defaults' value."""
-    return DEFAULT_K * (n / DEFAULT_N) ** (2.0 / 3.0)
+def k_at(n: int, u_factor: float = 1.0) -> float:
+    """radius_photons that keeps u = k / N^(2/3) at ``u_factor`` times the defaults' value."""
+    return u_factor * DEFAULT_K * (n / DEFAULT_N) ** (2.0 / 3.0)
 
 
-#: (label, photons_per_pass, radius_photons)
-SETTINGS = [
-    ("50k, u x1", 50_000, k_at(50_000)),
-    ("100k, u x1", 100_000, k_at(100_000)),
-    ("200k, u x1 (default)", DEFAULT_N, DEFAULT_K),
-    ("500k, u x1", 500_000, k_at(500_000)),
-    ("1M, u x1", 1_000_000, k_at(1_000_000)),
-    ("1M, k 32 (u x0.34)", 1_000_000, DEFAULT_K),
-    ("200k, u x0.5", DEFAULT_N, DEFAULT_K / 2),
-    ("200k, u x2", DEFAULT_N, DEFAULT_K * 2),
-]
-DEFAULT_LABEL = next(label for label, n, k in SETTINGS if n == DEFAULT_N and k == DEFAULT_K)
+def setting_label(n: int, u_factor: float) -> str:
+    size = f"{n / 1e6:g}M" if n >= 1_000_000 else f"{n // 1000}k"
+    return f"{size}, u x{u_factor:g}" + (" (default)" if n == DEFAULT_N and u_factor == 1.0 else "")
+
+
+#: (label, photons_per_pass, radius_photons): photons per pass at the default u, and u at the
+#: default photons per pass (multiples of the defaults)
+SETTINGS = [(setting_label(int(f * DEFAULT_N), u), int(f * DEFAULT_N), k_at(int(f * DEFAULT_N), u))
+            for f, u in ((0.5, 1.0), (1.0, 1.0), (2.0, 1.0), (5.0, 1.0), (10.0, 1.0), (1.0, 0.5), (1.0, 2.0))]
+DEFAULT_LABEL = setting_label(DEFAULT_N, 1.0)
 
 #: name: (resolution, options besides the swept ones, reference kind, CPU budget factor)
 SCENES = {
@@ -137,37 +135,42 @@ def interleaved(runs: dict, budget: float) -> None:
         min(behind, key=lambda r: r.clock).step()
 
 
-def at(rows, t: float, metric: str) -> float:
-    """``metric`` at clock ``t``, log-log between passes (clamped to the run's ends)."""
-    x = np.log([q["cpu2"] for q in rows])
+def at(rows, t: float, clock: str = "cpu2", metric: str = "rmse_luminance") -> float:
+    """``metric`` at ``clock`` = t, log-log between passes (clamped to the run's ends)."""
+    x = np.log([q[clock] for q in rows])
     y = np.log([max(q[metric], 1e-300) for q in rows])
     return float(np.exp(np.interp(np.log(t), x, y)))
 
 
 def summary(data: dict) -> str:
+    """Per setting and scene the RMSE relative to the default's at the end of the CPU/2 budget and,
+    in brackets, at equal wall time (the earliest end of the scene's runs): the settings ran
+    interleaved, so the wall clock shared the load alike; the geometric means over the scenes."""
     scenes = list(data["scenes"])
-    lines = [f"RMSE of the luminance at the end of each scene's budget (and at half of it), relative to "
-             f"the default ({DEFAULT_LABEL}); clock = process CPU / 2; seed {data['seed']}", "",
-             "| setting | photons | k | " + " | ".join(scenes) + " | geometric mean (end) | geometric mean (half) |",
-             "|---|---|---|" + "---|" * (len(scenes) + 2)]
-    for label, n, k in SETTINGS:
-        cells, g_end, g_half = [], [], []
+    base = data.get("default_label", DEFAULT_LABEL)
+    labels = list(dict.fromkeys(lab for s in scenes for lab in data["scenes"][s]["runs"]))
+    lines = [f"RMSE of the luminance relative to the default ({base}) at the end of each scene's CPU/2 "
+             f"budget (and at equal wall time); seed {data['seed']}", "",
+             "| setting | " + " | ".join(scenes) + " | geometric mean (CPU/2) | geometric mean (wall) |",
+             "|---|" + "---|" * (len(scenes) + 2)]
+    for lab in labels:
+        cells, g_cpu, g_wall = [], [], []
         for s in scenes:
             runs, T = data["scenes"][s]["runs"], data["scenes"][s]["budget"]
-            if label not in runs:
+            if lab not in runs:
                 cells.append("-")
                 continue
-            ratio = at(runs[label]["rows"], T, "rmse_luminance") / at(runs[DEFAULT_LABEL]["rows"], T, "rmse_luminance")
-            half = (at(runs[label]["rows"], T / 2, "rmse_luminance")
-                    / at(runs[DEFAULT_LABEL]["rows"], T / 2, "rmse_luminance"))
-            g_end.append(ratio)
-            g_half.append(half)
-            cells.append(f"{ratio:.3f} ({half:.3f}), {runs[label]['rows'][-1]['pass']} passes")
+            Tw = min(r["rows"][-1]["wall"] for r in runs.values())
+            rc = at(runs[lab]["rows"], T) / at(runs[base]["rows"], T)
+            rw = at(runs[lab]["rows"], Tw, "wall") / at(runs[base]["rows"], Tw, "wall")
+            g_cpu.append(rc)
+            g_wall.append(rw)
+            cells.append(f"{rc:.3f} ({rw:.3f}), {runs[lab]['rows'][-1]['pass']} passes")
         gm = lambda v: f"{np.exp(np.mean(np.log(v))):.3f}" if v else "-"  # noqa: E731
-        lines.append(f"| {label} | {n} | {k:.1f} | " + " | ".join(cells) + f" | {gm(g_end)} | {gm(g_half)} |")
+        lines.append(f"| {lab} | " + " | ".join(cells) + f" | {gm(g_cpu)} | {gm(g_wall)} |")
     lines += ["", "Absolute RMSE (luminance) of the default at the end: " + ", ".join(
-        f"{s} {at(data['scenes'][s]['runs'][DEFAULT_LABEL]['rows'], data['scenes'][s]['budget'], 'rmse_luminance'):.5f}"
-        f" at {data['scenes'][s]['budget']:.1f} s" for s in scenes)]
+        f"{s} {at(data['scenes'][s]['runs'][base]['rows'], data['scenes'][s]['budget']):.5f}"
+        f" at {data['scenes'][s]['budget']:.1f} CPU/2 s" for s in scenes)]
     return "\n".join(lines) + "\n"
 
 
@@ -178,13 +181,11 @@ def chart(data: dict, path: Path) -> None:
     scenes = list(data["scenes"])
     fig, axes = plt.subplots(1, len(scenes), figsize=(3.3 * len(scenes), 3.2), squeeze=False)
     for ax, s in zip(axes[0], scenes):
-        for label, _, _ in SETTINGS:
-            run = data["scenes"][s]["runs"].get(label)
-            if run is None:
-                continue
+        base = data.get("default_label", DEFAULT_LABEL)
+        for lab, run in data["scenes"][s]["runs"].items():
             rows = run["rows"]
             ax.loglog([q["cpu2"] for q in rows], [q["rmse_luminance"] for q in rows],
-                      "-" if "u x1" in label else "--", lw=2.0 if label == DEFAULT_LABEL else 1.0, label=label)
+                      "-" if "u x1" in lab else "--", lw=2.0 if lab == base else 1.0, label=lab)
         ax.set_title(s, fontsize=9)
         ax.set_xlabel("CPU s / 2")
         ax.grid(True, which="both", alpha=0.3)
@@ -207,15 +208,22 @@ def main(argv=None) -> int:
     ap.add_argument("--bench", type=Path, default=ROOT.parent / "shared" / "bench")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "defaults")
     ap.add_argument("--docs", action="store_true")
-    ap.add_argument("--from-json", type=Path, default=None, help="only summarise and redraw")
+    ap.add_argument("--from-json", type=Path, nargs="+", default=None,
+                    help="only summarise and redraw these runs (merged: same scenes, more settings)")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     if a.from_json:
-        data = json.loads(a.from_json.read_text())
+        parts = [json.loads(p.read_text()) for p in a.from_json]
+        data = parts[0]
+        for extra in parts[1:]:             # runs of other settings of the same scenes, merged in
+            for name, entry in extra["scenes"].items():
+                data["scenes"].setdefault(name, entry)["runs"].update(entry["runs"])
+        data.setdefault("default_label", next(lab for lab in next(iter(data["scenes"].values()))["runs"]
+                                              if lab.endswith("(default)")))
     else:
         unit = a.budget or (8.0 if a.quick else 30.0)
         chosen = [s for s in SETTINGS if a.settings is None or s[0] in a.settings or s[0] == DEFAULT_LABEL]
-        data = {"seed": a.seed, "unit": unit, "scenes": {}}
+        data = {"seed": a.seed, "unit": unit, "default_label": DEFAULT_LABEL, "scenes": {}}
         t0 = time.perf_counter()
         for name in a.scenes:
             res, extra, kind, factor = SCENES[name]

@@ -28,10 +28,12 @@ def sensor_render(scene: str, passes: int, **kw):
 
 
 def test_the_headlamp_rings_are_flagged_and_the_curvature_flag_alone_misses_them():
-    """100 passes of 200k photons (about 10 s on 2 cores). Measured: 32 of the 100 points are
-    flagged by the check, none by curvature. The test asks for at least 15: the points on the
-    rings' flanks, where the two radii disagree most, are about half of a ring's period."""
-    pt = sensor_render("scenes/headlamp-line.toml", 100)
+    """100 passes of 200k photons, radius_photons 32 (the defaults when this was measured; about 10 s
+    on 2 cores). Measured: 32 of the 100 points are flagged by the check, none by curvature. The
+    test asks for at least 15: the points on the rings' flanks, where the two radii disagree most,
+    are about half of a ring's period. (At 100k photons and k = 20, half the photons in 100 passes,
+    the curvature flag sees the rings too: 51 points.)"""
+    pt = sensor_render("scenes/headlamp-line.toml", 100, photons_per_pass=200_000, radius_photons=32)
     assert pt.structure.sum() >= 15, pt.structure.sum()
     assert pt.curvature.sum() <= 3, pt.curvature.sum()
     assert np.array_equal(pt.flagged, pt.curvature | pt.cut | pt.structure)
