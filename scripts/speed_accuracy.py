@@ -659,35 +659,29 @@ def adapt_reference(name, res, extra, kind, photons, ref_passes, ref_options=Non
     return est.radiance[:, 3], f"{what}, {ref_passes} passes, seed 999 (its RMS 90 % bound {own:.4f})"
 
 
-def adapt_run(name, res, extra, L, photons, passes, value, seed, switch="adaptive_radius", emission=False,
-              seen=None):
+def adapt_run(name, res, extra, L, photons, passes, value, seed, switch="adaptive_radius", emission=False):
     """Per pass: wall time and RMSE over the covered pixels that never see emission directly (or
     through mirrors and glass: their error is the eye ray's, the same in both renders, and the
     lamp's 80x radiance would swamp the RMSE) or, with ``emission``, over every pixel (the pixel
     sampling's comparisons, whose point is the eye ray); at the end the bound's coverage over the
-    covered pixels (those).  ``switch = value`` is the option compared. ``seen``: per pass the (P,)
-    mask of the pixels that have seen emission, from another render of the same eye rays (with
-    ``direct_light = "rays"`` the direct sums hold the rays' light too, so they cannot tell); a
-    photons render returns its own as ``seen``."""
+    covered pixels (those).  ``switch = value`` is the option compared. The pixels that have seen
+    emission are those whose emission sum ``s_e`` is not 0 (the direct sums hold the shadow rays'
+    light too)."""
     from ppm_cl.estimate import estimate
     opts = dict(zip(switch, value)) if isinstance(switch, tuple) else {switch: value}
     r = Renderer(ROOT / "scenes" / f"{name}.toml", passes=passes, photons_per_pass=photons, resolution=res,
                  seed=seed, **opts, **extra)
-    t, e, masks = [], [], []
+    t, e = [], []
     for _ in range(passes):
         r.step()
         Y = r.progressive.radiance()[:, 3]
-        if r.options.direct_light == "photons":
-            masks.append((r.state.direct_sum > 0).any(axis=1))
-        elif seen is None:
-            raise ValueError("adapt_run: with direct_light = 'rays' pass the emission masks 'seen' of a photons render")
-        cov = (r.state.n_valid > 0) & ~(masks[-1] if seen is None else seen[len(t)])
+        cov = (r.state.n_valid > 0) & (r.state.s_e == 0)
         t.append(r.elapsed)
         e.append(float(np.sqrt(np.mean(((Y - L) if emission else (Y - L)[cov]) ** 2))))
     if emission:
         cov = r.state.n_valid > 0
     out = {"time": t, "rmse": e, "scale": np.percentile(r.state.scale[cov], [5, 50, 95]).tolist(),
-           "pixels": int(cov.sum()), "seen": masks}
+           "pixels": int(cov.sum())}
     if getattr(r, "guided", None) is not None:
         out["q"], out["share"] = r.guided.q.tolist(), r.guided.share.tolist()
     for c in (0.9, 0.95):
@@ -741,8 +735,7 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
         res, extra, kind = table[name]
         L, note = adapt_reference(name, res, extra, kind, a.photons, ref_passes, ref_options)
         off = adapt_run(name, res, extra, L, a.photons, passes, v_off, a.first_seed, switch, emission)
-        on = adapt_run(name, res, extra, L, a.photons, passes, v_on, a.first_seed, switch, emission, off.pop("seen"))
-        on.pop("seen")
+        on = adapt_run(name, res, extra, L, a.photons, passes, v_on, a.first_seed, switch, emission)
         T = min(off["time"][-1], on["time"][-1])
         row = {"scene": name, "reference": note, "passes": passes, "T": T, "rmse_off": at_time(off, T),
                "rmse_on": at_time(on, T), "off": off, "on": on}
