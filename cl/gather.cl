@@ -218,6 +218,23 @@ __kernel void guided_planes(const int n_max, __global const uint* n_dev, __globa
     out[i + 2u * stride] = c == 2 ? v : 0.0f;
 }
 
+/* Guided emission's direction bins (ppm_cl/guided.py, guided_bins): for the sorted photon i, ids[i] =
+ * its (light group, cell) index row_group[e] * cells + cell (the photon pass stored its emitter row e
+ * in the position's w and its cell in the flux's w) and vals[i] = (luminance(flux) * inv_phi0)^2, the
+ * squared flux in units of a pass's nominal photon flux (kept near 1 in float32). */
+__kernel void guided_bin_planes(const int n_max, __global const uint* n_dev, __global const uint* order,
+                                __global const float4* ph, __global const int* row_group, const int cells,
+                                const float inv_phi0, __global uint* ids, __global float* vals)
+{
+    const uint i = (uint)get_global_id(0);
+    if ((int)i >= n_max || i >= n_dev[0]) return;
+    const uint s = order[i];
+    const float4 f = ph[3u * s + 1u];
+    ids[i] = (uint)(row_group[(int)ph[3u * s].w] * cells + (int)f.w);
+    const float y = luminance(f.xyz) * inv_phi0;
+    vals[i] = y * y;
+}
+
 /* planes (n_planes of stride floats) -> float4 rows (unused components 0): for host read-back */
 __kernel void planes_to_rows(const int n, __global const float* planes, const uint stride, const int n_planes,
                              __global float4* rows)
@@ -387,6 +404,57 @@ inline float4 gather_grid(float3 x, float3 n, float S2, int lap,
     }
     return (float4)(r2.x + r2.y, g2.x + g2.y, b2.x + b2.y, (float)(n2.x + n2.y));
 }
+
+/* Guided emission's direction bins' learning gather: work-item t takes hitpoints [t * per_item, ..)
+ * and sums, for each (light, cell) id in [id0, id0 + GUIDED_BIN_CHUNK), cw_p K^2 vals_i over the
+ * radiance grid's photons i within R_p of hitpoint p from its front (the image gather's test, cell by
+ * cell as gather_cells), where cw_p = w_p W_p^2 / R_p^4 (the host's pixel factor) and vals / ids come
+ * from guided_bin_planes: out[t * GUIDED_BIN_CHUNK + k] is id0 + k's sum. A private array per
+ * work-item and a fixed photon and hitpoint order: deterministic, no atomics; the host adds the items'
+ * sums in float64. */
+#ifdef GUIDED_BIN_CHUNK
+__kernel void guided_bins_gather(const int n_items, const int n_hp, const int per_item,
+                                 __global const float4* hp_pos, __global const float4* hp_nrm,
+                                 __global const float* r2, __global const float* cw,
+                                 __global const float* P, __global const float* D, __global const uint* cell_start,
+                                 const float4 grid, const uint stride, const uint mask,
+                                 __global const uint* ids, __global const float* vals, const uint id0,
+                                 __global float* out)
+{
+    const int t = get_global_id(0);
+    if (t >= n_items) return;
+    float acc[GUIDED_BIN_CHUNK];
+    for (int k = 0; k < GUIDED_BIN_CHUNK; ++k) acc[k] = 0.0f;
+    const int p1 = min(n_hp, (t + 1) * per_item);
+    for (int p = t * per_item; p < p1; ++p) {
+        const float4 nrm = hp_nrm[p];
+        const float c = cw[p];
+        if (!(nrm.w > 0.0f) || !(c > 0.0f)) continue;
+        const float3 x = hp_pos[p].xyz, n = nrm.xyz;
+        const float S2 = r2[p], inv_r2 = 1.0f / S2, S = PPM_SQRT(S2);
+        const int4 lo = grid_cell(x - S, grid), hi = grid_cell(x + S, grid);
+        for (int iz = lo.z; iz <= hi.z; ++iz)
+        for (int iy = lo.y; iy <= hi.y; ++iy)
+        for (int ix = lo.x; ix <= hi.x; ++ix) {
+            const uint h = grid_hash((int4)(ix, iy, iz, 0), mask);
+            const uint end = cell_start[h + 1];
+            for (uint i = cell_start[h]; i < end; ++i) {
+                const uint k = ids[i] - id0;
+                if (k >= (uint)GUIDED_BIN_CHUNK) continue;
+                const float3 v = (float3)(P[i], P[i + stride], P[i + 2u * stride]) - x;
+                const float d2 = v.x * v.x + v.y * v.y + v.z * v.z;
+                if (d2 >= S2) continue;
+                const int4 pc = grid_cell((float3)(P[i], P[i + stride], P[i + 2u * stride]), grid);
+                if (pc.x != ix || pc.y != iy || pc.z != iz) continue;   /* another cell in this bucket */
+                if (D[i] * n.x + D[i + stride] * n.y + D[i + 2u * stride] * n.z <= 0.0f) continue;
+                const float w = weight8((float8)(d2 * inv_r2), 0).s0;
+                acc[k] += c * (w * w) * vals[i];
+            }
+        }
+    }
+    for (int k = 0; k < GUIDED_BIN_CHUNK; ++k) out[t * GUIDED_BIN_CHUNK + k] = acc[k];
+}
+#endif
 
 __kernel void gather(const int n, __global const float4* hp_pos, __global const float4* hp_nrm,
                      __global const float* r2, __global const float* rl2,

@@ -23,7 +23,11 @@
  * float32; the grid build does not read it; guided emission's learning pass does). `lum` holds every luminaire's sampling table (Scene.luminaire_table).
  * The low PPM_COUNT_SHIFT bits of ph_info[i]: the ray segments (closest-hit queries) photon i
  * traced, for throughput figures (one uint per photon with the stored count, no atomics). Built
- * with PPM_DUMP_RAYS, the kernel also writes every segment's origin and direction (benchmarks: the
+ * with PPM_EMIT_BINS = n (guided emission's direction bins, ppm_cl/guided.py, guided_bins), the two
+ * uniforms of each light's direction sampler (a point, spot or luminaire's (u1, u2); an area light's
+ * third and fourth, after its position's) are warped through its group's cell distribution (sampling.h
+ * warp_cells, bin_cdf row em_group[e]) and the photon weighs bin_weight[cell] more ((1/n^2) / p_cell);
+ * the stored photon's flux w is its cell (the learning pass reads it). Built with PPM_DUMP_RAYS, the kernel also writes every segment's origin and direction (benchmarks: the
  * same rays for another intersector). Built with PPM_SENSORS, every segment's crossings of the
  * sensor planes are recorded as well, the path unchanged (cl/sensors.h, ppm_cl/sensors.py).
  */
@@ -52,11 +56,20 @@ inline int pick_emitter(__global const float* cdf, int n_emitters, float u) {
  * position, its local +x and the offset of its table in lum, its local +y) emits from its centre
  * with sample_luminaire_local's weight I / (Phi pdf). */
 inline void emit(__global const float4* emitters, __global const float* lum, int e, float total_scalar,
-                 float inv_n, Rng* rng, float eps, float3* o, float3* d, float3* flux)
+                 float inv_n, Rng* rng, float eps, float3* o, float3* d, float3* flux
+#ifdef PPM_EMIT_BINS
+                 , __global const float* bcdf, int* bin       /* the light's cell CDF; the cell picked */
+#endif
+                 )
 {
     const float4 a = emitters[4 * e], b = emitters[4 * e + 1], c = emitters[4 * e + 2], pw = emitters[4 * e + 3];
     const int type = (int)a.w;
+#ifdef PPM_EMIT_BINS
+    float u1 = rng_next(rng), u2 = rng_next(rng);
+    if (type != EMITTER_AREA) *bin = warp_cells(bcdf, PPM_EMIT_BINS, rng_next(rng), &u1, &u2);
+#else
     const float u1 = rng_next(rng), u2 = rng_next(rng);
+#endif
     *flux = pw.w > 0.0f ? pw.xyz * (total_scalar / pw.w) * inv_n : (float3)(0.0f);
     if (type == EMITTER_LUMINAIRE) {
         float w;
@@ -74,7 +87,13 @@ inline void emit(__global const float4* emitters, __global const float* lum, int
         const float2 bc = sample_triangle(u1, u2);
         const float3 n = normalize(cross(b.xyz, c.xyz));
         *o = a.xyz + bc.x * b.xyz + bc.y * c.xyz + eps * n;
+#ifdef PPM_EMIT_BINS
+        float u3 = rng_next(rng), u4 = rng_next(rng);
+        *bin = warp_cells(bcdf, PPM_EMIT_BINS, rng_next(rng), &u3, &u4);
+        *d = to_world(sample_cosine_local(u3, u4), n);
+#else
         *d = to_world(sample_cosine_local(rng_next(rng), rng_next(rng)), n);
+#endif
     }
 }
 
@@ -90,6 +109,10 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
                             const float4 grid, const float4 lgrid, const uint mask, const int lap_every,
                             __global float4* ph,
                             __global uint* ph_key, __global uint* ph_lkey, __global uint* ph_info, POOL_PARAMS
+#ifdef PPM_EMIT_BINS
+                            , __global const int* em_group, __global const float* bin_cdf,
+                            __global const float* bin_weight     /* per light group: n^2 floats each */
+#endif
 #ifdef PPM_SENSORS
                             , SENSOR_PARAMS                /* cl/sensors.h */
 #endif
@@ -103,8 +126,18 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
     Rng rng = rng_init(seed, pass, STREAM_PHOTON, index_offset + (uint)gid);
     float3 o, d, flux;
     const int e = pick_emitter(cdf, n_emitters, rng_next(&rng));
+#ifdef PPM_EMIT_BINS
+    const int cells0 = em_group[e] * (PPM_EMIT_BINS * PPM_EMIT_BINS);
+    int bin = 0;
+    emit(emitters, lum, e, total_scalar, inv_n_total, &rng, eps, &o, &d, &flux, bin_cdf + cells0, &bin);
+    flux *= em_weight[e];                       /* power share / selection probability (1: by power) */
+    flux *= bin_weight[cells0 + bin];           /* (1 / n^2) / the cell's probability */
+    const float bin_tag = (float)bin;
+#else
     emit(emitters, lum, e, total_scalar, inv_n_total, &rng, eps, &o, &d, &flux);
     flux *= em_weight[e];                       /* power share / selection probability (1: by power) */
+    const float bin_tag = 0.0f;
+#endif
 
     int stored = 0, segments = 0;
     uint chunk_start = PPM_NO_SLOT;             /* the path's current pool chunk (pool_slot) */
@@ -143,7 +176,7 @@ __kernel void trace_photons(const int n, SCENE_PARAMS,
             if (depth > 0 || !(em_shadow[e] & PPM_SHADOW_SURFACES)) {
                 const uint s = pool_slot(POOL_ARGS, slot_stride, (uint)gid, stored, &chunk_start);   /* pool.h */
                 ph[3 * s] = (float4)(p, (float)e);
-                ph[3 * s + 1] = (float4)(flux, 0.0f);
+                ph[3 * s + 1] = (float4)(flux, bin_tag);
                 ph[3 * s + 2] = (float4)(-d, 0.0f);
                 ph_key[s] = grid_hash(grid_cell(p, grid), mask);
                 if (in_lap) ph_lkey[(uint)stored * lap_stride + lap_c] = grid_hash(grid_cell(p, lgrid), mask);

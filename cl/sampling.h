@@ -46,6 +46,24 @@ inline int cdf_bin(__global const float* cdf, int n, float u) {
     return lo;
 }
 
+/* Guided emission's direction bins (ppm_cl/guided.py): the primary-sample warp. Cell b of an n x n grid
+ * over the unit square of (u1, u2) (b = by * n + bx: u1's column bx, u2's row by) is picked by u0
+ * through cdf[0 .. n*n) (cumulative, cdf[n*n - 1] = 1; a cell of probability 0 is never picked), then
+ * (u1, u2) are moved uniformly into it: ((bx + u1) / n, (by + u2) / n), kept below 1 (float32 rounding
+ * can reach it; a 2^-24 effect on the in-cell uniformity, nothing on the cell probabilities).
+ * Returns b. The warped pair has density n*n * p_b on the square, so a sample weighs (1/(n n)) / p_b. */
+inline int warp_cells(__global const float* cdf, int n, float u0, float* u1, float* u2) {
+    int lo = 0, hi = n * n - 1;
+    while (lo < hi) {
+        const int mid = (lo + hi) / 2;
+        if (u0 < cdf[mid]) hi = mid; else lo = mid + 1;
+    }
+    const float inv = 1.0f / (float)n;
+    *u1 = fmin(((float)(lo % n) + *u1) * inv, 0x1.fffffep-1f);
+    *u2 = fmin(((float)(lo / n) + *u2) * inv, 0x1.fffffep-1f);
+    return lo;
+}
+
 /* A measured luminaire: a direction in its local frame (gamma = 0 is -z, C = 0 is +x, C = 90 is
  * +y) drawn from the piecewise-constant distribution of ppm_cl.photometry.SamplingTable, whose
  * arrays are at lum[off ..] (layout: ppm_cl.scene.types.Scene.luminaire_table): u1 picks the C

@@ -168,3 +168,11 @@ GUIDED_FLOOR = 0.25
 GUIDED_RELATIVE_FLOOR = 0.05
 #: Guided emission: light groups learnt per gather of the learning pass (the flux planes' channels).
 GUIDED_GROUPS_PER_GATHER = 3
+#: Guided emission's direction bins (``guided_bins``, ppm_cl.guided): at most this many cells per axis
+#: of a light's primary sample square (16 x 16 = 256 cells per light).
+GUIDED_MAX_BINS = 16
+#: ... and (light, cell) sums per launch of the bins' learning gather (cl/gather.cl
+#: ``guided_bins_gather``: a private array of this many floats per work-item).
+GUIDED_BIN_CHUNK = 64
+#: ... hitpoints per work-item of that gather (its per-item sums are added on the host in float64).
+GUIDED_BIN_HITPOINTS = 16

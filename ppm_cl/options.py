@@ -23,7 +23,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from typing import Any, Callable
 
 from . import smoothing
-from .constants import GUIDED_FLOOR
+from .constants import GUIDED_FLOOR, GUIDED_MAX_BINS
 from .errors import PpmClError
 from .estimate import CHANNELS, METRICS, SAMPLES
 from .progressive import SCHEDULE_ALIASES, SCHEDULES
@@ -248,6 +248,11 @@ class RenderOptions:
     guided_floor: float = option(GUIDED_FLOOR, "guided emission: this fraction of the photons is emitted by power "
                                  "whatever was learnt (a light's photon weight is at most 1 / floor)", kind="float",
                                  check=lambda v: None if 0 < v <= 1 else "must be in (0, 1]")
+    guided_bins: int = option(1, "guided emission: also learn, within each light, the share of each of n x n cells "
+                              "of its direction sampler's two uniforms (its primary sample space) and warp them "
+                              "in proportion (docs/error-framework.md, 'Emission direction bins'); 1: the light "
+                              "shares only", kind="int", unit="cells per axis",
+                              check=lambda v: None if 1 <= v <= GUIDED_MAX_BINS else f"must be in 1..{GUIDED_MAX_BINS}")
     radius_photons: float = option(32.0, "default initial radius: this many photons of one pass per disc on average",
                                    kind="float", unit="photons", check=_positive)
     # --- the error estimate --------------------------------------------------------------------
@@ -354,6 +359,9 @@ class RenderOptions:
             raise OptionError(f"{source} guided_emission = true: it learns each light's share from the image's "
                               f"hitpoints, and this render's target is its sensors (image = false or target = "
                               f"'sensors'); leave guided_emission off")
+        if self.guided_bins > 1 and not self.guided_emission:
+            raise OptionError(f"{source} guided_bins = {self.guided_bins}: the direction bins are part of guided "
+                              f"emission; set guided_emission = true as well (or guided_bins = 1)")
         if self.error is not None and self.target == "mean-error" and self.metric != "mean":
             raise OptionError(f"{source} metric = {self.metric!r}: aggregates the per-pixel bounds, so it needs "
                               f"target = 'bound' (the mean-error target is the image's mean error)")

@@ -303,6 +303,7 @@ class PassKernels:
     sensor_slots: int = 8              # crossings stored per path (with sensor_set)
     surface_grids: bool = True         # False (no image): the surface photons' grids are not built
     edge_rays: int = 0                 # extra emission-only eye rays per pass in the marked pixels (ppm_cl/footprint.py)
+    emit_bins: int = 1                 # guided emission's direction cells per axis (ppm_cl/guided.py; 1: none)
     read_hitpoints: bool = False       # the eye pass also reads back positions and normals (direct_light = "rays")
     pool_per_path: float | None = None  # photon pool entries per path to begin with (None: constants.POOL_INITIAL_PER_PATH)
     grid_per_path: float | None = None  # radiance grid capacity per path to begin with (None: the pool's)
@@ -336,12 +337,20 @@ class PassKernels:
         self.r2_buf, self.rl2_buf = dev.empty(P * 4), dev.empty(P * 4)
         self.out_flux, self.out_lap = dev.empty(P * F4), dev.empty(P * F4)
         sdef = smoothing.defines(self.radiance_kernel, self.laplacian_kernel)
+        self._sdef = sdef
         self.k_eye = dev.kernel("eye.cl", "eye_pass")
         self.sensor_kernels = None
         if self.sensor_set is not None:        # ppm_cl/sensors.py: the photon kernel records plane crossings
             from .sensors import SensorKernels
             self.sensor_kernels = SensorKernels(self, self.sensor_set, self.sensor_slots)
         self.photon_defines = {"PPM_SENSORS": 1} if self.sensor_set is not None else None
+        if self.emit_bins > 1:                  # guided emission's direction bins: uniform until learnt
+            B = self.emit_bins ** 2
+            G = int(self.scene.emitter_lights().max(initial=-1)) + 1
+            self.photon_defines = {**(self.photon_defines or {}), "PPM_EMIT_BINS": int(self.emit_bins)}
+            self.em_group = dev.to_device(np.asarray(self.scene.emitter_lights(), np.int32))
+            self.bin_cdf, self.bin_weight = dev.empty(4 * max(G * B, 1)), dev.empty(4 * max(G * B, 1))
+            self.set_bins(np.tile(np.arange(1, B + 1, dtype=np.float32) / B, G), np.ones(G * B, np.float32))
         self.k_photons = dev.kernel("photons.cl", "trace_photons", self.photon_defines)
         self.k_rekey = dev.kernel("gather.cl", "rekey_photons")
         self._traced = None                    # (seed, pass, n, offset, n_total) of the photons in self.ph
@@ -459,6 +468,7 @@ class PassKernels:
                 self.grid.params, self.lgrid.params, self.mask, np.int32(self.laplacian_every),
                 self.ph, self.ph_key, self.ph_lkey, self.seg_count, self.pool_chunk, self.pool_ctr,
                 np.uint32(self.pool_region),
+                *((self.em_group, self.bin_cdf, self.bin_weight) if self.emit_bins > 1 else ()),
                 *(self.sensor_kernels.photon_args() if self.sensor_kernels is not None else ()))
 
     def photons(self, seed: int, pass_index: int, n_photons: int | None = None, index_offset: int = 0,
@@ -497,7 +507,10 @@ class PassKernels:
         stored = self.grid.build_device(self.ph_key, n, self.ph, counts=self.seg_count, slot_stride=N,
                                         pool_chunk=self.pool_chunk)
         if learn is not None:
-            self._learning_planes(learn)
+            if getattr(learn, "bins", 1) > 1:
+                self._bin_planes(learn)
+            else:
+                self._learning_planes(learn)
         if self.laplacian:
             L = self.laplacian_every
             base, n_lap = laplacian_subset(index_offset, n, L)   # the launch's subset paths: base, base + L, ...
@@ -603,6 +616,56 @@ class PassKernels:
             out[:, lo:lo + k] = res[:, :k]
         self.times.add("gather", t0)
         return out
+
+    # --- guided emission's direction bins (ppm_cl/guided.py, guided_bins) ---------------------
+    def set_bins(self, cdf: np.ndarray, weight: np.ndarray) -> None:
+        """The next passes' per-light cell CDFs and cell weights, (G * cells,) float32 each."""
+        q = self.device.queue
+        cl.enqueue_copy(q, self.bin_cdf, np.ascontiguousarray(cdf, np.float32))
+        cl.enqueue_copy(q, self.bin_weight, np.ascontiguousarray(weight, np.float32))
+
+    def _bin_planes(self, learn) -> None:
+        """Each sorted photon's (light, cell) id and squared flux (gather.cl ``guided_bin_planes``)."""
+        d, g = self.device, self.grid
+        if getattr(self, "_bin_stride", None) != g.stride:          # first use, or the grid grew
+            self._bin_ids, self._bin_vals = d.empty(4 * g.stride), d.empty(4 * g.stride)
+            self._bin_stride = g.stride
+            self._row_group = d.to_device(np.asarray(learn.row_group, np.int32))
+            self._k_bin_planes = d.kernel("gather.cl", "guided_bin_planes")
+            self._k_bin_gather = d.kernel("gather.cl", "guided_bins_gather",
+                                          {**self._sdef, "GUIDED_BIN_CHUNK": constants.GUIDED_BIN_CHUNK})
+        self._bin_n = int(g.n)
+        if g.n:
+            phi0 = self.total_scalar_power / max(self.photons_per_pass, 1)
+            d.launch(self._k_bin_planes, g.n, g.count, g.order, self.ph, self._row_group, np.int32(learn.n_cells),
+                     np.float32(1.0 / phi0 if phi0 > 0 else 1.0), self._bin_ids, self._bin_vals)
+
+    def learn_bins(self, r2: np.ndarray, factor: np.ndarray, n_ids: int) -> np.ndarray:
+        """(n_ids,) float64: per (light, cell) id, sum over hitpoints p of factor_p sum K^2 (Phi_Y /
+        Phi_0)^2 over the id's photons of the last pass within R_p (that pass's hitpoints and grid;
+        Phi_0 = total scalar power / photons of this device). ``factor`` is scaled into float32 and back."""
+        t0 = clock()
+        d, g = self.device, self.grid
+        out = np.zeros(n_ids)
+        factor = np.asarray(factor, np.float64)
+        top = float(factor.max(initial=0.0))
+        if not self._bin_n or not top > 0 or not np.isfinite(top):
+            return out
+        cl.enqueue_copy(d.queue, self.r2_buf, np.ascontiguousarray(r2, np.float32))
+        cw = d.to_device(np.ascontiguousarray(factor / top, np.float32))
+        P, per, C = self.n_pixels, constants.GUIDED_BIN_HITPOINTS, constants.GUIDED_BIN_CHUNK
+        items = -(-P // per)
+        res = d.empty(4 * items * C)
+        for id0 in range(0, n_ids, C):
+            d.launch(self._k_bin_gather, items, np.int32(P), np.int32(per), self.hp_pos, self.hp_nrm, self.r2_buf, cw,
+                     g.pos, g.dir, g.cell_start, g.params, np.uint32(g.stride), self.mask, self._bin_ids,
+                     self._bin_vals, np.uint32(id0), res)
+            part = d.read(res, (items, C), np.float32).astype(np.float64).sum(axis=0)
+            k = min(C, n_ids - id0)
+            out[id0:id0 + k] = part[:k]
+        phi0 = self.total_scalar_power / max(self.photons_per_pass, 1)
+        self.times.add("gather", t0)
+        return out * top * phi0 ** 2
 
     # --- gather ------------------------------------------------------------------------
     def gather(self, r2: np.ndarray, rl2: np.ndarray) -> GatherResult:

@@ -74,7 +74,8 @@ class PassGroup:
                 eye_depth=o.eye_depth, photon_depth=o.photon_depth, laplacian_every=o.laplacian_every,
                 laplacian=o.estimate_error, dscene=DeviceScene(dev, scene, bvh=bvh),
                 sensor_set=sensor_set, sensor_slots=o.sensor_slots, surface_grids=not o.no_image,
-                edge_rays=o.edge_rays if o.edge_rays_on else 0))
+                edge_rays=o.edge_rays if o.edge_rays_on else 0,
+                emit_bins=o.guided_bins if o.guided_emission else 1))
         self._pool = ThreadPoolExecutor(len(self.kernels)) if len(self.kernels) > 1 else None
 
     def each(self, fn) -> list:
@@ -98,6 +99,15 @@ class PassGroup:
     def learn_gather(self, r2, n_groups: int) -> np.ndarray:
         """(P, n_groups) float64: the learning gather of the last pass, summed over devices."""
         return sum(np.asarray(x, np.float64) for x in self.each(lambda i, k: k.learn_gather(r2, n_groups)))
+
+    def learn_bins(self, r2, factor, n_ids: int) -> np.ndarray:
+        """(n_ids,) float64: the direction bins' learning gather of the last pass, summed over devices."""
+        return sum(self.each(lambda i, k: k.learn_bins(r2, factor, n_ids)))
+
+    def set_bins(self, cdf, weight) -> None:
+        """The next passes' per-light direction-cell CDFs and weights on every device (guided_bins)."""
+        for k in self.kernels:
+            k.set_bins(cdf, weight)
 
     def set_edge_pixels(self, mask) -> None:
         """The pixels that get edge rays in the next passes' eye pass (ppm_cl/footprint.py)."""
@@ -188,8 +198,11 @@ class Renderer:
         self.guided = None
         if o.guided_emission:               # ppm_cl/guided.py: after the pilot passes, which emit by power
             from .guided import GuidedEmission
-            self.guided = GuidedEmission(self.scene, o.guided_floor, o.block_passes, o.relative, guided_state)
+            self.guided = GuidedEmission(self.scene, o.guided_floor, o.block_passes, o.relative, guided_state,
+                                         bins=o.guided_bins)
             self.group.set_emission(*self.guided.tables())
+            if self.guided.bins > 1:
+                self.group.set_bins(*self.guided.bin_tables())
         self.sensors = None
         if self.sensor_set is not None:       # ppm_cl/sensors.py: points, direct light, radii, sums
             from .sensors import SensorStats
@@ -386,9 +399,14 @@ class Renderer:
             self.group.set_edge_pixels(st.edge > 0)
         if learn is not None:               # the next block's light selection, from this pass's photons
             g = self.guided
-            s = g.second_moments(self.group.learn_gather(r2, g.n_groups), eye.weight @ LUMA, r2,
-                                 self.progressive.radiance()[:, -1])
-            g.learn(s)
+            if g.bins > 1:                  # per (light, direction cell): one learning gather
+                factor = g.pixel_factors(eye.weight @ LUMA, r2, self.progressive.radiance()[:, -1])
+                g.learn(self.group.learn_bins(r2, factor, g.n_groups * g.n_cells))
+                self.group.set_bins(*g.bin_tables())
+            else:
+                s = g.second_moments(self.group.learn_gather(r2, g.n_groups), eye.weight @ LUMA, r2,
+                                     self.progressive.radiance()[:, -1])
+                g.learn(s)
             self.group.set_emission(*g.tables())
         if o.mode == "sppm":
             self._eye = None                 # traced again next pass (ppm keeps its fixed hitpoints)
