@@ -79,7 +79,12 @@ and the edge rays together against neither (``OUT/combined.{json,md}``).
 ``--guided`` does the same for guided emission (``guided_emission``, issue 16 part 2) on
 ``GUIDED_SCENES``, the shipped scenes with more than one light plus ``doorway`` (most of its light
 lands where nothing looks); each reference is a long render without it (``--ref-passes``), and the
-table gives the learnt light probabilities Q against the power shares. Writes ``OUT/guided.{json,md}``.
+table gives the learnt light probabilities Q against the power shares. Three renders per scene: off,
+the light shares only (``guided_emission``) and the direction bins on top (``guided_bins``, the
+``--guided-bins`` cells per axis, default 8); the single-light caustics (``cornell-caustics``,
+``fail-caustic``) and ``point-plane`` (where guiding should change nothing) are in ``GUIDED_SCENES``
+too, their references the Mitsuba EXR and the closed forms. The table gives RMSE at equal passes
+first (immune to the machine's load), then at equal time. Writes ``OUT/guided.{json,md}``.
 """
 from __future__ import annotations
 
@@ -610,13 +615,20 @@ ADAPT_SCENES = {
 }
 
 
-#: guided emission (--guided): the scenes with several lights seen by the camera, and the doorway
+#: guided emission (--guided): the scenes with several lights seen by the camera, the doorway, the
+#: single-light caustics (direction bins: photons through glass toward a small solid angle) and
+#: point-plane (one light, every direction useful: guiding should do nothing there)
 GUIDED_SCENES = {
     "doorway": ((64, 48), {}, "long"),
     "headlamp": ((64, 48), {}, "long"),
     "luminaires": ((64, 48), {}, "long"),
     "office": ((64, 48), {}, "long"),
+    "cornell-caustics": ((64, 48), {"photon_slots": 16}, "mitsuba"),
+    "fail-caustic": ((64, 64), {}, "closed"),
+    "point-plane": ((64, 64), {}, "closed"),
 }
+#: --guided: the third render, direction bins on top of the light shares (--guided-bins cells per axis)
+GUIDED_BINS_SWITCH = ("guided_emission", "guided_bins")
 #: mode: (the option each comparison switches, its value off, on; whether pixels that see emission count)
 SWITCH = {"adaptive": ("adaptive_radius", False, True, False), "guided": ("guided_emission", False, True, False),
           "pixels": ("pixel_sampling", "independent", "sobol", True), "edges": ("edge_rays", 0, 4, True),
@@ -684,8 +696,9 @@ def switch_chart(rows, title: str, path: Path) -> None:
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, len(rows), figsize=(3.2 * len(rows), 3.0), squeeze=False)
     for ax, r in zip(axes[0], rows):
-        for key, style in (("off", "o-"), ("on", "s-")):
-            ax.loglog(r[key]["time"], r[key]["rmse"], style, ms=2, lw=1, label=key)
+        for key, style in (("off", "o-"), ("on", "s-"), ("bins", "^-")):
+            if key in r:
+                ax.loglog(r[key]["time"], r[key]["rmse"], style, ms=2, lw=1, label=key)
         ax.set_title(r["scene"], fontsize=9)
         ax.set_xlabel("wall s")
         ax.grid(True, which="both", alpha=0.3)
@@ -695,6 +708,27 @@ def switch_chart(rows, title: str, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def guided_table(rows, passes: int, a) -> list[str]:
+    """--guided: off / light shares only (on) / direction bins too, at equal passes and equal time."""
+    pct = lambda x: f"{100 * x:+.1f} %"  # noqa: E731
+    lines = [f"guided emission, {passes} passes of {a.photons} photons per render, seed {a.first_seed}; off / "
+             f"light shares only (guided_emission) / direction bins too (guided_bins = {a.guided_bins}); RMSE of "
+             f"the luminance at equal passes (the last), then at equal time (the fastest render's end)", "",
+             "| scene | RMSE off | lights | bins | lights, equal passes | bins, equal passes | seconds | "
+             "lights, equal time | bins, equal time | 90 % bound off / lights / bins | 95 % bound off / lights / bins "
+             "| Q learnt (power share) | reference |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        f, n, b = r["off"], r["on"], r["bins"]
+        cov = lambda k: f"{f[k]:.3f} / {n[k]:.3f} / {b[k]:.3f}"  # noqa: E731
+        q = f"{'/'.join(f'{x:.2f}' for x in b['q'])} ({'/'.join(f'{x:.2f}' for x in b['share'])})"
+        lines.append(f"| {r['scene']} | {f['rmse'][-1]:.5f} | {n['rmse'][-1]:.5f} | {b['rmse'][-1]:.5f} | "
+                     f"{pct(r['change_passes'])} | {pct(r['change_bins_passes'])} | {r['T']:.1f} | "
+                     f"{pct(r['change'])} | {pct(r['change_bins'])} | {cov('bound90')} | {cov('bound95')} | {q} | "
+                     f"{r['reference']} |")
+    return lines
 
 
 def main_adaptive(a, mode: str = "adaptive") -> int:
@@ -710,16 +744,24 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
         L, note = adapt_reference(name, res, extra, kind, a.photons, ref_passes)
         off = adapt_run(name, res, extra, L, a.photons, passes, v_off, a.first_seed, switch, emission)
         on = adapt_run(name, res, extra, L, a.photons, passes, v_on, a.first_seed, switch, emission)
-        T = min(off["time"][-1], on["time"][-1])
+        bins = (adapt_run(name, res, extra, L, a.photons, passes, (True, a.guided_bins), a.first_seed,
+                          GUIDED_BINS_SWITCH, emission) if mode == "guided" else None)
+        T = min(off["time"][-1], on["time"][-1], *([bins["time"][-1]] if bins else []))
         row = {"scene": name, "reference": note, "passes": passes, "T": T, "rmse_off": at_time(off, T),
                "rmse_on": at_time(on, T), "off": off, "on": on}
         row["change"] = row["rmse_on"] / row["rmse_off"] - 1.0
         row["change_passes"] = on["rmse"][-1] / off["rmse"][-1] - 1.0     # equal passes: immune to the machine's load
+        if bins:
+            row.update(bins=bins, rmse_bins=at_time(bins, T), guided_bins=a.guided_bins)
+            row["change_bins"] = row["rmse_bins"] / row["rmse_off"] - 1.0
+            row["change_bins_passes"] = bins["rmse"][-1] / off["rmse"][-1] - 1.0
         rows.append(row)
         what = (f"Q {'/'.join(f'{x:.2f}' for x in on['q'])} (power {'/'.join(f'{x:.2f}' for x in on['share'])})"
                 if mode == "guided" else f"s 5/50/95 % {on['scale'][0]:.2f}/{on['scale'][1]:.2f}/{on['scale'][2]:.2f}")
         print(f"{name}: at {T:.2f} s RMSE off {row['rmse_off']:.5f} on {row['rmse_on']:.5f} ({100 * row['change']:+.1f} %); "
-              f"{what}; reference: {note}", flush=True)
+              + (f"bins {row['rmse_bins']:.5f} ({100 * row['change_bins']:+.1f} %); equal passes on "
+                 f"{100 * row['change_passes']:+.1f} % bins {100 * row['change_bins_passes']:+.1f} %; " if bins else "")
+              + f"{what}; reference: {note}", flush=True)
     title = {"adaptive": "adaptive radius", "guided": "guided emission",
              "pixels": "pixel samples: independent (off) / sobol (on), every pixel",
              "edges": "edge rays: 0 (off) / 4 (on), every pixel",
@@ -738,6 +780,8 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
         lines.append(f"| {r['scene']} | {r['T']:.1f} | {r['rmse_off']:.5f} | {r['rmse_on']:.5f} | "
                      f"{100 * r['change']:+.1f} % | {100 * r['change_passes']:+.1f} % | {what} | {cell('bound90')} | "
                      f"{cell('bound95')} | {cell('centred90')} | {cell('centred95')} | {r['reference']} |")
+    if mode == "guided":
+        lines = guided_table(rows, passes, a)
     md = "\n".join(lines) + "\n"
     print(md)
     (a.out / f"{mode}.md").write_text(md)
@@ -782,6 +826,8 @@ def main(argv=None) -> int:
                     help="--adaptive / --guided: passes of the long reference renders (default 16x --passes)")
     ap.add_argument("--guided", action="store_true",
                     help="guided emission against the default at equal time (GUIDED_SCENES)")
+    ap.add_argument("--guided-bins", type=int, default=8,
+                    help="--guided: direction cells per axis of the third render (guided_bins; default 8)")
     ap.add_argument("--pixels", action="store_true",
                     help="Sobol pixel samples against independent ones at equal time (ADAPT_SCENES, every pixel)")
     ap.add_argument("--edges", action="store_true",

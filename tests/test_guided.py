@@ -15,6 +15,34 @@
   their powers, and any Q gives the same mean.)
 * Deterministic: the same seed gives bit-identical images and Q, and a resumed checkpoint
   continues bit-identically (the learnt state is saved).
+
+Direction bins (``guided_bins``):
+
+* The tables: the joint distribution keeps the floor f P_g / B in every cell and sums to 1; each
+  cell's weight is (1/B) over the probability its float32 CDF gives, so sum p w = 1 per light.
+* The warp (kernel level, tests/cl/sampling_test.cl ``t_warp_cells``): 400 000 seeded draws through a
+  skewed 4 x 4 CDF (cell probabilities 1..16 / 136); the returned cell is the warped pair's cell, and
+  a chi-square over 8 x 8 sub-cells (each cell's probability split evenly over its 4: cell choice and
+  in-cell uniformity at once; every expected count >= 700) has p > 1e-4 (for a correct warp a
+  failure has probability 1e-4). The mean weight (1/B)/p_b is 1 within 5 standard errors. Seen to
+  fail: swapping the cell's column and row in warp_cells (p ~ 0), and dropping the "/ n" (the
+  pair leaves the cell: the cell test fails).
+* Unbiased: one point light (and, separately, one area light: the warp acts on its direction's
+  uniforms after its position's) over the point-plane square with the cells deliberately skewed
+  (p_b proportional to b + 1, every cell weighed (1/16)/p_b): the mean over 24 passes of an 8 x 8
+  region agrees with an unguided render's within 4 standard errors of the difference, and the
+  point light's with the closed form within 3 % + 4 standard errors (the same rule as the light
+  shares' test above). Seen to fail: without the cell weight (bin_tables' weight set to 1, or the
+  kernel's ``flux *= bin_weight[...]`` removed) the skew puts 1.47x the photons downward and z > 20.
+* Deterministic with bins: the doorway (two lights, 2 x 16 cells) twice gives bit-identical images,
+  Q and q_gb, and a checkpoint mid-block resumes bit-identically.
+* Learns the obvious: one point light over the square and nothing else, the camera looking down:
+  every cell whose directions point up (u2 < 1/2: sin(phi) > 0, away from the floor) sends its
+  photons nowhere, so keeps exactly the floor f / B; the downward cells share the rest, and those
+  nearest straight down (the square the camera sees) get more than the grazing ones (1.2x; it
+  measured 1.31x, in sqrt of the second moments). Seen to fail:
+  with the learning's cell tag dropped (every photon in cell 0: ``(int)f.w`` replaced by 0 in
+  guided_bin_planes) cell 0 gets everything and the up cells' test fails.
 """
 from __future__ import annotations
 
@@ -61,6 +89,21 @@ type = "point"
 position = [0.5, 1.0, 0.0]""")
 
 
+ONE_LIGHT = TWO_LIGHTS.split("[[lights]]")[0] + """[[lights]]
+type = "point"
+position = [0.0, 1.0, 0.0]
+intensity = [10.0, 10.0, 10.0]
+"""
+
+ONE_AREA = TWO_LIGHTS.split("[[lights]]")[0] + """[[lights]]
+type = "area"
+corner = [-0.25, 1.0, -0.25]
+u = [0.5, 0.0, 0.0]
+v = [0.0, 0.0, 0.5]
+radiance = [6.0, 6.0, 6.0]
+"""
+
+
 @pytest.fixture(scope="module")
 def two_lights(tmp_path_factory):
     return write_scene(tmp_path_factory.mktemp("guided"), "two-point-plane", TWO_LIGHTS)
@@ -91,7 +134,9 @@ def test_probabilities_keep_the_floor_and_sum_to_one(tmp_path):
 def _region_means(scene, passes: int, skew=None, **kw):
     """Per-pass mean luminance over 8 x 8 pixels nearer one light, the render and its hit positions."""
     r = Renderer(scene, photons_per_pass=40000, seed=11, radius=0.1, passes=passes, **kw)
-    if skew is not None:
+    if callable(skew):
+        skew(r)
+    elif skew is not None:
         r.guided.q = np.asarray(skew, float)
         r.group.set_emission(*r.guided.tables())
     sel = np.zeros((32, 32), bool)
@@ -156,3 +201,128 @@ def test_refused_where_it_cannot_learn():
     from ppm_cl.options import RenderOptions
     with pytest.raises(OptionError, match="guided_emission"):
         refuse_unsplittable(RenderOptions(guided_emission=True))
+
+
+# --- direction bins (guided_bins) ------------------------------------------------------------------
+def test_bin_tables_keep_the_floor_and_the_weights(tmp_path):
+    scene = load_scene(write_scene(tmp_path, "area-and-point", AREA_AND_POINT))
+    g = GuidedEmission(scene, floor=0.25, block_passes=4, bins=4)
+    B = 16
+    assert g.m_sum.shape == (3, B) and np.allclose(g.q_bins, 1.0 / B)
+    rng = np.random.default_rng(3)
+    for m in (rng.exponential(size=(3, B)), np.zeros((3, B)), np.eye(3, B) * 1e9, np.full((3, B), np.inf)):
+        pi = g.joint(m)
+        assert np.isclose(pi.sum(), 1.0, rtol=0, atol=1e-12)
+        assert (pi >= 0.25 * g.share[:, None] / B * (1 - 1e-12)).all()
+        g.set_joint(pi)
+        assert np.allclose(g.q * g.q_bins.T, pi.T) and np.allclose(g.q_bins.sum(axis=1), 1.0)
+        cdf, w = g.bin_tables()
+        cdf = cdf.reshape(3, B).astype(np.float64)
+        p = np.diff(np.concatenate([np.zeros((3, 1)), cdf], axis=1), axis=1)
+        assert (cdf[:, -1] == 1.0).all() and np.allclose(p, g.q_bins, atol=1e-6)
+        assert np.allclose((p * w.reshape(3, B)).sum(axis=1), 1.0, rtol=1e-6)
+        # the photon weight P_g / (B pi_gb) never exceeds 1 / floor
+        assert (g.share[:, None] / (B * pi) <= 1.0 / 0.25 * (1 + 1e-9)).all()
+    assert np.allclose(g.joint(np.zeros((3, B))), g.share[:, None] / B)
+    with pytest.raises(ValueError, match="shape"):
+        GuidedEmission(scene, 0.25, 4, state={"m_sum": np.zeros(3), "n_learn": 0, "q": g.share}, bins=4)
+
+
+def test_guided_bins_option_checks():
+    from ppm_cl.options import RenderOptions
+    with pytest.raises(OptionError, match="guided_bins = 4"):
+        RenderOptions(guided_bins=4)                          # without guided_emission
+    for bad in (0, 17):
+        with pytest.raises(OptionError, match=f"guided_bins = {bad}"):
+            RenderOptions(guided_emission=True, guided_bins=bad)
+    assert RenderOptions(guided_emission=True, guided_bins=8).guided_bins == 8
+
+
+def test_warp_follows_the_cell_distribution(device):
+    from scipy import stats
+    from test_sampling import F, SEED
+    n, N = 4, 400_000
+    q = np.arange(1, n * n + 1, dtype=np.float64)
+    cdf = (np.cumsum(q) / q.sum()).astype(np.float32)
+    cdf[-1] = 1.0
+    p = np.diff(np.concatenate([[0.0], cdf.astype(np.float64)]))
+    k = device.kernel(F, "t_warp_cells")
+    buf = device.empty(16 * N)
+    device.launch(k, N, np.uint32(SEED), np.uint32(0), np.int32(n), device.to_device(cdf), buf)
+    out = device.read(buf, (N, 4), np.float32).astype(np.float64)
+    u1, u2, b = out[:, 0], out[:, 1], out[:, 2].astype(int)
+    assert (u1 >= 0).all() and (u1 < 1).all() and (u2 >= 0).all() and (u2 < 1).all()
+    assert np.array_equal(b, np.floor(u2 * n).astype(int) * n + np.floor(u1 * n).astype(int))
+    # 8 x 8 sub-cells: each cell's probability split evenly over its 2 x 2
+    sub = np.floor(u2 * 2 * n).astype(int) * 2 * n + np.floor(u1 * 2 * n).astype(int)
+    counts = np.bincount(sub, minlength=4 * n * n)
+    iy, ix = np.divmod(np.arange(4 * n * n), 2 * n)
+    expect = p[(iy // 2) * n + ix // 2] / 4 * N
+    assert expect.min() > 700
+    res = stats.chisquare(counts, expect)
+    assert res.pvalue > 1e-4, (res.statistic, res.pvalue)
+    w = (1.0 / (n * n)) / p[b]
+    assert abs(w.mean() - 1.0) < 5 * w.std() / np.sqrt(N), w.mean()
+
+
+SKEW = np.arange(1, 17, dtype=np.float64) / np.arange(1, 17).sum()       # p_b ~ b + 1 over 4 x 4 cells
+
+
+@pytest.mark.parametrize("body", [ONE_LIGHT, ONE_AREA], ids=["point", "area"])
+def test_skewed_cells_keep_every_pass_unbiased(tmp_path, body):
+    scene = write_scene(tmp_path, "one-light", body)
+    passes = 24
+
+    def skewed(r):
+        r.guided.set_joint(SKEW[None, :])
+        r.group.set_emission(*r.guided.tables())
+        r.group.set_bins(*r.guided.bin_tables())
+    g, rg, sel = _region_means(scene, passes, skew=skewed, guided_emission=True, guided_bins=4, block_passes=1000)
+    assert np.allclose(rg.guided.q_bins, SKEW[None, :]) and rg.guided.n_learn == 0
+    u, _, _ = _region_means(scene, passes)
+    se = np.sqrt(g.var(ddof=1) / passes + u.var(ddof=1) / passes)
+    assert abs(g.mean() - u.mean()) < 4.0 * se, (g.mean(), u.mean(), se)
+    if body is ONE_LIGHT:
+        from ppm_cl.validation.closed_form import camera_rays, trace_camera
+        o, d = camera_rays(rg.scene, 32, 32, centre=True)
+        x = trace_camera(rg.scene, o.reshape(-1, 3), d.reshape(-1, 3)).pos[sel]
+        ref = point_plane_radiance(np.hypot(x[:, 0], x[:, 2]), intensity=10.0).mean()
+        assert abs(g.mean() - ref) < 0.03 * ref + 4.0 * g.std(ddof=1) / np.sqrt(passes), (g.mean(), ref)
+
+
+def test_bins_deterministic_and_resume(tmp_path):
+    kw = dict(resolution=(32, 24), photons_per_pass=8000, seed=4, guided_emission=True, guided_bins=4, block_passes=2)
+    runs = []
+    for _ in range(2):
+        r = Renderer("scenes/doorway.toml", passes=6, **kw)
+        for _ in range(6):
+            r.step()
+        runs.append(r)
+    a, b = runs
+    assert np.array_equal(a.image(), b.image()) and np.array_equal(a.guided.q, b.guided.q)
+    assert np.array_equal(a.guided.q_bins, b.guided.q_bins) and np.array_equal(a.guided.m_sum, b.guided.m_sum)
+    assert a.guided.n_learn == 3 and not np.allclose(a.guided.q_bins, 1.0 / 16)      # learnt
+    r = Renderer("scenes/doorway.toml", passes=6, **kw)
+    for _ in range(3):
+        r.step()
+    path = checkpoint.save(r, tmp_path / "b.ckpt.npz")
+    r2 = checkpoint.load(path)
+    assert r2.guided.bins == 4
+    for _ in range(3):
+        r2.step()
+    assert np.array_equal(r2.image(), a.image()) and np.array_equal(r2.guided.q_bins, a.guided.q_bins)
+
+
+def test_bins_learn_the_cells_that_light_what_is_seen(tmp_path):
+    scene = write_scene(tmp_path, "one-light", ONE_LIGHT)
+    r = Renderer(scene, passes=8, photons_per_pass=20000, seed=5, radius=0.1, guided_emission=True, guided_bins=4,
+                 block_passes=2)
+    for _ in range(8):
+        r.step()
+    g = r.guided
+    assert g.n_groups == 1 and g.n_learn == 4 and np.isclose(g.q[0], 1.0)
+    q = g.q_bins.reshape(4, 4)          # [row by (u2: phi), column bx (u1: z)]
+    up, down = q[:2], q[2:]             # u2 < 1/2: sin(phi) > 0, the direction's y > 0: away from the floor
+    assert np.allclose(up, g.floor / 16, rtol=1e-9, atol=0), up
+    assert np.isclose(down.sum(), 1.0 - g.floor / 2)
+    assert down[:, 1:3].mean() > 1.2 * down[:, [0, 3]].mean(), down     # |z| < 1/2: towards the square seen

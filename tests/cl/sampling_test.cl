@@ -150,3 +150,17 @@ __kernel void t_pixel_sobol(const int n, const uint seed, const int k, __global 
     if (gid >= n) return;
     for (int j = 0; j < k; ++j) out[gid * k + j] = pixel_sobol(seed, (uint)(j + 1), (uint)gid);
 }
+
+/* Guided emission's primary-sample warp (sampling.h warp_cells) over cells x cells cells of cdf:
+ * out = (u1, u2 warped, the cell returned, 0). */
+__kernel void t_warp_cells(const int n, const uint seed, const uint pass, const int cells,
+                           __global const float* cdf, __global float4* out)
+{
+    const int gid = get_global_id(0);
+    if (gid >= n) return;
+    Rng r = rng_init(seed, pass, STREAM_TEST, (uint)gid);
+    float u1 = rng_next(&r), u2 = rng_next(&r);
+    const float u0 = rng_next(&r);
+    const int b = warp_cells(cdf, cells, u0, &u1, &u2);
+    out[gid] = (float4)(u1, u2, (float)b, 0.0f);
+}
