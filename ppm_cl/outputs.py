@@ -103,6 +103,8 @@ def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
             "stage_seconds": {**r.group.stage_times(), "host": host}}
     if getattr(r, "guided", None) is not None:     # guided emission: the light probabilities of the next pass
         base["emission"] = {"q": r.guided.q.tolist(), "power_share": r.guided.share.tolist()}
+        if r.guided.bins > 1:                       # and each light's direction-cell probabilities
+            base["emission"]["cell_q"] = r.guided.q_bins.tolist()
     if est is None:
         return base
     summ = est.summaries(("bound", "bias", "noise"), o.channel, o.relative)
