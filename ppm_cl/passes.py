@@ -402,6 +402,10 @@ class PassKernels:
                         ds.emitters, ds.emitter_cdf, ds.emitter_weight, ds.emitter_shadow, ds.luminaires)
         if getattr(self, "_learn_planes", None):                  # guided emission's learning planes
             out["guided learning planes"] = tuple(self._learn_planes)
+        if self.emit_bins > 1:                                    # guided emission's direction bins
+            out["guided direction bins: tables, learning ids and values"] = (
+                self.em_group, self.bin_cdf, self.bin_weight,
+                *((self._bin_ids, self._bin_vals) if getattr(self, "_bin_stride", None) else ()))
         return out
 
     def buffer_bytes(self) -> dict[str, int]:
@@ -649,7 +653,7 @@ class PassKernels:
         out = np.zeros(n_ids)
         factor = np.asarray(factor, np.float64)
         top = float(factor.max(initial=0.0))
-        if not self._bin_n or not top > 0 or not np.isfinite(top):
+        if not getattr(self, "_bin_n", 0) or not top > 0 or not np.isfinite(top):
             return out
         cl.enqueue_copy(d.queue, self.r2_buf, np.ascontiguousarray(r2, np.float32))
         cw = d.to_device(np.ascontiguousarray(factor / top, np.float32))
