@@ -20,22 +20,28 @@ Direction bins (``guided_bins``):
 
 * The tables: the joint distribution keeps the floor f P_g / B in every cell and sums to 1; each
   cell's weight is (1/B) over the probability its float32 CDF gives, so sum p w = 1 per light.
+  Seen to fail: without the floor in ``joint``, and with the weight missing its 1/B. The option
+  checks: guided_bins outside 1..16, or without guided_emission, is refused naming it (seen to
+  fail with the second check removed).
 * The warp (kernel level, tests/cl/sampling_test.cl ``t_warp_cells``): 400 000 seeded draws through a
   skewed 4 x 4 CDF (cell probabilities 1..16 / 136); the returned cell is the warped pair's cell, and
   a chi-square over 8 x 8 sub-cells (each cell's probability split evenly over its 4: cell choice and
   in-cell uniformity at once; every expected count >= 700) has p > 1e-4 (for a correct warp a
   failure has probability 1e-4). The mean weight (1/B)/p_b is 1 within 5 standard errors. Seen to
-  fail: swapping the cell's column and row in warp_cells (p ~ 0), and dropping the "/ n" (the
-  pair leaves the cell: the cell test fails).
+  fail: swapping the cell's column and row in warp_cells, or dropping its "/ n" (the returned cell
+  is not the warped pair's), and picking the cell uniformly instead of by the CDF (chi-square p = 0;
+  the skewed-cells tests below fail then too, z = 21 and 12).
 * Unbiased: one point light (and, separately, one area light: the warp acts on its direction's
   uniforms after its position's) over the point-plane square with the cells deliberately skewed
   (p_b proportional to b + 1, every cell weighed (1/16)/p_b): the mean over 24 passes of an 8 x 8
   region agrees with an unguided render's within 4 standard errors of the difference, and the
   point light's with the closed form within 3 % + 4 standard errors (the same rule as the light
-  shares' test above). Seen to fail: without the cell weight (bin_tables' weight set to 1, or the
-  kernel's ``flux *= bin_weight[...]`` removed) the skew puts 1.47x the photons downward and z > 20.
+  shares' test above). Seen to fail: without the kernel's ``flux *= bin_weight[...]`` the skew
+  puts 1.47x the photons downward: z = 21 (point light), 9 (area light); with bin_tables' weight
+  missing its 1/B, z = 138 and 125.
 * Deterministic with bins: the doorway (two lights, 2 x 16 cells) twice gives bit-identical images,
-  Q and q_gb, and a checkpoint mid-block resumes bit-identically.
+  Q and q_gb, and a checkpoint mid-block resumes bit-identically. Seen to fail: with q_gb left out
+  of ``GuidedEmission.arrays`` (the checkpoint) the resumed image differs.
 * Learns the obvious: one point light over the square and nothing else, the camera looking down:
   every cell whose directions point up (u2 < 1/2: sin(phi) > 0, away from the floor) sends its
   photons nowhere, so keeps exactly the floor f / B; the downward cells share the rest, and those
