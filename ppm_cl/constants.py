@@ -174,3 +174,11 @@ GUIDED_GROUPS_PER_GATHER = 3
 #: a direct term of ~1e-17 of rounding where the photons give exactly 0; what the cut drops is at
 #: most ~GRAZING_COS^2 of a sample's value.
 GRAZING_COS = 1e-6
+#: Guided emission's direction bins (``guided_bins``, ppm_cl.guided): at most this many cells per axis
+#: of a light's primary sample square (16 x 16 = 256 cells per light).
+GUIDED_MAX_BINS = 16
+#: ... and (light, cell) sums per launch of the bins' learning gather (cl/gather.cl
+#: ``guided_bins_gather``: a private array of this many floats per work-item).
+GUIDED_BIN_CHUNK = 64
+#: ... hitpoints per work-item of that gather (its per-item sums are added on the host in float64).
+GUIDED_BIN_HITPOINTS = 16
