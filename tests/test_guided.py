@@ -55,7 +55,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import GREY_FLOOR, write_scene
+from conftest import GREY_FLOOR, write_scene, PHOTON_DIRECT
 from ppm_cl import checkpoint
 from ppm_cl.guided import GuidedEmission
 from ppm_cl.options import OptionError
@@ -320,9 +320,11 @@ def test_bins_deterministic_and_resume(tmp_path):
 
 
 def test_bins_learn_the_cells_that_light_what_is_seen(tmp_path):
+    # the photons carry the direct light here (PHOTON_DIRECT): with shadow rays this scene stores no
+    # photon (nothing bounces onto what is seen) and there is nothing to learn
     scene = write_scene(tmp_path, "one-light", ONE_LIGHT)
     r = Renderer(scene, passes=8, photons_per_pass=20000, seed=5, radius=0.1, guided_emission=True, guided_bins=4,
-                 block_passes=2)
+                 block_passes=2, **PHOTON_DIRECT)
     for _ in range(8):
         r.step()
     g = r.guided
