@@ -80,12 +80,16 @@ class PassGroup:
                 sensor_set=sensor_set, sensor_slots=o.sensor_slots, surface_grids=not o.no_image,
                 edge_rays=o.edge_rays if o.edge_rays_on else 0,
                 emit_bins=o.guided_bins if o.guided_emission else 1))
-        self._pool = ThreadPoolExecutor(len(self.kernels)) if len(self.kernels) > 1 else None
+        # concurrently only on distinct Device objects: each has its own queue and cl.Kernel objects
+        # (Device.kernel caches them), and a kernel call sets its arguments and then enqueues, which
+        # is not atomic across threads; the same device named twice runs its shares in turn
+        distinct = len({id(d) for d in devices}) == len(devices)
+        self._pool = ThreadPoolExecutor(len(self.kernels)) if len(self.kernels) > 1 and distinct else None
 
     def each(self, fn) -> list:
-        """fn(index, kernels) on every device, concurrently when there are several."""
+        """fn(index, kernels) on every device, concurrently when there are several distinct ones."""
         if self._pool is None:
-            return [fn(0, self.kernels[0])]
+            return [fn(i, k) for i, k in enumerate(self.kernels)]
         return list(self._pool.map(lambda ik: fn(*ik), enumerate(self.kernels)))
 
     def eye(self, seed: int, pass_index: int, jitter: int) -> EyeResult:

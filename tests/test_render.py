@@ -243,3 +243,18 @@ def test_split_pass_across_two_devices_matches_one_device():
     two, _ = run(device="pocl,pocl", **kw)
     assert two.group.shares == [10_001, 10_000] and len(two.devices) == 2
     np.testing.assert_allclose(two.image(), one.image(), rtol=1e-5, atol=1e-7)
+    assert two.group._pool is not None                     # two contexts: their shares run concurrently
+
+
+def test_the_same_device_twice_runs_its_shares_in_turn(device):
+    """One Device object named twice shares its queue and its cl.Kernel objects (Device.kernel
+    caches them), and a kernel call sets the arguments, then enqueues: two threads would race
+    (tests/test_gather.py's rekey test with [device] * 2 failed so, now and then, under load). Such
+    a group runs its devices in turn, with the same image as two distinct contexts give. Fails if
+    the group starts a thread pool for a repeated device."""
+    kw = dict(passes=2, photons_per_pass=20_001, resolution=(32, 32), seed=9, radius=0.08)
+    same = Renderer(SCENE, None, [device, device], **kw, **PHOTON_DIRECT)
+    assert same.group._pool is None and len(same.group.kernels) == 2
+    loop(same)
+    two, _ = run(device="pocl,pocl", **kw)
+    np.testing.assert_array_equal(same.image(), two.image())
