@@ -176,15 +176,21 @@ def test_skewed_selection_keeps_every_pass_unbiased(two_lights):
     assert np.isfinite(rg.image()).all()
 
 
-def test_same_seed_bit_identical_and_resume(tmp_path):
-    kw = dict(resolution=(32, 24), photons_per_pass=8000, seed=4, guided_emission=True, block_passes=2)
+def two_doorway_renders(**kw):
+    """Two 6-pass renders of doorway with the same options (guided, blocks of 2 passes): (a, b)."""
+    kw = dict(resolution=(32, 24), photons_per_pass=8000, seed=4, guided_emission=True, block_passes=2, **kw)
     runs = []
     for _ in range(2):
         r = Renderer("scenes/doorway.toml", passes=6, **kw)
         for _ in range(6):
             r.step()
         runs.append(r)
-    a, b = runs
+    return runs
+
+
+def test_same_seed_bit_identical_and_resume(tmp_path):
+    kw = dict(resolution=(32, 24), photons_per_pass=8000, seed=4, guided_emission=True, block_passes=2)
+    a, b = two_doorway_renders()
     assert np.array_equal(a.image(), b.image()) and np.array_equal(a.guided.q, b.guided.q)
     g = a.guided
     assert g.n_learn == 3 and g.q[0] > g.share[0]          # learnt: the seen room's light gains
@@ -298,13 +304,7 @@ def test_skewed_cells_keep_every_pass_unbiased(tmp_path, body):
 
 def test_bins_deterministic_and_resume(tmp_path):
     kw = dict(resolution=(32, 24), photons_per_pass=8000, seed=4, guided_emission=True, guided_bins=4, block_passes=2)
-    runs = []
-    for _ in range(2):
-        r = Renderer("scenes/doorway.toml", passes=6, **kw)
-        for _ in range(6):
-            r.step()
-        runs.append(r)
-    a, b = runs
+    a, b = two_doorway_renders(guided_bins=4)
     assert np.array_equal(a.image(), b.image()) and np.array_equal(a.guided.q, b.guided.q)
     assert np.array_equal(a.guided.q_bins, b.guided.q_bins) and np.array_equal(a.guided.m_sum, b.guided.m_sum)
     assert a.guided.n_learn == 3 and not np.allclose(a.guided.q_bins, 1.0 / 16)      # learnt
