@@ -311,23 +311,25 @@ def write_outputs(r: Renderer, files: OutputSet, reason: str) -> tuple[dict, dic
 
     The EXR, PNG and checkpoint are written concurrently, one thread each (zlib, OpenImageIO and
     the file writes release the GIL: 0.45 -> 0.25 s at 512x384 on 2 cores, docs/performance.md);
-    each still succeeds or fails on its own, and the result lists them in the same order."""
+    each still succeeds or fails on its own, and the result lists them in the same order. The
+    checkpoint, the longest (0.23 s at 512x384) and the one that needs no image layers, starts
+    first, while this thread computes the layers (0.05-0.1 s)."""
     meta = {**outputs.metadata(r), "stop_reason": reason}
     if r.sensors is not None:
         meta["sensor_summaries"] = {s.name: r.sensors.summary(k) for k, s in enumerate(r.sensor_set.sensors)}
-    if r.options.no_image:
-        from .film import _write_text_atomic, _dumps
-        jobs = {"json": lambda: _write_text_atomic(files.json, _dumps(meta, indent=2) + "\n"),
-                "checkpoint": lambda: ckpt.save(r, files.checkpoint)}
-    else:
-        layers = outputs.layers(r)          # float32 (the estimate's float64 arrays are gone before the writes)
-        jobs = {"exr": lambda: write_exr(files.exr, layers, meta),
-                "png": lambda: write_png(files.png, layers["rgb"], exposure=r.options.exposure),   # = r.image()
-                "checkpoint": lambda: ckpt.save(r, files.checkpoint)}
     written, failed = {}, {}
     w2, f2 = {}, {}
-    with ThreadPoolExecutor(len(jobs)) as pool:
-        futures = {name: pool.submit(job) for name, job in jobs.items()}
+    with ThreadPoolExecutor(2 if r.options.no_image else 3) as pool:
+        checkpoint = pool.submit(ckpt.save, r, files.checkpoint)
+        if r.options.no_image:
+            from .film import _write_text_atomic, _dumps
+            futures = {"json": pool.submit(_write_text_atomic, files.json, _dumps(meta, indent=2) + "\n"),
+                       "checkpoint": checkpoint}
+        else:
+            layers = outputs.layers(r)      # float32 (the estimate's float64 arrays are gone before the writes)
+            futures = {"exr": pool.submit(write_exr, files.exr, layers, meta),
+                       "png": pool.submit(write_png, files.png, layers["rgb"], exposure=r.options.exposure),  # = r.image()
+                       "checkpoint": checkpoint}
         if r.sensors is not None:            # meanwhile, here: the sensors' reports (matplotlib holds the GIL)
             from . import sensor_report
             w2, f2 = sensor_report.write(r.sensors, sensor_report.sensor_paths(sensor_report.stem_of(files),
