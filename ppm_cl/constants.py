@@ -168,8 +168,8 @@ GUIDED_FLOOR = 0.25
 GUIDED_RELATIVE_FLOOR = 0.05
 #: Guided emission: light groups learnt per gather of the learning pass (the flux planes' channels).
 GUIDED_GROUPS_PER_GATHER = 3
-#: Shadow rays to area lights (ppm_cl/direct.py): a sample counts only where both cosines exceed
-#: this. Hitpoints come from float32 kernels (positions good to ~1e-7 relative), so a light in the
+#: Shadow rays (ppm_cl/direct.py): a point-like light counts only where the receiving cosine
+#: exceeds this, an area sample only where both cosines do. Hitpoints come from float32 kernels (positions good to ~1e-7 relative), so a light in the
 #: receiving surface's own plane (a lamp set into a floor, facing away) gives cosines of ~1e-8 and
 #: a direct term of ~1e-17 of rounding where the photons give exactly 0; what the cut drops is at
 #: most ~GRAZING_COS^2 of a sample's value.

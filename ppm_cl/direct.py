@@ -186,7 +186,7 @@ class DirectLight:
         r = np.sqrt(r2)
         cos = np.einsum("ij,ij->i", d, normals) / np.maximum(r, 1e-300)
         out = np.zeros((len(points), 3))
-        front = (cos > 0) & (r > self.eps)
+        front = (cos > GRAZING_COS) & (r > self.eps)
         if device_points is not None:                # the image's hot path: every pass, every pixel
             front &= self._device_visible(s.position, len(points), device_points)
             g = np.divide(cos, r2, out=np.zeros_like(r2), where=front)

@@ -40,18 +40,10 @@ UPDATE_ROWS = 4096
 #: second thread is a free core): its blocks split into this many contiguous runs of rows, each
 #: thread with its own buffers, every operation still elementwise on its own rows, so the sums are
 #: the same bit for bit whatever the split (tests/test_progressive.py). Images smaller than
-#: ``UPDATE_THREADS * UPDATE_ROWS * 2`` pixels stay on one thread (the hand-off costs more).
+#: ``UPDATE_THREADS * UPDATE_ROWS * 2`` pixels stay on one thread (the hand-off costs more). The
+#: helper threads live for one update (~0.1 ms to start against ~75 ms of work at 512x384), so none
+#: is left alive at exit (cli.exit_now takes the slow exit while a non-daemon thread lives).
 UPDATE_THREADS = 2
-_POOL = None
-
-
-def update_pool():
-    """The update's worker threads, started at the first large update."""
-    global _POOL
-    if _POOL is None:
-        from concurrent.futures import ThreadPoolExecutor
-        _POOL = ThreadPoolExecutor(UPDATE_THREADS, thread_name_prefix="ppm-cl-update")
-    return _POOL
 
 
 def split_blocks(bounds: list, threads: int) -> list[list]:
@@ -287,9 +279,14 @@ class Progressive:
                         s.s_ab[rs] += ka * kb
                 if self.schedule == "per-pixel":
                     np.multiply(s.tau[rs] + phi, ratio[rs, None], out=tau[rs])
-        halves = split_blocks(bounds, UPDATE_THREADS)
-        if len(halves) > 1:
-            list(update_pool().map(rows, halves))
+        runs = split_blocks(bounds, UPDATE_THREADS)
+        if len(runs) > 1:
+            from concurrent.futures import ThreadPoolExecutor
+            with ThreadPoolExecutor(len(runs) - 1, thread_name_prefix="ppm-cl-update") as pool:
+                others = [pool.submit(rows, run) for run in runs[1:]]
+                rows(runs[0])                            # this thread takes the first run
+                for f in others:
+                    f.result()
         else:
             rows(bounds)
         s.s_r2 += r2

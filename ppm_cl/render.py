@@ -24,7 +24,7 @@ from .estimate import ErrorEstimate, estimate
 from .limits import check_resources
 from .options import OptionError, RenderOptions, from_sources
 from .passes import EyeResult, GatherResult, PassKernels
-from .progressive import LUMA, Progressive, ProgressiveState, schedule_factor
+from .progressive import LUMA, Progressive, ProgressiveState, block_last_pass, schedule_factor
 from .scene.buffers import DeviceScene
 from .scene.format import load_scene
 from .scene.types import Scene
@@ -442,7 +442,7 @@ class Renderer:
                                 o.photons_per_pass, emission=eye.direct)
         if sg is not None:
             self.sensors.update(sg, j, o.photons_per_pass)
-        if o.edge_rays_on and j % o.block_passes == 0:     # the next block's edge-ray pixels
+        if o.edge_rays_on and block_last_pass(j, o.block_passes) == j:     # the next block's edge-ray pixels
             from .footprint import edge_pixels
             st.edge = edge_pixels(st).astype(np.float64)
             self.group.set_edge_pixels(st.edge > 0)

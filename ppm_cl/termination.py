@@ -341,7 +341,8 @@ def mean_error_estimate(estimate_or_arrays, channel: str = "luminance", relative
             pos = np.cumsum(est.dark) - 1                     # row of each dark pixel in dark_noise
             dk = bl & est.dark
             s[dk] = est.dark_noise[pos[dk]] / est.t_quantile
-            pois = est.poisson[pos[bl & est.dark]] if (bl & ~est.dark).sum() == 0 else None
+            if not (bl & ~est.dark).any():                   # every blind pixel has its Poisson bound
+                pois = est.poisson[pos[bl]]
     k = 2.0 if samples == "paired" else 1.0
     sp2 = np.maximum(s * s - k * tau * tau, 0.0)
     sp = np.sqrt(sp2)

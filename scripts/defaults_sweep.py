@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import shutil
 import sys
 import time
@@ -47,6 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
+from pbrt_curve import luminance, metrics, read_rgb  # noqa: E402
 from ppm_cl.options import RenderOptions  # noqa: E402
 from ppm_cl.render import Renderer  # noqa: E402
 
@@ -82,7 +84,6 @@ SCENES = {
 
 def reference(name: str, res, kind: str, bench: Path):
     """(reference RGB (H, W, 3) or None, reference luminance (P,), mask of the pixels measured)."""
-    from pbrt_curve import luminance, read_rgb
     W, H = res
     if kind == "pbrt":
         path = (bench / "smallppm_pbrt4_sppm_1024x200k.exr" if name == "smallppm"
@@ -107,8 +108,6 @@ class Run:
                           seed=seed, passes=1_000_000, **extra)
 
     def step(self) -> None:
-        import resource
-        from pbrt_curve import metrics
         rgb_ref, L, mask = self.ref
         W, H = self.res
         u0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()

@@ -67,6 +67,17 @@ u = [0.0, 0.0, 4.0]
 v = [4.0, 0.0, 0.0]
 """
 
+#: A camera 3 above the origin looking straight down (32x32, 50 degrees) at GREY_FLOOR, as TOML: the
+#: point-plane scenes without their light (tests add theirs).
+TOP_VIEW_FLOOR = """
+[camera]
+position = [0.0, 3.0, 0.0]
+look_at = [0.0, 0.0, 0.0]
+up = [0.0, 0.0, -1.0]
+fov = 50.0
+resolution = [32, 32]
+""" + GREY_FLOOR
+
 
 def closed_box_walls(material: str) -> str:
     """The six inward quads of the closed box [-1, 1]^3 in ``material``, as ``[[shapes]]`` TOML."""

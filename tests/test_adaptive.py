@@ -8,9 +8,9 @@ so each check is deterministic; the tolerances say what they allow for.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from conftest import PHOTON_DIRECT
-import pytest
 
 from ppm_cl.adaptive import RadiusAdaptation, balance_scale, choose_scale, schedule_means
 from ppm_cl.constants import ADAPTIVE_EDGE_SCALE, ADAPTIVE_SCALE_MAX

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import GREY_FLOOR, write_scene
+from conftest import GREY_FLOOR, TOP_VIEW_FLOOR, write_scene
 
 from ppm_cl.options import OptionError, RenderOptions
 from ppm_cl.render import Renderer
@@ -115,20 +115,10 @@ def test_point_plane_render_is_the_closed_form_within_its_noise(pixel_sampling):
     assert np.mean(np.abs(est.radiance[:, 3] - ref) <= est.bound[:, 3]) > 0.9
 
 
-POINT_PLANE_BODY = """
-[camera]
-position = [0.0, 3.0, 0.0]
-look_at = [0.0, 0.0, 0.0]
-up = [0.0, 0.0, -1.0]
-fov = 50.0
-resolution = [32, 32]
-""" + GREY_FLOOR
-
-
 def test_a_light_on_the_surface_gives_no_nan(tmp_path):
     """A point light lying on the plane (cos = 0) and one within the rays' offset of it: direct
     light 0 there, never inf or NaN (check_finite would refuse the pass)."""
-    body = POINT_PLANE_BODY + """
+    body = TOP_VIEW_FLOOR + """
         [[lights]]
         type = "point"
         position = [0.0, 0.0, 0.0]

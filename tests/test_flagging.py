@@ -12,10 +12,10 @@ About 15 s on 2 cores.
 """
 from __future__ import annotations
 
-from conftest import PHOTON_DIRECT
-
 import pytest
 from scipy import ndimage
+
+from conftest import PHOTON_DIRECT
 
 from ppm_cl.validation import closed_form as analytic
 from ppm_cl.validation import diagnostics as D

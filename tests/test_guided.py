@@ -55,7 +55,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import GREY_FLOOR, write_scene, PHOTON_DIRECT
+from conftest import PHOTON_DIRECT, TOP_VIEW_FLOOR, write_scene
 from ppm_cl import checkpoint
 from ppm_cl.guided import GuidedEmission
 from ppm_cl.options import OptionError
@@ -65,13 +65,7 @@ from ppm_cl.validation.closed_form import point_plane_radiance
 
 TWO_LIGHTS = """
 name = "two-point-plane"
-[camera]
-position = [0.0, 3.0, 0.0]
-look_at = [0.0, 0.0, 0.0]
-up = [0.0, 0.0, -1.0]
-fov = 50.0
-resolution = [32, 32]
-""" + GREY_FLOOR + """
+""" + TOP_VIEW_FLOOR + """
 [[lights]]
 type = "point"
 position = [-0.5, 1.0, 0.0]

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from conftest import closed_box_walls, PHOTON_DIRECT
+from conftest import PHOTON_DIRECT, closed_box_walls
 from ppm_cl import photometry
 from ppm_cl.photometry import PhotometryError, PhotometryWarning, SamplingTable, read_photometry
 from ppm_cl.render import Renderer

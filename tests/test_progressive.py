@@ -318,7 +318,7 @@ def test_blocked_update_equals_the_whole_array_update(schedule, two_radius, thre
     row, which numpy's matmul sums as a dot product with another rounding, so it joins the block
     before), several blocks, and sizes that are not multiples of anything; and with the blocks split
     over 1, 2 or 3 threads (UPDATE_THREADS; sizes of 4 to 9 blocks split). Fails if two threads
-    share a buffer or a row, or a split drops or repeats a block."""
+    share a buffer or a row, a split drops or repeats a block, or a helper thread outlives the update."""
     from ppm_cl import progressive
     from ppm_cl.progressive import UPDATE_ROWS, block_bounds, split_blocks
     monkeypatch.setattr(progressive, "UPDATE_THREADS", threads)
@@ -343,6 +343,9 @@ def test_blocked_update_equals_the_whole_array_update(schedule, two_radius, thre
         bounds = block_bounds(n, UPDATE_ROWS)
         assert bounds[0][0] == 0 and bounds[-1][1] == n and all(q[0] == p[1] for p, q in zip(bounds, bounds[1:]))
         assert n == 1 or all(hi - lo >= 2 for lo, hi in bounds)
+    # the update's helper threads end with it: a live one would send cli.exit_now to the slow exit
+    import threading
+    assert not [t.name for t in threading.enumerate() if t.name.startswith("ppm-cl-update")]
 
 
 def test_update_without_a_laplacian_leaves_its_sums_as_a_zero_one_would():

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import closed_box_walls, PHOTON_DIRECT
+from conftest import PHOTON_DIRECT, closed_box_walls
 from ppm_cl.validation.closed_form import point_plane_radiance
 from ppm_cl.render import Renderer
 from ppm_cl.run import loop

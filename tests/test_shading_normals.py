@@ -19,9 +19,9 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from conftest import PHOTON_DIRECT
-import pytest
 
 from ppm_cl.constants import MATERIAL_KINDS
 from ppm_cl.intersect import geometry_scene, intersect

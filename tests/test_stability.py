@@ -20,9 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from conftest import PHOTON_DIRECT
 import pytest
 from scipy import stats
+
+from conftest import PHOTON_DIRECT
 
 from ppm_cl import smoothing
 from ppm_cl.passes import PhotonGrid

@@ -28,9 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from conftest import PHOTON_DIRECT
 import pytest
 from scipy import integrate, stats
+
+from conftest import PHOTON_DIRECT
 from test_estimate import H, K2, R1_SQ, Synthetic, binom_tol
 
 from ppm_cl.estimate import estimate
