@@ -9,11 +9,15 @@
  *                 in front (dot(target - p, n) > 0), farther than eps, and nothing is hit on the
  *                 segment between them but within eps of its ends (ppm_cl/direct.py: a point
  *                 light's shadow rays at the eye pass's hitpoints, without a host round trip).
+ * direct_point, direct_area: the direct irradiance at hitpoints from one point-like or one area
+ *                 light, behind shadow rays as in visible_from_point (ppm_cl/direct.py: the image's
+ *                 hitpoints, the sensors' area part); see each kernel.
  * shade_rays:     intersect_rays, and sh_out = the shading normal at the hit (prim_shading_normal),
  *                 w = 1 where the triangle has shading normals; the geometric normal, w = 0, where
  *                 not; zero on a miss.
  */
 #include "intersect.h"
+#include "rng.h"
 
 __kernel void intersect_rays(const int n, SCENE_PARAMS,
                              __global const float4* org, __global const float4* dir,
@@ -54,6 +58,92 @@ __kernel void visible_from_point(const int n, SCENE_PARAMS,
         vis = !trace_any(SCENE_ARGS, p, d, rel, 1.0f - rel);
     }
     vis_out[i] = (char)vis;
+}
+
+/* direct_point: out[i] (+)= the irradiance at pos[i] (normal nrm[i], nrm[i].w > 0 where there is a
+ * point) from one point-like light at `position` with axis `axis` (w: a spot's falloff exponent)
+ * and radiant intensity `intensity` (w: cos of a spot's cone, -2 for a point light): I cos / d^2,
+ * 0 where it is behind, within eps, outside the cone or shadowed (one shadow ray as in
+ * visible_from_point). One launch per light. `position.w` must be 0: the float3 arithmetic of the
+ * traversal carries a vector's fourth lane along, and a -2 there made this kernel 13x slower on
+ * PoCL's CPU device (75 against 6 ms at 512x384, smallppm) through denormal operands, which
+ * BUILD_OPTIONS' -cl-denorms-are-zero (ppm_cl/device.py) now also flushes. `add` = 0 writes, 1 adds. */
+__kernel void direct_point(const int n, SCENE_PARAMS,
+                           __global const float4* pos, __global const float4* nrm,
+                           const float4 position, const float4 axis, const float4 intensity,
+                           const float eps, const int add, __global float4* out) {
+    int i = get_global_id(0);
+    if (i >= n) return;
+    const float4 nw = nrm[i];
+    float3 E = (float3)(0.0f);
+    if (nw.w > 0.0f) {
+        const float3 x = pos[i].xyz;
+        const float3 d = position.xyz - x;
+        const float r2 = dot(d, d), r = sqrt(r2);
+        const float c = dot(d, nw.xyz) / r;
+        float f = 0.0f;
+        if (r > eps && c > PPM_GRAZING_COS) {
+            f = 1.0f;
+            if (intensity.w >= -1.0f) {                  /* a spot: I0 cos^n inside its cone */
+                const float ca = -dot(d, axis.xyz) / r;
+                f = ca < intensity.w ? 0.0f : (axis.w > 0.0f ? pow(fmax(ca, 0.0f), axis.w) : 1.0f);
+            }
+            if (f > 0.0f) {
+                const float rel = eps / r;
+                if (trace_any(SCENE_ARGS, x, d, rel, 1.0f - rel)) f = 0.0f;
+            }
+        }
+        E = intensity.xyz * (f * c / r2);
+        if (!(f > 0.0f)) E = (float3)(0.0f);
+    }
+    const float4 v = (float4)(E, 0.0f);
+    out[i] = add ? out[i] + v : v;
+}
+
+/* The first of triangles t0 .. t0 + n - 1 whose area CDF (v0.w) exceeds u (the last if none). */
+inline int area_triangle_at(__global const AreaTriangle* at, const int t0, const int n, const float u) {
+    int lo = t0, hi = t0 + n - 1;
+    while (lo < hi) {
+        const int mid = (lo + hi) >> 1;
+        if (at[mid].v0.w > u) hi = mid; else lo = mid + 1;
+    }
+    return lo;
+}
+
+/* direct_area: out[i] (+)= pass `pass`'s estimate of one area light's irradiance at pos[i]:
+ * `samples` points y stratified over its area CDF (the triangles t0 .. t0 + nt - 1 of `at`),
+ * uniform in the triangle picked, (A / m) sum L cos cos' / d^2 V (`radiance`: rgb L, w the total
+ * area A); Philox keyed by (seed, pass), counted by (i, stream), 3 numbers per sample. */
+__kernel void direct_area(const int n, SCENE_PARAMS,
+                          __global const float4* pos, __global const float4* nrm,
+                          const float4 radiance, const int t0, const int nt, __global const AreaTriangle* at,
+                          const int samples, const float eps, const uint seed, const uint pass,
+                          const uint stream, const int add, __global float4* out) {
+    int i = get_global_id(0);
+    if (i >= n) return;
+    const float4 nw = nrm[i];
+    float g = 0.0f;
+    if (nw.w > 0.0f) {
+        const float3 x = pos[i].xyz, nx = nw.xyz;
+        Rng rng = rng_init(seed, pass, stream, (uint)i);
+        const float inv_m = 1.0f / (float)samples;
+        for (int s = 0; s < samples; s++) {
+            const float u = ((float)s + rng_next(&rng)) * inv_m;       /* stratified over the area */
+            const float u1 = rng_next(&rng), u2 = rng_next(&rng);
+            const AreaTriangle T = at[area_triangle_at(at, t0, nt, u)];
+            const float su = sqrt(u1);
+            const float3 y = T.v0.xyz + (su * (1.0f - u2)) * T.e1.xyz + (su * u2) * T.e2.xyz;
+            const float3 d = y - x;
+            const float r2 = dot(d, d), r = sqrt(r2);
+            if (!(r > eps)) continue;                     /* no ray to test, no finite 1/d^2 */
+            const float cx = dot(d, nx) / r, cy = -dot(d, T.normal.xyz) / r;
+            if (!(cx > PPM_GRAZING_COS && cy > PPM_GRAZING_COS)) continue;
+            const float rel = eps / r;
+            if (!trace_any(SCENE_ARGS, x, d, rel, 1.0f - rel)) g += cx * cy / r2;
+        }
+    }
+    const float4 v = (float4)(radiance.xyz * (radiance.w * g / (float)samples), 0.0f);
+    out[i] = add ? out[i] + v : v;
 }
 
 __kernel void shade_rays(const int n, SCENE_PARAMS,

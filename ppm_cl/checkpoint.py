@@ -41,7 +41,10 @@ class CheckpointError(PpmClError, ValueError):
 
 
 #: A member is deflated when a sample of it shrinks to less than this fraction (:func:`write_npz`).
-DEFLATE_BELOW = 0.8
+#: 0.25, not 0.8: the zeros and constant radii (to ~0.5 %) and the counts (~14 %) deflate in a few
+#: ms each, but ``direct_sum`` after one pass (float32 values in float64: ~48 %) took 58 ms of the
+#: first image's 0.23 s checkpoint to save 2.4 MB at 512x384, a write the page cache takes in ~2 ms.
+DEFLATE_BELOW = 0.25
 #: zlib level of the deflated members (:func:`write_npz`): 1, not zlib's default 6. At 512x384 after
 #: 1 pass of smallppm the 20 deflated members (constant radii and zero sums, 1.6-4.7 MB each, and
 #: the counts) take 73 ms at level 1 against 162 ms at level 6 (the constants 2.2 vs 4.7 ms per

@@ -134,6 +134,7 @@ def defines() -> dict[str, str]:
         "PPM_SHADOW_SENSORS": str(SHADOW_SENSORS), "PPM_SHADOW_SURFACES": str(SHADOW_SURFACES),
         "PPM_POOL_CHUNK": str(POOL_CHUNK), "PPM_POOL_STRIPES": str(POOL_STRIPES),
         "PPM_POOL_COUNTER_STRIDE": str(POOL_COUNTER_STRIDE), "PPM_NO_SLOT": f"{NO_SLOT:#x}u",
+        "PPM_GRAZING_COS": f"{GRAZING_COS!r}f",
     }
 
 #: The adaptive radius (``adaptive_radius``; ``ppm_cl.adaptive``, docs/error-framework.md, "Adaptive

@@ -34,8 +34,13 @@ import pyopencl as cl
 
 from . import constants, layouts
 
-#: Options every program is built with. float32 only: no fp64 in kernels.
-BUILD_OPTIONS = ["-cl-std=CL1.2"]
+#: Options every program is built with. float32 only: no fp64 in kernels. Denormals may be
+#: flushed to zero: nothing this renderer computes lives below float32's 1.2e-38, and on PoCL's CPU
+#: device a denormal operand costs a microcode assist each time (a shadow-ray kernel whose float3
+#: arithmetic carried a -2 in its unused fourth lane ran 13x slower, 75 against 6 ms: cl/trace.cl,
+#: direct_point); the photon trace's time was the same with and without (86 / 84 ms, 886 / 894 ms
+#: per pass at 100k / 1M photons, 512x384, ``bench_pass.py --baseline``).
+BUILD_OPTIONS = ["-cl-std=CL1.2", "-cl-denorms-are-zero"]
 
 #: Default work-group size. Every launch passes it explicitly and pads the global size.
 LOCAL_SIZE = 64

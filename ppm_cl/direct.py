@@ -1,22 +1,24 @@
 """Direct light by shadow rays: exact for point-like lights, sampled for area lights.
 
-Two users, one place for the light math: the sensors (fixed points, :class:`DirectLight` built
-with them, :meth:`DirectLight.sample` per pass) and the image with ``direct_light = "rays"``
-(the eye pass's diffuse hitpoints, which move every pass: :meth:`DirectLight.at` with the pass's
-positions, normals and index; ``ppm_cl.render.Renderer.direct_term`` multiplies by the eye weight).
+Two users, one class: the sensors (fixed points, :class:`DirectLight` built with them,
+:meth:`DirectLight.sample` per pass) and the image with ``direct_light = "rays"`` (the eye pass's
+diffuse hitpoints, which move every pass: :meth:`DirectLight.image` on the eye pass's device
+buffers; ``ppm_cl.render.Renderer.direct_term`` multiplies by the eye weight).
 
 At a point x with unit normal n (the side it measures), a point-like light at p with radiant
 intensity I(w) towards the unit direction w = (x - p) / d gives
 
     E = I(w) cos(eps) / d^2,        cos(eps) = n . (p - x) / d,
 
-if nothing lies between (one shadow ray, ``ppm_cl.intersect.occluded`` on the render's device
-BVH, ``t`` in ``(eps, d - eps)``; at the image's hitpoints ``intersect.visible_from_point``,
-started from the eye pass's buffers on the device), and 0 within ``eps`` of the light (where no
-shadow ray can be tested and ``1/d^2`` has no useful float32 value: a hitpoint at a light gives 0,
-never inf). At sensor points this is computed once, in float64 on the host (the shadow ray
-is the only float32 step and it only says yes or no), so on an unoccluded plane it equals the
-closed form to float64 precision. An area light (uniform radiance L on triangles, emitting on
+if nothing lies between (one shadow ray on the render's device BVH, ``t`` in ``(eps, d - eps)``),
+and 0 within ``eps`` of the light (where no shadow ray can be tested and ``1/d^2`` has no useful
+float32 value: a hitpoint at a light gives 0, never inf). At sensor points this is computed once,
+in float64 on the host (the shadow ray, ``ppm_cl.intersect.occluded``, is the only float32 step
+and it only says yes or no), so on an unoccluded plane it equals the closed form to float64
+precision. At the image's hitpoints, which are float32 kernel results anyway, the kernel
+``direct_light`` (``cl/trace.cl``) computes it in float32 from the eye pass's buffers, for point
+and spot lights; lights whose intensity is a host function (measured luminaires) stay float64 on
+the host with their shadow rays started on the device (``intersect.visible_from_point``). An area light (uniform radiance L on triangles, emitting on
 their winding side) is sampled each pass: ``m`` points y uniform over its area A (the triangle by
 a stratified draw over the area CDF, the point uniform in it),
 
@@ -24,8 +26,10 @@ a stratified draw over the area CDF, the point uniform in it),
 
 an unbiased estimate whose pass-to-pass spread enters the sensor bound like the photons' noise
 (the per-pass sample is ``L_j = photon part + E_pass``; samples closer than ``eps`` to x add 0).
-The random numbers come from numpy's Philox keyed by (stream, seed, pass), so a seed reproduces a
-pass; the sensors and the image use different streams (:data:`AREA_STREAM`, :data:`IMAGE_STREAM`).
+The sampling runs in the same kernel, for the image and for the sensors; its random numbers are
+Philox keyed by (seed, pass) and counted by (point, stream) (``cl/rng.h``), so a seed reproduces a
+pass on any device; the sensors and the image use different streams (:data:`AREA_STREAM`,
+:data:`IMAGE_STREAM`).
 
 **The light interface.** Every light kind plugs in through :func:`point_source`: a function of the
 light that returns a :class:`PointSource` -- a position and ``intensity(w) -> (n, 3)`` W/sr
@@ -47,8 +51,8 @@ import numpy as np
 from .constants import GRAZING_COS
 from .scene.types import AreaLight, PointLight, SpotLight
 
-#: The numpy Philox streams of the area-light samples (keyed with the seed and the pass): at the
-#: sensor points, and at the image's hitpoints.
+#: The Philox stream tags of the area-light samples (cl/rng.h; keyed with the seed and the pass,
+#: counted by the point): at the sensor points, and at the image's hitpoints.
 AREA_STREAM = 0x5E4
 IMAGE_STREAM = 0x5E5
 
@@ -117,33 +121,71 @@ class DirectLight:
     """The direct light from every light of ``scene``, with shadow rays on ``dscene`` (a
     DeviceScene); ``eps`` is the rays' offset, ``area_samples`` the samples per point, area light
     and pass. ``points`` (P, 3) with unit ``normals`` (P, 3), or None: fixed points (the sensors),
-    whose exact part is computed once (:attr:`exact`, :meth:`sample`); any points per pass:
-    :meth:`at`."""
+    whose exact part is computed once (:attr:`exact`, :meth:`sample`); the image's hitpoints, which
+    move every pass: :meth:`image`.
+
+    Where the kernels do the work: point and spot lights (their intensity is a closed form) and
+    every area light are evaluated by ``direct_point`` and ``direct_area`` (``cl/trace.cl``) at
+    points already on the device, in float32, one launch per light and pass for the whole image
+    (the lights in kernel arguments, the area lights' triangles in a
+    :data:`ppm_cl.layouts.AREA_TRIANGLE` table). A light whose intensity is a host function (a
+    measured luminaire's interpolated table, any ``radiant_intensity`` object) is evaluated on the
+    host in float64 with its shadow rays on the device (:meth:`from_point`). The sensors' exact
+    part is host float64 for every point-like light (computed once: an unoccluded plane equals the
+    closed form to float64 precision); their area part is the kernel's, at their own points, with
+    the stream :data:`AREA_STREAM` (the image's is :data:`IMAGE_STREAM`)."""
 
     def __init__(self, scene, dscene, points: np.ndarray | None, normals: np.ndarray | None, eps: float,
                  area_samples: int):
+        from .layouts import AREA_TRIANGLE
         self.scene, self.dscene = scene, dscene
         self.eps = float(eps)
         self.area_samples = int(area_samples)
         self.sources = [point_source(li) for li in scene.lights]
         self.areas = [area_source(li) for li in scene.lights]
-        self._tables = []
+        #: the point-like sources the kernels do not evaluate (host intensity functions)
+        self.host_sources = [s for li, s in zip(scene.lights, self.sources)
+                             if s is not None and not isinstance(li, (PointLight, SpotLight))]
+        #: ``direct_point``'s arguments per point or spot light: position (w: 0), axis (w: falloff
+        #: exponent), intensity (w: cos of the cone, -2 for none), float4 each
+        self._point_args = []
+        for li, s in zip(scene.lights, self.sources):
+            if s is None or not isinstance(li, (PointLight, SpotLight)):
+                continue
+            pos, axis, inten = (np.zeros(4, np.float32) for _ in range(3))
+            pos[:3], inten[:3], inten[3] = li.position, li.intensity, -2.0
+            if isinstance(li, SpotLight):
+                a = np.asarray(li.direction, float)
+                axis[:3], axis[3] = a / np.linalg.norm(a), float(li.falloff)
+                inten[3] = np.float32(li.cos_cone())           # what the photons' sampler uses
+            self._point_args.append((pos, axis, inten))
+        #: ``direct_area``'s per light: radiance (w: total area), first triangle row, triangle count
+        self._area_args, tris = [], []
         for a in self.areas:
-            if a is not None:
-                t = np.asarray(a.triangles, float)
-                areas = a.areas()
-                e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
-                n = np.cross(e1, e2)
-                n /= np.linalg.norm(n, axis=-1, keepdims=True)
-                self._tables.append(((t[:, 0].copy(), e1, e2, n), np.asarray(a.radiance, float), areas,
-                                     np.cumsum(areas) / areas.sum(), float(areas.sum())))
+            if a is None:
+                continue
+            t = np.asarray(a.triangles, float)
+            ar = a.areas()
+            e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+            nn = np.cross(e1, e2)
+            tt = np.zeros(len(t), AREA_TRIANGLE)
+            tt["v0"][:, :3], tt["e1"][:, :3], tt["e2"][:, :3] = t[:, 0], e1, e2
+            tt["normal"][:, :3] = nn / np.linalg.norm(nn, axis=-1, keepdims=True)
+            tt["v0"][:, 3] = np.cumsum(ar) / ar.sum()
+            rad = np.zeros(4, np.float32)
+            rad[:3], rad[3] = a.radiance, float(ar.sum())
+            self._area_args.append((rad, np.int32(sum(len(x) for x in tris)), np.int32(len(t))))
+            tris.append(tt)
+        self._triangle_table = np.concatenate(tris) if tris else np.zeros(1, AREA_TRIANGLE)
+        self._device = None
         self.points = None if points is None else np.asarray(points, float)
         self.normals = None if normals is None else np.asarray(normals, float)
         self.exact = None if points is None else self.exact_at(self.points, self.normals)
+        self._fixed_points = None
 
     @property
     def has_area(self) -> bool:
-        return bool(self._tables)
+        return bool(self._area_args)
 
     def shadowed_rows(self) -> np.ndarray:
         """(E,) int32 per emitter row of ``Scene.emitters()``: 1 where this class computes the
@@ -164,13 +206,15 @@ class DirectLight:
         rel = self.eps / np.maximum(r, 1e-300)
         return ~occluded(self.dscene, x, d, tmin=rel, tmax=np.maximum(1.0 - rel, 0.0))
 
-    def exact_at(self, points: np.ndarray, normals: np.ndarray, device_points: tuple | None = None) -> np.ndarray:
-        """(P, 3): the point-like lights' direct light at ``points`` with ``normals``, exactly.
-        ``device_points``: ``(pos, nrm)``, float4 device buffers on ``dscene``'s device holding the
-        same P points (``nrm.w > 0`` where there is one: the eye pass's hitpoint buffers), so that
-        the shadow rays start there (``intersect.visible_from_point``) instead of crossing over."""
+    def exact_at(self, points: np.ndarray, normals: np.ndarray, device_points: tuple | None = None,
+                 sources=None) -> np.ndarray:
+        """(P, 3): the point-like lights' direct light at ``points`` with ``normals``, exactly, in
+        float64 on the host (``sources``: these of :attr:`sources`, default all). ``device_points``:
+        ``(pos, nrm)``, float4 device buffers on ``dscene``'s device holding the same P points
+        (``nrm.w > 0`` where there is one: the eye pass's hitpoint buffers), so that the shadow
+        rays start there (``intersect.visible_from_point``) instead of crossing over."""
         out = np.zeros((len(points), 3))
-        for s in self.sources:
+        for s in (self.sources if sources is None else sources):
             if s is not None:
                 out += self.from_point(s, points, normals, device_points)
         return out
@@ -204,9 +248,8 @@ class DirectLight:
         I = s.intensity(w)
         lit = np.any(I > 0, axis=1)
         idx, I = idx[lit], I[lit]
-        if device_points is None:
-            vis = self._visible(points[idx], np.broadcast_to(s.position, (len(idx), 3)))
-            idx, I = idx[vis], I[vis]
+        vis = self._visible(points[idx], np.broadcast_to(s.position, (len(idx), 3)))
+        idx, I = idx[vis], I[vis]
         out[idx] = I * (cos[idx] / r2[idx])[:, None]
         return out
 
@@ -217,59 +260,62 @@ class DirectLight:
             buf = self._vis_buf = self.dscene.device.empty(max(n, 1))
         return visible_from_point(self.dscene, *device_points, n, target, self.eps, buf)
 
-    def area_at(self, points: np.ndarray, normals: np.ndarray, seed: int, pass_index: int,
-                stream: int = AREA_STREAM) -> np.ndarray:
-        """(P, 3): pass ``pass_index``'s unbiased estimate of the area lights' direct light at
-        ``points`` with ``normals`` (``area_samples`` per point and light, Philox ``stream``)."""
-        points, normals = np.asarray(points, float), np.asarray(normals, float)
-        out = np.zeros((len(points), 3))
-        if not self._tables or not len(points):
-            return out
-        rng = np.random.Generator(np.random.Philox(key=(int(stream) << 64) | (int(seed) << 32) | int(pass_index)))
-        P, m = len(points), self.area_samples
-        for (v0, e1, e2, tn), L, _, cdf, A in self._tables:
-            strata = (np.arange(m)[None, :] + rng.random((P, m))) / m           # stratified over the area
-            k = np.minimum(np.searchsorted(cdf, strata, side="right"), len(v0) - 1)
-            u1, u2 = rng.random((P, m)), rng.random((P, m))
-            su = np.sqrt(u1)
-            b1, b2 = su * (1.0 - u2), su * u2
-            y = v0[k] + b1[..., None] * e1[k] + b2[..., None] * e2[k]          # (P, m, 3) on triangle k
-            ny = tn[k]                                                          # its unit (emitting) normal
-            x = np.broadcast_to(points[:, None, :], y.shape)
-            d = y - x
-            r2 = np.einsum("...k,...k->...", d, d)
-            r = np.sqrt(r2)
-            near = r <= self.eps                                                # no ray to test, no finite 1/d^2
-            r, r2 = np.where(near, 1.0, r), np.where(near, 1.0, r2)
-            cx = np.einsum("...k,...k->...", d, np.broadcast_to(normals[:, None, :], d.shape)) / r
-            cy = -np.einsum("...k,...k->...", d, ny) / r
-            g = np.where((cx > GRAZING_COS) & (cy > GRAZING_COS) & ~near, cx * cy / r2, 0.0)
-            sel = np.flatnonzero(g.ravel() > 0)
-            if len(sel):
-                vis = self._visible(x.reshape(-1, 3)[sel], y.reshape(-1, 3)[sel])
-                gv = np.zeros(g.size)
-                gv[sel[vis]] = g.ravel()[sel[vis]]
-                g = gv.reshape(g.shape)
-            out += (A / m) * g.sum(axis=1)[:, None] * L[None, :]
+    def kernel_irradiance(self, device_points: tuple, n: int, seed: int = 0, pass_index: int = 0,
+                          stream: int = IMAGE_STREAM, points: bool = True, area: bool = True) -> np.ndarray:
+        """(n, 3) float64: ``direct_point`` and ``direct_area`` (cl/trace.cl), one launch per light,
+        at the ``n`` points of ``device_points`` (as for :meth:`exact_at`): the point and spot
+        lights exactly (``points``) plus pass ``pass_index``'s sample of the area lights (``area``;
+        Philox keyed by (seed, pass), counted by (point, ``stream``)). 0 where ``nrm.w`` is not
+        positive."""
+        launches = ([("p", a) for a in self._point_args] if points else []) + \
+                   ([("a", a) for a in self._area_args] if area else [])
+        n = int(n)
+        if not n or not launches:
+            return np.zeros((n, 3))
+        dev, ds = self.dscene.device, self.dscene
+        if self._device is None or self._device[0] is not dev:
+            self._device = (dev, dev.to_device(self._triangle_table), {})
+        _, tri, outs = self._device
+        out = outs.get(n)
+        if out is None:
+            out = outs[n] = dev.empty(16 * n)
+        eps = np.float32(self.eps)
+        for k, (kind, a) in enumerate(launches):
+            add = np.int32(k > 0)
+            if kind == "p":
+                dev.launch(dev.kernel("trace.cl", "direct_point"), n, *ds.scene_args, *device_points, *a, eps, add, out)
+            else:
+                dev.launch(dev.kernel("trace.cl", "direct_area"), n, *ds.scene_args, *device_points, *a, tri,
+                           np.int32(self.area_samples), eps, np.uint32(seed), np.uint32(pass_index),
+                           np.uint32(stream), add, out)
+        return dev.read(out, (n, 4), np.float32)[:, :3].astype(np.float64)
+
+    def image(self, device_points: tuple, n: int, seed: int, pass_index: int, points: bool = True,
+              area: bool = True, host_points: tuple | None = None) -> np.ndarray:
+        """(n, 3) float64 direct irradiance at the image's ``n`` hitpoints (``device_points``: the
+        eye pass's buffers): :meth:`kernel_irradiance` with :data:`IMAGE_STREAM`, plus, with
+        ``points``, the host-evaluated lights (:attr:`host_sources`) at ``host_points`` =
+        (positions, normals) (P, 3) each, which they need."""
+        out = self.kernel_irradiance(device_points, n, seed, pass_index, IMAGE_STREAM, points, area)
+        if points and self.host_sources:
+            pts, nrm = host_points
+            out += self.exact_at(pts, nrm, device_points, self.host_sources)
         return out
 
     def area_pass(self, seed: int, pass_index: int) -> np.ndarray:
-        """(P, 3): this pass's unbiased estimate of the area lights' direct light at the fixed points."""
-        return self.area_at(self.points, self.normals, seed, pass_index)
+        """(P, 3): this pass's unbiased estimate of the area lights' direct light at the fixed
+        points (the kernel's sample, stream :data:`AREA_STREAM`)."""
+        P = len(self.points)
+        if self._fixed_points is None:
+            dev = self.dscene.device
+            pos, nrm = np.zeros((P, 4), np.float32), np.zeros((P, 4), np.float32)
+            pos[:, :3], nrm[:, :3], nrm[:, 3] = self.points, self.normals, 1.0
+            self._fixed_points = (dev.to_device(pos), dev.to_device(nrm))
+        return self.kernel_irradiance(self._fixed_points, P, seed, pass_index, AREA_STREAM, points=False)
 
     def sample(self, seed: int, pass_index: int) -> np.ndarray:
         """(P, 3) direct light of pass ``pass_index`` at the fixed points: the exact part plus the area sample."""
-        return self.exact + self.area_pass(seed, pass_index) if self._tables else self.exact.copy()
-
-    def at(self, points: np.ndarray, normals: np.ndarray, seed: int, pass_index: int,
-           stream: int = IMAGE_STREAM, device_points: tuple | None = None) -> np.ndarray:
-        """(P, 3) direct irradiance of pass ``pass_index`` at any ``points`` with unit ``normals``
-        (the side they receive on): the exact part (``device_points`` as for :meth:`exact_at`)
-        plus the area sample (Philox ``stream``)."""
-        out = self.exact_at(points, normals, device_points)
-        if self._tables:
-            out += self.area_at(points, normals, seed, pass_index, stream)
-        return out
+        return self.exact + self.area_pass(seed, pass_index) if self.has_area else self.exact.copy()
 
 
 __all__ = ["PointSource", "point_source", "area_source", "emitter_rows", "DirectLight", "AREA_STREAM", "IMAGE_STREAM"]

@@ -1,7 +1,8 @@
 """Struct layouts shared by the host and the kernels: one numpy dtype each, the C from it.
 
-Only a buffer that the kernels read as a *struct* has an entry here. Today that is the material
-table (``__global const Material*`` in ``cl/eye.cl`` and ``cl/photons.cl``). The other buffers
+Only a buffer that the kernels read as a *struct* has an entry here: the material table
+(``__global const Material*`` in ``cl/eye.cl`` and ``cl/photons.cl``) and the area lights'
+triangles (``direct_area`` in ``cl/trace.cl``, built by ``ppm_cl.direct.DirectLight``). The other buffers
 are plain float4 (or uint, int) arrays indexed by hand, and their layouts are written where
 they are made: ``cl/types.h`` lists them all.
 
@@ -26,8 +27,17 @@ MATERIAL = np.dtype([
     ("emission", np.float32, (4,)),  # rgb: emitted radiance (area lights); w: index of refraction (glass)
 ])
 
+#: One triangle of an area light, for the shadow rays of ``direct_area`` (cl/trace.cl; a light's
+#: triangles are consecutive rows); ``AreaTriangle`` in the kernels.
+AREA_TRIANGLE = np.dtype([
+    ("v0", np.float32, (4,)),         # xyz: first vertex; w: the light's area CDF at this triangle's end
+    ("e1", np.float32, (4,)),         # xyz: v1 - v0
+    ("e2", np.float32, (4,)),         # xyz: v2 - v0
+    ("normal", np.float32, (4,)),     # xyz: unit emitting normal, (v1 - v0) x (v2 - v0) normalised
+])
+
 #: The C name of every struct the kernels read, and its dtype.
-STRUCTS: dict[str, np.dtype] = {"Material": MATERIAL}
+STRUCTS: dict[str, np.dtype] = {"Material": MATERIAL, "AreaTriangle": AREA_TRIANGLE}
 
 _VECTOR_SIZES = (2, 4, 8, 16)
 _SCALARS = {np.dtype(np.float32): "float", np.dtype(np.int32): "int", np.dtype(np.uint32): "uint"}

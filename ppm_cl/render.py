@@ -240,7 +240,7 @@ class Renderer:
         dl = DirectLight(self.scene, pk.dscene, None, None, float(pk.eps), o.direct_area_samples)
         rows = dl.shadowed_rows()
         for k in self.group.kernels:
-            k.read_hitpoints = True
+            k.read_hitpoints = bool(dl.host_sources)     # the host-evaluated lights need the points
             k.dscene.set_shadowed(rows, SHADOW_SURFACES)
         self._direct_cache = None
         return dl
@@ -248,25 +248,28 @@ class Renderer:
     def direct_term(self, eye: EyeResult, pass_index: int, new_hitpoints: bool = True) -> np.ndarray:
         """The per-pass ``direct`` term of the image: the emission the eye pass saw, plus with
         ``direct_light = "rays"`` the direct radiance ``W E`` at the diffuse hitpoints (W the eye
-        weight, E the irradiance of :meth:`DirectLight.at`: exact for point-like lights, sampled
-        for area lights with pass ``pass_index``'s random numbers), float64. The exact part is kept
+        weight, E the irradiance of :meth:`DirectLight.image` at the eye pass's device buffers:
+        exact for point-like lights, sampled for area lights with pass ``pass_index``'s random
+        numbers), float64. The exact part is kept
         while the hitpoints stay (``mode = "ppm"``: ``new_hitpoints`` False)."""
         dl = self.direct_light
         if dl is None:
             return eye.direct
-        from .direct import IMAGE_STREAM
         from .passes import clock
         t0 = clock()
+        pk = self.pass_kernels               # its hitpoint buffers hold these points: the shadow rays start there
+        dev_pts, P, seed = (pk.hp_pos, pk.hp_nrm), len(eye.weight), self.options.seed
+        w = eye.weight.astype(np.float64)                # 0 where there is no hitpoint
         if new_hitpoints or self._direct_cache is None:
-            pk = self.pass_kernels           # its hitpoint buffers hold these points: the shadow rays start there
-            pts, nrm = eye.position.astype(np.float64), eye.normal.astype(np.float64)
-            w = eye.weight.astype(np.float64)            # 0 where there is no hitpoint (normal 0 there too)
-            self._direct_cache = (pts, nrm, w, w * dl.exact_at(pts, nrm, (pk.hp_pos, pk.hp_nrm)))
-        pts, nrm, w, exact = self._direct_cache
-        out = eye.direct + exact
+            host_pts = (eye.position.astype(np.float64), eye.normal.astype(np.float64)) if dl.host_sources else None
+            if self.options.mode == "sppm":              # new hitpoints every pass: one launch for all of it
+                out = eye.direct + w * dl.image(dev_pts, P, seed, pass_index, host_points=host_pts)
+                self.pass_kernels.times.add("direct", t0)
+                return out
+            self._direct_cache = w * dl.image(dev_pts, P, seed, pass_index, area=False, host_points=host_pts)
+        out = eye.direct + self._direct_cache
         if dl.has_area:
-            sel = np.flatnonzero(eye.valid & np.any(w > 0, axis=1))
-            out[sel] += w[sel] * dl.area_at(pts[sel], nrm[sel], self.options.seed, pass_index, IMAGE_STREAM)
+            out += w * dl.image(dev_pts, P, seed, pass_index, points=False)
         self.pass_kernels.times.add("direct", t0)
         return out
 

@@ -57,32 +57,42 @@ def mean_z2(L: np.ndarray, ref: np.ndarray) -> float:
 
 def test_direct_term_equals_the_closed_form_at_every_hitpoint():
     """W E at the pass's own (jittered, float32) hitpoints against (rho/pi) I h / (h^2 + r^2)^(3/2)
-    evaluated at the same points: only float32 rounding (the eye weight rho * (1/pi)f, the
-    normal) separates them, so 1e-6 relative (a few float32 ulps) is the tolerance. Every pixel of
-    point-plane sees the lit, unshadowed plane."""
+    evaluated at the same points: only float32 rounding separates them (the eye weight rho *
+    (1/pi)f, the normal, and the kernel's float32 I cos / d^2: about 10 roundings of 6e-8 each),
+    so 2e-6 relative is the tolerance. Every pixel of point-plane sees the lit, unshadowed plane."""
     r = Renderer(POINT_PLANE, resolution=(32, 32), photons_per_pass=2000, direct_light="rays", seed=5)
+    r.pass_kernels.read_hitpoints = True            # the test's closed form needs the points
     eye = r.group.eye(5, 3, jitter=True)
     assert eye.valid.all()
     got = r.direct_term(eye, 3)
     p = eye.position.astype(np.float64)
     want = 0.5 / np.pi * 10.0 * (1.0 - p[:, 1]) / ((1.0 - p[:, 1]) ** 2 + p[:, 0] ** 2 + p[:, 2] ** 2) ** 1.5
-    np.testing.assert_allclose(got, np.repeat(want[:, None], 3, axis=1), rtol=1e-6, atol=0)
+    np.testing.assert_allclose(got, np.repeat(want[:, None], 3, axis=1), rtol=2e-6, atol=0)
     assert r.direct_term(r.group.eye(5, 4, jitter=True), 4)[0, 0] != got[0, 0]     # hitpoints move per pass
 
 
-@pytest.mark.parametrize("scene", ["scenes/luminaires.toml", "scenes/headlamp.toml", "scenes/fail-big-ground.toml"])
-def test_shadow_rays_from_the_device_hitpoints_equal_the_host_rays(scene):
-    """The image's shadow rays start from the eye pass's buffers on the device
-    (``intersect.visible_from_point``); the sensors' cross over from the host (``occluded``): the
-    same rays, so the same direct light bit for bit, for luminaires, point lights behind glass and
-    mirrors, and a spot light, with their shadows."""
+@pytest.mark.parametrize("scene", ["scenes/luminaires.toml", "scenes/headlamp.toml", "scenes/fail-big-ground.toml",
+                                   "scenes/smallppm.toml"])
+def test_the_image_direct_light_equals_the_host_float64_one(scene):
+    """The image's direct light (``DirectLight.image``: point and spot lights by the kernel
+    ``direct_light`` in float32, luminaires on the host with shadow rays from the eye pass's device
+    buffers) against the sensors' path (``exact_at``: float64 on the host, shadow rays crossing
+    over from the host), at the same hitpoints: luminaires, point lights behind glass and mirrors,
+    and a spot light, with their shadows. Lit values agree to 1e-5 relative (float32 geometry,
+    ~10 roundings of 6e-8; a missing cosine or 1/d^2 is off by far more), and lit and shadowed
+    pixels are the same ones but for at most 0.2 % of them (a float32 shadow ray through a
+    silhouette edge may go either way)."""
     r = Renderer(scene, resolution=(48, 36), photons_per_pass=2000, direct_light="rays", radius=0.05)
+    r.pass_kernels.read_hitpoints = True
     eye = r.group.eye(1, 2, jitter=True)
     pts, nrm = eye.position.astype(np.float64), eye.normal.astype(np.float64)
     host = r.direct_light.exact_at(pts, nrm)
-    dev = r.direct_light.exact_at(pts, nrm, (r.pass_kernels.hp_pos, r.pass_kernels.hp_nrm))
+    dev = r.direct_light.image((r.pass_kernels.hp_pos, r.pass_kernels.hp_nrm), len(pts), 1, 2,
+                               host_points=(pts, nrm))
     assert (host > 0).any() and (host == 0).any()
-    np.testing.assert_array_equal(host, dev)
+    lit = (host > 0).any(axis=1) & (dev > 0).any(axis=1)
+    assert np.mean((host > 0).any(axis=1) != (dev > 0).any(axis=1)) <= 0.002
+    np.testing.assert_allclose(dev[lit], host[lit], rtol=1e-5, atol=0)
 
 
 @pytest.mark.parametrize("pixel_sampling", ["independent", "sobol"])

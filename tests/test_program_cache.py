@@ -174,11 +174,16 @@ def test_no_cache_writes_nothing_and_unwritable_is_not_fatal(tmp_path, monkeypat
 
 def test_the_layout_check_is_cached_per_device(cache, device, monkeypatch):
     """The struct declarations checked on the device once are reused by the next Device (no check
-    kernel) and are the same text; a damaged entry is checked on the device again."""
+    kernel) and are the same text, one entry per struct; a damaged entry is checked on the device
+    again."""
     import pyopencl.tools as cltools
+
+    from ppm_cl.layouts import STRUCTS
     a = fresh(device)
     header = a.layout_header
-    (entry,) = sorted((cache / "layouts").glob("*/*.bin"))
+    entries = sorted((cache / "layouts").glob("*/*.bin"))
+    assert len(entries) == len(STRUCTS)
+    entry = entries[0]
     calls = []
     real = cltools.match_dtype_to_c_struct
     monkeypatch.setattr(cltools, "match_dtype_to_c_struct", lambda *a, **k: calls.append(1) or real(*a, **k))
