@@ -39,7 +39,7 @@ import numpy as np
 
 from .constants import (ADAPTIVE_EDGE_SCALE, ADAPTIVE_LAPLACIAN_T, ADAPTIVE_MIN_PHOTONS, ADAPTIVE_SCALE_MAX, ADAPTIVE_SCALE_MIN)
 from .estimate import estimate
-from .progressive import block_last_pass
+from .progressive import block_last_pass, schedule_factor
 
 
 def schedule_means(n: int, alpha: float) -> tuple[float, float]:
@@ -56,6 +56,38 @@ def balance_scale(bias_coef, var_coef, A, H, n) -> np.ndarray:
     num = np.asarray(var_coef, np.float64) * H
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(b2 > 0, (num / np.maximum(2.0 * n * b2 * A * A, 1e-300)) ** (1.0 / 6.0), np.inf)
+
+
+def flag_distance(flagged, shape) -> np.ndarray:
+    """(P,) each pixel's distance in pixels (centre to centre, Euclidean) to the nearest flagged
+    pixel (0 on one; inf where none is flagged)."""
+    img = np.asarray(flagged, bool).reshape(shape)
+    if not img.any():
+        return np.full(img.size, np.inf)
+    from scipy import ndimage              # only with adaptive_radius: its import costs ~0.3 s
+    return ndimage.distance_transform_edt(~img).ravel()
+
+
+def pixel_footprint(position, valid, shape) -> np.ndarray:
+    """(P,) the world length of each pixel at its hitpoint: the smallest distance from its
+    ``position`` to a 4-neighbour's with a hitpoint too (the smallest: across a depth step one
+    neighbour is still on the same surface); inf where no neighbour has one."""
+    H, W = shape
+    pos = np.asarray(position, np.float64).reshape(H, W, 3)
+    ok = np.asarray(valid, bool).reshape(H, W)
+    out = np.full((H, W), np.inf)
+    for axis in (0, 1):
+        d = np.linalg.norm(np.diff(pos, axis=axis), axis=2)
+        both = ok & np.roll(ok, -1, axis=axis)
+        both = both[:-1] if axis == 0 else both[:, :-1]
+        d = np.where(both, d, np.inf)
+        if axis == 0:
+            out[:-1] = np.minimum(out[:-1], d)
+            out[1:] = np.minimum(out[1:], d)
+        else:
+            out[:, :-1] = np.minimum(out[:, :-1], d)
+            out[:, 1:] = np.minimum(out[:, 1:], d)
+    return np.where(ok, out, np.inf).ravel()
 
 
 def choose_scale(s_grow, s_shrink, lower, upper) -> np.ndarray:
@@ -80,6 +112,9 @@ class RadiusAdaptation:
     edge_scale: float = ADAPTIVE_EDGE_SCALE
     shape: tuple[int, int] | None = None   # the image (H, W): the flag's neighbour filter and dilation
     dilate: int = 1                        # as Renderer.flagged
+    #: (P,) world length of a pixel at its centre hitpoint (:func:`pixel_footprint`; inf where none):
+    #: with the image ``shape``, a grown disc stays clear of the flagged pixels; None: no such limit
+    footprint: np.ndarray | None = None
 
     def block_end(self, passes: int) -> bool:
         return passes >= 1 and block_last_pass(passes, self.block_passes) == passes
@@ -119,5 +154,14 @@ class RadiusAdaptation:
         # below the photon floor), which halves a first-order bias for 4x the variance.
         flagged = estimate(prog.view(luminance_only=True), self.k2).flagged(self.shape, dilate=self.dilate)
         s = np.where(flagged, np.maximum(lower, self.edge_scale), s)
+        # A grown disc must not reach the flagged pixels either: its bias there is the edge's, first
+        # order in its radius, not the h (sR)^2 DL the balance assumed (measured on fail-caustic and
+        # ring: the loss sat 1-5 pixels outside the flag). s grows at most to the distance of the
+        # nearest flagged pixel over the next block's first (largest) global radius, and never
+        # below 1 there: the limit only takes growth back.
+        if self.footprint is not None and self.shape is not None and flagged.any():
+            r_next = np.sqrt(st.r1_sq * schedule_factor(i + 1, self.alpha))
+            room = flag_distance(flagged, self.shape) * self.footprint / r_next
+            s = np.where(s > 1.0, np.minimum(s, np.maximum(room, 1.0)), s)
         known = (st.n_valid > 0) & (st.s_count > 0) & (vx > 0) & (se > 0) & np.isfinite(s)
         return np.where(known, s, 1.0)

@@ -204,7 +204,8 @@ class Renderer:
         if o.adaptive_radius:
             from .adaptive import RadiusAdaptation
             adapt = RadiusAdaptation(self.radiance_kernel.k2, o.block_passes, o.alpha, shape=(self.height, self.width),
-                                     dilate=self.flag_dilation)
+                                     dilate=self.flag_dilation,
+                                     footprint=None if o.no_image else self.centre_footprint())
         self.progressive = Progressive(state, o.radius_schedule, o.alpha, o.alpha_laplacian, adapt)
         if o.edge_rays_on and state.edge.any():     # a resumed render: the current block's marks
             self.group.set_edge_pixels(state.edge > 0)
@@ -573,6 +574,22 @@ class Renderer:
         """The flag mask with the image's shape: neighbour filter, and a dilation of about the
         Laplacian radius in pixels (1 pixel at 64 px across, so it scales with the resolution)."""
         return est.flagged((self.height, self.width), dilate=self.flag_dilation)
+
+    def centre_footprint(self) -> np.ndarray:
+        """(P,) the world length of each pixel at its pixel-centre hitpoint (pass 0's unjittered eye
+        rays, as the pilot's: the same on a resumed render), for the adaptive radius' limit that
+        keeps grown discs clear of the flagged pixels (ppm_cl.adaptive.pixel_footprint)."""
+        from .adaptive import pixel_footprint
+        kernels = self.group.kernels
+        was = [k.read_hitpoints for k in kernels]
+        for k in kernels:
+            k.read_hitpoints = True
+        try:
+            eye = self.group.eye(self.options.seed, 0, jitter=0)
+        finally:
+            for k, w in zip(kernels, was):
+                k.read_hitpoints = w
+        return pixel_footprint(eye.position, eye.valid, (self.height, self.width))
 
     @property
     def flag_dilation(self) -> int:
