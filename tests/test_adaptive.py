@@ -65,13 +65,13 @@ class Pixels:
     so the rule's luminance channel sees exactly these numbers). ``L_j`` is drawn at the radius the
     state asks for, so the data follow the scale the rule chose."""
 
-    def __init__(self, seed, L, DL, sigma_l, sigma_d, count, block=8):
+    def __init__(self, seed, L, DL, sigma_l, sigma_d, count, block=8, **adapt):
         self.rng = np.random.default_rng(seed)
         self.L, self.DL = np.asarray(L, float), np.asarray(DL, float)
         self.sigma_l, self.sigma_d, self.count = np.asarray(sigma_l, float), float(sigma_d), np.asarray(count, float)
         P = len(self.L)
         self.state = ProgressiveState.new(np.full(P, R1_SQ), np.full(P, RL1_SQ))
-        self.prog = Progressive(self.state, "global", 2 / 3, 0.8, RadiusAdaptation(K2, block, 2 / 3))
+        self.prog = Progressive(self.state, "global", 2 / 3, 0.8, RadiusAdaptation(K2, block, 2 / 3, **adapt))
         self.r2_used = np.zeros(P)
 
     def step(self):
@@ -116,6 +116,52 @@ def test_rule_moves_the_right_way_and_clamps():
     assert np.allclose(s[kinds == 3], ADAPTIVE_EDGE_SCALE)
     # the sums carry the radii actually used (the bias, the paired samples and the bound read them)
     assert np.allclose(px.state.s_r2, px.r2_used, rtol=1e-12)
+
+
+def test_grown_discs_stay_clear_of_the_flagged_pixels():
+    """An 8 x 24 image of noise-dominated flat pixels (they grow to the 2x clamp, as kind 0 above)
+    crossed by a sharp feature in columns 4-5 (flagged; the flag's 1-pixel dilation makes columns 3-6),
+    a pixel 0.05 across and R_1 = 0.1 (2 pixels): after 24 passes no pixel's grown disc, at the next
+    block's first global radius, reaches a flagged pixel's centre -- s <= max(1, d 0.05 / R_25) at
+    distance d pixels -- while those far enough still reach 2. Without the limit (footprint None)
+    the columns next to the band grow to 2 as well (s R_25 = 2.3 pixels)."""
+    Hh, W = 8, 24
+    col = np.tile(np.arange(W), Hh)
+    sharp = (col == 4) | (col == 5)
+    P = Hh * W
+    fp = 0.05
+    px = Pixels(11, np.full(P, 2.0), np.where(sharp, 200.0, 0.0), np.where(sharp, 0.002, 0.3), 0.05,
+                np.full(P, 50.0), shape=(Hh, W), footprint=np.full(P, fp))
+    for _ in range(24):
+        px.step()
+    s = px.state.scale
+    d = np.where(col < 3, 3 - col, np.where(col > 6, col - 6, 0))        # pixels to the flagged band 3-6
+    r_next = np.sqrt(R1_SQ * schedule_factor(25, 2 / 3))
+    room = np.maximum(d * fp / r_next, 1.0)
+    assert np.allclose(s[d == 0], ADAPTIVE_EDGE_SCALE)
+    assert np.all(s[d > 0] <= room[d > 0] * (1 + 1e-12))
+    assert np.all(s[d * fp / r_next >= ADAPTIVE_SCALE_MAX] == ADAPTIVE_SCALE_MAX)
+    assert np.all(s[(d > 0) & (d * fp / r_next < 1)] == 1.0)           # no growth next to the band
+
+
+def test_pixel_footprint_and_flag_distance():
+    """The footprint is the nearest 4-neighbour hitpoint's distance (a depth step takes the near
+    side; inf without a valid neighbour); the distance is Euclidean in pixels to a flagged one."""
+    from ppm_cl.adaptive import flag_distance, pixel_footprint
+    y, x = np.mgrid[0:3, 0:4].astype(float)
+    pos = np.stack([0.1 * x, np.zeros_like(x), 0.2 * y], axis=-1)
+    pos[:, 3, 1] = 5.0                                  # column 3 lies far away: its own column is its footprint
+    valid = np.ones((3, 4), bool)
+    valid[0, 0] = False
+    fp = pixel_footprint(pos.reshape(-1, 3), valid.ravel(), (3, 4)).reshape(3, 4)
+    assert fp[0, 0] == np.inf
+    assert np.allclose(fp[1:, :3], 0.1) and np.allclose(fp[0, 1:3], 0.1)
+    assert np.allclose(fp[:, 3], 0.2)
+    flagged = np.zeros((3, 4), bool)
+    flagged[0, 0] = True
+    dist = flag_distance(flagged.ravel(), (3, 4)).reshape(3, 4)
+    assert np.allclose(dist, np.hypot(*np.mgrid[0:3, 0:4]))
+    assert np.all(flag_distance(np.zeros(12, bool), (3, 4)) == np.inf)
 
 
 def test_rule_keeps_one_where_the_laplacian_is_noise():
