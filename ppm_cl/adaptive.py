@@ -33,13 +33,13 @@ coverage.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .constants import (ADAPTIVE_EDGE_SCALE, ADAPTIVE_LAPLACIAN_T, ADAPTIVE_MIN_PHOTONS, ADAPTIVE_SCALE_MAX, ADAPTIVE_SCALE_MIN)
 from .estimate import estimate
-from .progressive import block_last_pass, schedule_factor
+from .progressive import LUMA, block_last_pass, schedule_factor
 
 
 def schedule_means(n: int, alpha: float) -> tuple[float, float]:
@@ -56,6 +56,24 @@ def balance_scale(bias_coef, var_coef, A, H, n) -> np.ndarray:
     num = np.asarray(var_coef, np.float64) * H
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(b2 > 0, (num / np.maximum(2.0 * n * b2 * A * A, 1e-300)) ** (1.0 / 6.0), np.inf)
+
+
+def photon_flags(est, state):
+    """``est`` (a luminance estimate) with its curvature ratio taken against the photon part alone:
+    ``1/2 k2 R_lap^2 |DL|_lo / max(|L_p|, 0.05 mean L_p)``, ``L_p`` the pixel's mean less the mean of
+    what did not go through the radius (``direct_sum``: the emission seen, and with ``direct_light
+    = "rays"`` the shadow rays' light). The bias the rule balances is the photon part's, and so is
+    the relative change at which its second-order model fails: a caustic edge on top of direct
+    light is as sharp as one on a dark floor (fail-caustic: the full-sample ratio halved there by
+    the direct light left most of its caustic's sides unflagged)."""
+    if est.curvature is None or state.passes < 1:
+        return est
+    full = np.abs(est.radiance[:, -1])
+    cov = est.covered
+    lap = est.curvature[:, -1] * np.maximum(full, 0.05 * (full[cov].mean() if cov.any() else 1.0) + 1e-300)
+    lp = np.abs(est.radiance[:, -1] - (state.direct_sum @ LUMA) / state.passes)
+    floor = 0.05 * (lp[cov].mean() if cov.any() else 1.0) + 1e-300
+    return replace(est, curvature=(lap / np.maximum(lp, floor))[:, None])
 
 
 def flag_distance(flagged, shape) -> np.ndarray:
@@ -152,7 +170,7 @@ class RadiusAdaptation:
         # is first order in R and the Laplacian, smoothed over its larger disc, underestimates it
         # (docs/validation.md): there the radius shrinks by a fixed ADAPTIVE_EDGE_SCALE (never
         # below the photon floor), which halves a first-order bias for 4x the variance.
-        flagged = estimate(prog.view(luminance_only=True), self.k2).flagged(self.shape, dilate=self.dilate)
+        flagged = photon_flags(estimate(prog.view(luminance_only=True), self.k2), st).flagged(self.shape, dilate=self.dilate)
         s = np.where(flagged, np.maximum(lower, self.edge_scale), s)
         # A grown disc must not reach the flagged pixels either: its bias there is the edge's, first
         # order in its radius, not the h (sR)^2 DL the balance assumed (measured on fail-caustic and
