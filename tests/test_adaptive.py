@@ -65,7 +65,7 @@ class Pixels:
     so the rule's luminance channel sees exactly these numbers). ``L_j`` is drawn at the radius the
     state asks for, so the data follow the scale the rule chose."""
 
-    def __init__(self, seed, L, DL, sigma_l, sigma_d, count, block=8, **adapt):
+    def __init__(self, seed, L, DL, sigma_l, sigma_d, count, block=8, direct=0.0, **adapt):
         self.rng = np.random.default_rng(seed)
         self.L, self.DL = np.asarray(L, float), np.asarray(DL, float)
         self.sigma_l, self.sigma_d, self.count = np.asarray(sigma_l, float), float(sigma_d), np.asarray(count, float)
@@ -73,6 +73,7 @@ class Pixels:
         self.state = ProgressiveState.new(np.full(P, R1_SQ), np.full(P, RL1_SQ))
         self.prog = Progressive(self.state, "global", 2 / 3, 0.8, RadiusAdaptation(K2, block, 2 / 3, **adapt))
         self.r2_used = np.zeros(P)
+        self.direct = np.full((P, 3), float(direct))       # what does not go through the radius (shadow rays)
 
     def step(self):
         P, rng = len(self.L), self.rng
@@ -83,7 +84,7 @@ class Pixels:
         Lj = self.L + H * r2 * self.DL + sig * rng.normal(size=P)
         DLj = self.DL + self.sigma_d * rng.normal(size=P)
         grey = lambda v: np.repeat(v[:, None], 3, axis=1)  # noqa: E731
-        self.prog.update(np.ones((P, 3)), np.ones(P, bool), np.zeros((P, 3)), grey(Lj * r2), self.count * r2 / R1_SQ,
+        self.prog.update(np.ones((P, 3)), np.ones(P, bool), self.direct, grey(Lj * r2), self.count * r2 / R1_SQ,
                          grey(DLj * rl2 * rl2), 100_000)
 
 
@@ -142,6 +143,21 @@ def test_grown_discs_stay_clear_of_the_flagged_pixels():
     assert np.all(s[d > 0] <= room[d > 0] * (1 + 1e-12))
     assert np.all(s[d * fp / r_next >= ADAPTIVE_SCALE_MAX] == ADAPTIVE_SCALE_MAX)
     assert np.all(s[(d > 0) & (d * fp / r_next < 1)] == 1.0)           # no growth next to the band
+
+
+def test_edge_flag_reads_the_photon_part():
+    """A sharp photon feature under bright direct light: photon part L = 2 with DL = 100 (curvature
+    ratio 1/2 k2 R_lap^2 DL / L ~ 15 % of the photon part, an edge), plus 20 of direct light that
+    does not go through the radius (against L + 20 the ratio is ~1.4 %, under the flag's 3 %). The
+    rule flags it and sets the edge scale 1/2; read against the whole sample the flag misses it and
+    the balance takes it to the photon floor sqrt(8 / 50) = 0.4 instead."""
+    from ppm_cl.estimate import estimate
+    P = 64
+    px = Pixels(13, np.full(P, 2.0), np.full(P, 100.0), np.full(P, 0.002), 0.05, np.full(P, 50.0), direct=20.0)
+    for _ in range(24):
+        px.step()
+    assert not estimate(px.prog.view(luminance_only=True), K2).flagged().any()    # the whole sample's flag
+    assert np.allclose(px.state.scale, ADAPTIVE_EDGE_SCALE)
 
 
 def test_pixel_footprint_and_flag_distance():
