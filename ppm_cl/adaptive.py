@@ -24,6 +24,12 @@ insensitive to the estimates' noise (a factor 2 in ``c`` or ``DL^2`` moves s by 
 ``[ADAPTIVE_SCALE_MIN, ADAPTIVE_SCALE_MAX]`` and never fewer than ``ADAPTIVE_MIN_PHOTONS`` photons
 of one pass per disc on average (``ppm_cl.constants`` says why).
 
+Where the second-order model fails (the curvature flag, its ratio taken against the photon part
+alone: :func:`photon_flags`) the scale is the fixed ``ADAPTIVE_EDGE_SCALE``, and no grown disc may
+reach a flagged pixel: ``s <= max(1, d w / R)``, d the pixels to the nearest flagged one, w the
+pixel's world length at its centre hitpoint (:func:`pixel_footprint`), R the next block's first
+global radius.
+
 Every statistic downstream (the per-pass R_j^2 sums, the paired samples ``X_j = L_j - 1/2 k2
 R_p,j^2 DL_j``, the bias and the bound) is accumulated at the radius actually used, by
 ``Progressive.update``. Within a block the passes are independent given the block's start (the
