@@ -185,7 +185,8 @@ class RadiusAdaptation:
         # below 1 there: the limit only takes growth back.
         if self.footprint is not None and self.shape is not None and flagged.any():
             r_next = np.sqrt(st.r1_sq * schedule_factor(i + 1, self.alpha))
-            room = flag_distance(flagged, self.shape) * self.footprint / r_next
+            d = flag_distance(flagged, self.shape)
+            room = np.where(d > 0, d * np.where(d > 0, self.footprint, 1.0), 0.0) / r_next   # 0 on a flag (inf w there)
             s = np.where(s > 1.0, np.minimum(s, np.maximum(room, 1.0)), s)
         known = (st.n_valid > 0) & (st.s_count > 0) & (vx > 0) & (se > 0) & np.isfinite(s)
         return np.where(known, s, 1.0)
