@@ -4,6 +4,24 @@
 #define PPM_SAMPLING_H
 #include "types.h"
 
+/* atan2(y, x) in radians, within ~2 float32 ulps: Cephes' atanf (range reduction to |z| <=
+ * tan(pi/8), then its degree-9 odd polynomial) and the quadrant. Inline, because PoCL 3.0 calls its
+ * builtin atan2 out of line: two of them (with hypot) cost 25 of direct_luminaire's 42 ms at
+ * 512x384 (cl/trace.cl; docs/performance.md, "Round four"). tests/test_sampling.py checks it against numpy. */
+inline float ppm_atan2(const float y, const float x) {
+    const float ax = fabs(x), ay = fabs(y);
+    const float big = fmax(ax, ay), small = fmin(ax, ay);
+    if (!(big > 0.0f)) return 0.0f;                   /* atan2(0, 0) = 0, as numpy's */
+    float z = small / big, base = 0.0f;               /* in [0, 1]: atan(z), then the octant */
+    if (z > 0.4142135623730950f) { base = 0.7853981633974483f; z = (z - 1.0f) / (z + 1.0f); }
+    const float zz = z * z;
+    float a = base + ((((8.05374449538e-2f * zz - 1.38776856032e-1f) * zz + 1.99777106478e-1f) * zz
+                       - 3.33329491539e-1f) * zz * z + z);
+    if (ay > ax) a = 1.5707963267948966f - a;
+    if (x < 0.0f) a = 3.141592653589793f - a;
+    return y < 0.0f ? -a : a;
+}
+
 /* Uniform on the unit sphere: pdf 1/(4 pi). */
 inline float3 sample_sphere(float u1, float u2) {
     float z = 1.0f - 2.0f * u1;

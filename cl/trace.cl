@@ -9,15 +9,17 @@
  *                 in front (dot(target - p, n) > 0), farther than eps, and nothing is hit on the
  *                 segment between them but within eps of its ends (ppm_cl/direct.py: a point
  *                 light's shadow rays at the eye pass's hitpoints, without a host round trip).
- * direct_point, direct_area: the direct irradiance at hitpoints from one point-like or one area
- *                 light, behind shadow rays as in visible_from_point (ppm_cl/direct.py: the image's
- *                 hitpoints, the sensors' area part); see each kernel.
+ * direct_point, direct_luminaire, direct_area: the direct irradiance at hitpoints from one
+ *                 point or spot light, measured luminaire or area light, behind shadow rays as in
+ *                 visible_from_point (ppm_cl/direct.py: the image's hitpoints, the sensors' area
+ *                 part); see each kernel.
  * shade_rays:     intersect_rays, and sh_out = the shading normal at the hit (prim_shading_normal),
  *                 w = 1 where the triangle has shading normals; the geometric normal, w = 0, where
  *                 not; zero on a miss.
  */
 #include "intersect.h"
 #include "rng.h"
+#include "sampling.h"
 
 __kernel void intersect_rays(const int n, SCENE_PARAMS,
                              __global const float4* org, __global const float4* dir,
@@ -95,6 +97,65 @@ __kernel void direct_point(const int n, SCENE_PARAMS,
         }
         E = intensity.xyz * (f * c / r2);
         if (!(f > 0.0f)) E = (float3)(0.0f);
+    }
+    const float4 v = (float4)(E, 0.0f);
+    out[i] = add ? out[i] + v : v;
+}
+
+/* The cell j in 0 .. n - 2 of the increasing a[0 .. n-1] that holds v: the last j with a[j] <= v,
+ * clipped to the table (numpy's clip(searchsorted(a, v, "right") - 1, 0, n - 2)). */
+inline int table_cell(__global const float* a, const int n, const float v) {
+    int lo = 0, hi = n - 1;                           /* the first index with a[idx] > v, in [0, n - 1] */
+    while (lo < hi) {
+        const int mid = (lo + hi) >> 1;
+        if (a[mid] > v) hi = mid; else lo = mid + 1;
+    }
+    if (a[lo] <= v) lo += 1;                          /* v >= a[n - 1]: past the end */
+    return clamp(lo - 1, 0, n - 2);
+}
+
+/* direct_luminaire: out[i] (+)= the irradiance at pos[i] from a measured luminaire at `position`
+ * (w 0) whose local +X, +Y, +Z (zenith; gamma = 0 is -Z) are the world directions fx, fy, fz:
+ * I(C, gamma) wpl cos / d^2, I bilinear in (C, gamma) degrees over table = [C angles (nc, 0..360),
+ * gamma angles (ng), candela (nc x ng, by C)], periodic in C, 0 outside the gamma range (as
+ * ppm_cl.photometry.Photometry.intensity), wpl its W/sr per cd (RGB); 0 behind, within eps or
+ * shadowed. */
+__kernel void direct_luminaire(const int n, SCENE_PARAMS,
+                               __global const float4* pos, __global const float4* nrm,
+                               const float4 position, const float4 fx, const float4 fy, const float4 fz,
+                               const float4 wpl, const int nc, const int ng, __global const float* table,
+                               const float eps, const int add, __global float4* out) {
+    int i = get_global_id(0);
+    if (i >= n) return;
+    const float4 nw = nrm[i];
+    float3 E = (float3)(0.0f);
+    if (nw.w > 0.0f) {
+        const float3 x = pos[i].xyz;
+        const float3 d = position.xyz - x;
+        const float r2 = dot(d, d), r = sqrt(r2);
+        const float c = dot(d, nw.xyz) / r;
+        if (r > eps && c > PPM_GRAZING_COS) {
+            const float3 w = -d / r;                  /* from the light towards the point */
+            const float lx = dot(w, fx.xyz), ly = dot(w, fy.xyz), lz = dot(w, fz.xyz);
+            const float g = ppm_atan2(sqrt(lx * lx + ly * ly), -lz) * 57.29577951308232f;   /* degrees */
+            float cd = ppm_atan2(ly, lx) * 57.29577951308232f;
+            if (cd < 0.0f) cd += 360.0f;
+            if (cd >= 360.0f) cd = 0.0f;
+            __global const float* C = table;
+            __global const float* G = table + nc;
+            __global const float* T = table + nc + ng;
+            float I = 0.0f;
+            if (g >= G[0] && g <= G[ng - 1]) {
+                const int j = table_cell(C, nc, cd), k = table_cell(G, ng, g);
+                const float t = (cd - C[j]) / (C[j + 1] - C[j]), s = (g - G[k]) / (G[k + 1] - G[k]);
+                I = (1.0f - t) * ((1.0f - s) * T[j * ng + k] + s * T[j * ng + k + 1])
+                    + t * ((1.0f - s) * T[(j + 1) * ng + k] + s * T[(j + 1) * ng + k + 1]);
+            }
+            if (I > 0.0f) {
+                const float rel = eps / r;
+                if (!trace_any(SCENE_ARGS, x, d, rel, 1.0f - rel)) E = wpl.xyz * (I * c / r2);
+            }
+        }
     }
     const float4 v = (float4)(E, 0.0f);
     out[i] = add ? out[i] + v : v;

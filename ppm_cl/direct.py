@@ -49,7 +49,7 @@ from typing import Callable
 import numpy as np
 
 from .constants import GRAZING_COS
-from .scene.types import AreaLight, PointLight, SpotLight
+from .scene.types import AreaLight, LuminaireLight, PointLight, SpotLight
 
 #: The Philox stream tags of the area-light samples (cl/rng.h; keyed with the seed and the pass,
 #: counted by the point): at the sensor points, and at the image's hitpoints.
@@ -145,7 +145,22 @@ class DirectLight:
         self.areas = [area_source(li) for li in scene.lights]
         #: the point-like sources the kernels do not evaluate (host intensity functions)
         self.host_sources = [s for li, s in zip(scene.lights, self.sources)
-                             if s is not None and not isinstance(li, (PointLight, SpotLight))]
+                             if s is not None and not isinstance(li, (PointLight, SpotLight, LuminaireLight))]
+        #: ``direct_luminaire``'s per measured luminaire: position, local +X, +Y, +Z (float4, w 0),
+        #: W/sr per cd (float4), the C and gamma counts, and its table [C, gamma, candela] (float32)
+        self._luminaire_args, self._luminaire_tables = [], []
+        for li, s in zip(scene.lights, self.sources):
+            if s is None or not isinstance(li, LuminaireLight):
+                continue
+            f4 = [np.zeros(4, np.float32) for _ in range(5)]
+            f4[0][:3] = li.position
+            for k in range(3):
+                f4[1 + k][:3] = np.asarray(li.frame, float)[:, k]
+            f4[4][:3] = li.watts_per_lumen()
+            ph = li.photometry
+            self._luminaire_args.append((*f4, np.int32(len(ph.c_angles)), np.int32(len(ph.gamma_angles))))
+            self._luminaire_tables.append(np.concatenate([ph.c_angles, ph.gamma_angles,
+                                                          np.asarray(ph.candela).ravel()]).astype(np.float32))
         #: ``direct_point``'s arguments per point or spot light: position (w: 0), axis (w: falloff
         #: exponent), intensity (w: cos of the cone, -2 for none), float4 each
         self._point_args = []
@@ -268,14 +283,16 @@ class DirectLight:
         Philox keyed by (seed, pass), counted by (point, ``stream``)). 0 where ``nrm.w`` is not
         positive."""
         launches = ([("p", a) for a in self._point_args] if points else []) + \
+                   ([("l", a) for a in range(len(self._luminaire_args))] if points else []) + \
                    ([("a", a) for a in self._area_args] if area else [])
         n = int(n)
         if not n or not launches:
             return np.zeros((n, 3))
         dev, ds = self.dscene.device, self.dscene
         if self._device is None or self._device[0] is not dev:
-            self._device = (dev, dev.to_device(self._triangle_table), {})
-        _, tri, outs = self._device
+            self._device = (dev, dev.to_device(self._triangle_table), {},
+                            [dev.to_device(t) for t in self._luminaire_tables])
+        _, tri, outs, lum = self._device
         out = outs.get(n)
         if out is None:
             out = outs[n] = dev.empty(16 * n)
@@ -284,6 +301,9 @@ class DirectLight:
             add = np.int32(k > 0)
             if kind == "p":
                 dev.launch(dev.kernel("trace.cl", "direct_point"), n, *ds.scene_args, *device_points, *a, eps, add, out)
+            elif kind == "l":
+                dev.launch(dev.kernel("trace.cl", "direct_luminaire"), n, *ds.scene_args, *device_points,
+                           *self._luminaire_args[a], lum[a], eps, add, out)
             else:
                 dev.launch(dev.kernel("trace.cl", "direct_area"), n, *ds.scene_args, *device_points, *a, tri,
                            np.int32(self.area_samples), eps, np.uint32(seed), np.uint32(pass_index),

@@ -74,14 +74,16 @@ def test_direct_term_equals_the_closed_form_at_every_hitpoint():
 @pytest.mark.parametrize("scene", ["scenes/luminaires.toml", "scenes/headlamp.toml", "scenes/fail-big-ground.toml",
                                    "scenes/smallppm.toml"])
 def test_the_image_direct_light_equals_the_host_float64_one(scene):
-    """The image's direct light (``DirectLight.image``: point and spot lights by the kernel
-    ``direct_light`` in float32, luminaires on the host with shadow rays from the eye pass's device
-    buffers) against the sensors' path (``exact_at``: float64 on the host, shadow rays crossing
-    over from the host), at the same hitpoints: luminaires, point lights behind glass and mirrors,
-    and a spot light, with their shadows. Lit values agree to 1e-5 relative (float32 geometry,
-    ~10 roundings of 6e-8; a missing cosine or 1/d^2 is off by far more), and lit and shadowed
-    pixels are the same ones but for at most 0.2 % of them (a float32 shadow ray through a
-    silhouette edge may go either way)."""
+    """The image's direct light (``DirectLight.image``: the kernels ``direct_point`` and
+    ``direct_luminaire`` in float32, shadow rays from the eye pass's device buffers) against the
+    sensors' path (``exact_at``: float64 on the host, shadow rays crossing over from the host), at
+    the same hitpoints: luminaires, point lights behind glass and mirrors, and a spot light, with
+    their shadows. Lit values agree to 2e-4 relative: the kernels' float32 angles in degrees have
+    an ulp of up to 3e-5 degrees (at C near 360), which moves a bilinear weight by ~1e-5 of a 2.5-5
+    degree cell, ~1e-4 of the value where the candela changes tenfold across the cell (measured:
+    7e-5 at most on luminaires.toml, 1e-6 for point lights); a missing cosine or 1/d^2 is off by
+    far more. Lit and shadowed pixels are the same ones but for at most 0.2 % of them (a float32
+    shadow ray through a silhouette edge may go either way)."""
     r = Renderer(scene, resolution=(48, 36), photons_per_pass=2000, direct_light="rays", radius=0.05)
     r.pass_kernels.read_hitpoints = True
     eye = r.group.eye(1, 2, jitter=True)
@@ -92,7 +94,7 @@ def test_the_image_direct_light_equals_the_host_float64_one(scene):
     assert (host > 0).any() and (host == 0).any()
     lit = (host > 0).any(axis=1) & (dev > 0).any(axis=1)
     assert np.mean((host > 0).any(axis=1) != (dev > 0).any(axis=1)) <= 0.002
-    np.testing.assert_allclose(dev[lit], host[lit], rtol=1e-5, atol=0)
+    np.testing.assert_allclose(dev[lit], host[lit], rtol=2e-4, atol=0)
 
 
 @pytest.mark.parametrize("pixel_sampling", ["independent", "sobol"])

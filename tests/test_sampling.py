@@ -393,3 +393,27 @@ def test_glass_scatter(device, entering):
     if not entering:
         # 35 deg inside glass with ior 1.5: sin 35 = 0.574 < 1/1.5, so it still refracts
         assert Fr < 1 and np.mean(refl) == pytest.approx(Fr, abs=4 * np.sqrt(Fr * (1 - Fr) / n))
+
+
+def test_inline_atan2_is_numpy_arctan2(device):
+    """``ppm_atan2`` (cl/sampling.h, the luminaires' angles in cl/trace.cl) against numpy's float64
+    arctan2 over every octant, the axes, signed zeros and tiny and huge magnitudes: within 3e-7
+    rad (about 2 float32 ulps of pi, what the builtin promises: 6 ulps in OpenCL 1.2), and 0 at
+    (0, 0). A wrong octant or sign is off by at least 1e-3 rad."""
+    rng = np.random.default_rng(11)
+    ang = rng.uniform(-np.pi, np.pi, 20000)
+    mag = 10.0 ** rng.uniform(-30, 30, ang.size)
+    yx = np.stack([np.sin(ang) * mag, np.cos(ang) * mag], axis=1)
+    special = np.array([[0, 1], [0, -1], [1, 0], [-1, 0], [1, 1], [-1, -1], [1, -1], [-1, 1], [0.0, 0.0],
+                        [-0.0, 1], [1e-30, -1], [-1e-30, -1], [0.4142135, 1], [1, 0.4142135]], float)
+    yx = np.concatenate([yx, special]).astype(np.float32)
+    kern = device.kernel(F, "t_atan2")
+    a, out = device.to_device(yx), device.empty(4 * len(yx))
+    device.launch(kern, len(yx), a, out)
+    got = device.read(out, len(yx), np.float32).astype(np.float64)
+    y, x = yx[:, 0].astype(np.float64), yx[:, 1].astype(np.float64)
+    want = np.arctan2(y, x)
+    assert got[-6] == 0.0
+    # (-1e-30, -1) sits at -pi, where +-pi are one angle: compare on the circle
+    d = np.abs(np.angle(np.exp(1j * (got - want))))
+    assert d.max() < 3e-7, (d.max(), yx[np.argmax(d)])

@@ -164,3 +164,10 @@ __kernel void t_warp_cells(const int n, const uint seed, const uint pass, const 
     const int b = warp_cells(cdf, cells, u0, &u1, &u2);
     out[gid] = (float4)(u1, u2, (float)b, 0.0f);
 }
+
+__kernel void t_atan2(const int n, __global const float2* yx, __global float* out)
+{
+    int i = get_global_id(0);
+    if (i >= n) return;
+    out[i] = ppm_atan2(yx[i].x, yx[i].y);
+}
