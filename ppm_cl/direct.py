@@ -15,11 +15,12 @@ and 0 within ``eps`` of the light (where no shadow ray can be tested and ``1/d^2
 float32 value: a hitpoint at a light gives 0, never inf). At sensor points this is computed once,
 in float64 on the host (the shadow ray, ``ppm_cl.intersect.occluded``, is the only float32 step
 and it only says yes or no), so on an unoccluded plane it equals the closed form to float64
-precision. At the image's hitpoints, which are float32 kernel results anyway, the kernel
-``direct_light`` (``cl/trace.cl``) computes it in float32 from the eye pass's buffers, for point
-and spot lights; lights whose intensity is a host function (measured luminaires) stay float64 on
-the host with their shadow rays started on the device (``intersect.visible_from_point``). An area light (uniform radiance L on triangles, emitting on
-their winding side) is sampled each pass: ``m`` points y uniform over its area A (the triangle by
+precision. At the image's hitpoints, which are float32 kernel results anyway, the kernels
+``direct_point`` and ``direct_luminaire`` (``cl/trace.cl``) compute it in float32 from the eye
+pass's buffers (point and spot lights, and measured luminaires with their bilinear candela
+table); a light whose intensity is any other host function stays float64 on the host with its
+shadow rays started on the device (``intersect.visible_from_point``). An area light (uniform
+radiance L on triangles, emitting on their winding side) is sampled each pass: ``m`` points y uniform over its area A (the triangle by
 a stratified draw over the area CDF, the point uniform in it),
 
     E_pass = (A / m) sum_k L cos(theta_x) cos(theta_y) / |x - y|^2 V(x, y),
@@ -124,13 +125,16 @@ class DirectLight:
     whose exact part is computed once (:attr:`exact`, :meth:`sample`); the image's hitpoints, which
     move every pass: :meth:`image`.
 
-    Where the kernels do the work: point and spot lights (their intensity is a closed form) and
-    every area light are evaluated by ``direct_point`` and ``direct_area`` (``cl/trace.cl``) at
+    Where the kernels do the work: point and spot lights, measured luminaires and every area light
+    are evaluated by ``direct_point``, ``direct_luminaire`` and ``direct_area`` (``cl/trace.cl``) at
     points already on the device, in float32, one launch per light and pass for the whole image
-    (the lights in kernel arguments, the area lights' triangles in a
-    :data:`ppm_cl.layouts.AREA_TRIANGLE` table). A light whose intensity is a host function (a
-    measured luminaire's interpolated table, any ``radiant_intensity`` object) is evaluated on the
-    host in float64 with its shadow rays on the device (:meth:`from_point`). The sensors' exact
+    (the lights in kernel arguments, an area light's triangles in a
+    :data:`ppm_cl.layouts.AREA_TRIANGLE` table, a luminaire's C and gamma angles and candela as
+    floats). A light whose intensity is any other host function (a ``radiant_intensity`` object)
+    is evaluated on the host in float64 with its shadow rays on the device (:meth:`from_point`).
+    At 512x384 this cut the direct term from 44 to 25 ms a pass on smallppm, 79 to 21 on
+    cornell-caustics and 148 to 37 on the two luminaires of scenes/luminaires.toml
+    (docs/performance.md, "Round four"). The sensors' exact
     part is host float64 for every point-like light (computed once: an unoccluded plane equals the
     closed form to float64 precision); their area part is the kernel's, at their own points, with
     the stream :data:`AREA_STREAM` (the image's is :data:`IMAGE_STREAM`)."""

@@ -4,6 +4,7 @@ For each scene, resolution and photons-per-pass setting it renders a few passes 
 pass, which compiles the kernels) and prints, per pass (the median over the timed passes):
 
   eye      the eye pass (camera rays to the first diffuse hit, read-back of the hitpoints)
+  direct   the direct light by shadow rays at the hitpoints (direct_light = "rays"; the kernels and the host's share)
   trace    the photon pass (the photon kernel alone)
   grid     both photon grids built on the device (radix sort, bucket starts, permutation)
   gather   both gathers (radiance and Laplacian) and their read-back
@@ -48,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-STAGES = ("eye", "trace", "grid", "gather", "host", "other")
+STAGES = ("eye", "direct", "trace", "grid", "gather", "host", "other")
 
 
 def cpu_seconds() -> float:
@@ -111,11 +112,12 @@ class Runner:
         self.records: list[dict] = []
 
     def _times(self) -> dict:
-        out = {"eye": 0.0, "trace": 0.0, "grid": 0.0, "gather": 0.0, "stored": 0, "segments": 0,
-               "cpu_eye": 0.0, "cpu_trace": 0.0, "cpu_grid": 0.0, "cpu_gather": 0.0}
+        out = {"eye": 0.0, "direct": 0.0, "trace": 0.0, "grid": 0.0, "gather": 0.0, "stored": 0, "segments": 0,
+               "cpu_eye": 0.0, "cpu_direct": 0.0, "cpu_trace": 0.0, "cpu_grid": 0.0, "cpu_gather": 0.0}
         for k in self.r.group.kernels:
             t = k.times
-            for ours, theirs in (("eye", "eye"), ("trace", "photons"), ("grid", "grid"), ("gather", "gather")):
+            for ours, theirs in (("eye", "eye"), ("direct", "direct"), ("trace", "photons"), ("grid", "grid"),
+                                 ("gather", "gather")):
                 out[ours] += getattr(t, theirs)
                 out["cpu_" + ours] += t.cpu[theirs]
             out["stored"] += t.stored
@@ -132,7 +134,7 @@ class Runner:
         d["other"] = wall - sum(d[s] for s in STAGES if s != "other")
         # the process CPU outside the device stages: the host statistics, the estimate and the record
         # (single-threaded numpy; PoCL's threads sleep meanwhile), less sensitive to load than their wall time
-        d["cpu_host_other"] = cpu - sum(d["cpu_" + s] for s in ("eye", "trace", "grid", "gather"))
+        d["cpu_host_other"] = cpu - sum(d["cpu_" + s] for s in ("eye", "direct", "trace", "grid", "gather"))
         d.update(wall=wall, cpu=cpu, pass_index=int(self.r.state.passes))
         if keep:
             self.records.append(d)
@@ -312,7 +314,7 @@ def plot_sweep(kind: str, rows: list[dict], path: str):
     x = np.arange(len(rows))
     fig, ax = plt.subplots(figsize=(7.5, 4.2), dpi=110)
     bottom = np.zeros(len(rows))
-    colors = dict(eye="#8da0cb", trace="#fc8d62", grid="#66c2a5", gather="#e78ac3", host="#a6d854", other="#bbbbbb")
+    colors = dict(eye="#8da0cb", direct="#ffd92f", trace="#fc8d62", grid="#66c2a5", gather="#e78ac3", host="#a6d854", other="#bbbbbb")
     for st in STAGES:
         v = np.array([1e3 * r["stage_seconds"][st] for r in rows])
         ax.bar(x, v, 0.65, bottom=bottom, label=st, color=colors[st])
