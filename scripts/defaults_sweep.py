@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import shutil
 import sys
 import time
@@ -51,6 +50,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 from pbrt_curve import luminance, metrics, read_rgb  # noqa: E402
 from ppm_cl.options import RenderOptions  # noqa: E402
 from ppm_cl.render import Renderer  # noqa: E402
+from ppm_cl.validation.interleave import Clock, interleaved  # noqa: E402
 
 DEFAULT_N = RenderOptions.__dataclass_fields__["photons_per_pass"].default
 DEFAULT_K = RenderOptions.__dataclass_fields__["radius_photons"].default
@@ -101,20 +101,19 @@ def reference(name: str, res, kind: str, bench: Path):
 class Run:
     """One setting's renderer and its per-pass rows (the CPU/2 clock, wall, the metrics)."""
 
+    clock = property(lambda self: self.timer.clock)
+    wall = property(lambda self: self.timer.wall)
+
     def __init__(self, name, res, extra, n, k, seed, ref):
         self.res, self.ref, self.rows = res, ref, []
-        self.clock = self.wall = 0.0
+        self.timer = Clock()
         self.r = Renderer(ROOT / "scenes" / f"{name}.toml", resolution=res, photons_per_pass=n, radius_photons=k,
                           seed=seed, passes=1_000_000, **extra)
 
     def step(self) -> None:
         rgb_ref, L, mask = self.ref
         W, H = self.res
-        u0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
-        self.r.step()
-        u1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
-        self.clock += ((u1.ru_utime - u0.ru_utime) + (u1.ru_stime - u0.ru_stime)) / 2.0
-        self.wall += w1 - w0
+        self.timer.time(self.r.step)
         img = self.r.progressive.radiance()
         row = {"pass": self.r.state.passes, "cpu2": self.clock, "wall": self.wall,
                "rmse_luminance": float(np.sqrt(np.mean((img[mask, 3] - L[mask]) ** 2)))}
@@ -122,16 +121,6 @@ class Run:
             m = metrics(img[:, :3].reshape(H, W, 3), rgb_ref)
             row.update(rmse=m["rmse"], relmse=m["relmse"])
         self.rows.append(row)
-
-
-def interleaved(runs: dict, budget: float) -> None:
-    """Step the run whose clock is furthest behind until every run has spent ``budget``: the
-    settings of a scene progress together, so load from other work falls on all of them alike."""
-    while True:
-        behind = [r for r in runs.values() if r.clock < budget]
-        if not behind:
-            return
-        min(behind, key=lambda r: r.clock).step()
 
 
 def at(rows, t: float, clock: str = "cpu2", metric: str = "rmse_luminance") -> float:

@@ -59,16 +59,21 @@ estimator's own check at every pass; it writes ``OUT/termination.{json,md,png}``
 ``docs/img/termination-quick.png``).
 
 ``--adaptive`` compares the adaptive radius (``adaptive_radius``, issue 16 part 1) with the
-default at equal wall time on ``ADAPT_SCENES``: per scene one render without and one with it (same
-seed, photons and passes); the RMSE of the luminance at the time the faster one ended (the other's
-RMSE interpolated log-log between its passes), and, at the last pass of each, the coverage of the
-90 % and 95 % bounds (``|L_i - L| <= |B| + E``) and of the centred intervals (``|L_i - B - L| <= E``)
-over the covered pixels. References: closed forms, the shipped Mitsuba EXRs (their own noise
-counted in neither), and for ``ring`` a non-adaptive render of ``--ref-passes`` passes (its own
-RMS 90 % bound is printed: it is part of every number measured against it). Pixels that see
+default on ``ADAPT_SCENES``: per scene and seed (``--seeds`` from ``--first-seed``; default one)
+one render without and one with it (same seed and photons), rendered in this process interleaved
+on a CPU/2 clock (``ppm_cl.validation.interleave``, as ``scripts/defaults_sweep.py``: the render
+whose clock is furthest behind runs the next pass, so load from other work falls on both alike;
+the clock counts the process's CPU time over 2 in the render's own steps). The off render runs
+``--passes`` passes; its clock then is T, the equal-time point, and the on render runs until its
+clock reaches T and it has done as many passes. Reported: the RMSE of the luminance at CPU/2 time
+T (log-log between passes) and at equal passes, and, at equal passes, the coverage of the 90 %
+and 95 % bounds (``|L_i - L| <= |B| + E``) and of the centred intervals (``|L_i - B - L| <= E``)
+over the covered pixels; with several seeds, per scene the mean, sd and range of both changes.
+References: closed forms, the shipped Mitsuba EXRs (their own noise counted in neither), and for
+``ring`` a non-adaptive render of ``--ref-passes`` passes (its own RMS 90 % bound is printed: it
+is part of every number measured against it; one per scene, whatever the seeds). Pixels that see
 emission directly (or through mirrors and glass) are left out of every number: their error is the
-eye ray's, identical in both renders. Writes
-``OUT/adaptive.{json,md}``.
+eye ray's, identical in both renders. Writes ``OUT/adaptive.{json,md,png}``.
 
 ``--pixels`` and ``--edges`` do the same for the pixel samples (``pixel_sampling`` independent
 against sobol, issue 15) and the edge rays (``edge_rays`` 0 against 4, issue 16 part 3) on
@@ -84,7 +89,7 @@ the light shares only (``guided_emission``) and the direction bins on top (``gui
 ``--guided-bins`` cells per axis, default 8); the single-light caustics (``cornell-caustics``,
 ``fail-caustic``) and ``point-plane`` (where guiding should change nothing) are in ``GUIDED_SCENES``
 too, their references the Mitsuba EXR and the closed forms. The table gives RMSE at equal passes
-first (immune to the machine's load), then at equal time. Writes ``OUT/guided.{json,md}``.
+first, then at equal CPU/2 time (the three interleaved). Writes ``OUT/guided.{json,md}``.
 """
 from __future__ import annotations
 
@@ -671,49 +676,89 @@ def adapt_reference(name, res, extra, kind, photons, ref_passes, ref_options=Non
     return est.radiance[:, 3], f"{what}, {ref_passes} passes, seed 999 (its RMS 90 % bound {own:.4f})"
 
 
-def adapt_run(name, res, extra, L, photons, passes, value, seed, switch="adaptive_radius", emission=False):
-    """Per pass: wall time and RMSE over the covered pixels that never see emission directly (or
-    through mirrors and glass: their error is the eye ray's, the same in both renders, and the
-    lamp's 80x radiance would swamp the RMSE) or, with ``emission``, over every pixel (the pixel
-    sampling's comparisons, whose point is the eye ray); at the end the bound's coverage over the
-    covered pixels (those).  ``switch = value`` is the option compared. The pixels that have seen
-    emission are those whose emission sum ``s_e`` is not 0 (the direct sums hold the shadow rays'
-    light too)."""
-    from ppm_cl.estimate import estimate
-    opts = dict(zip(switch, value)) if isinstance(switch, tuple) else {switch: value}
-    r = Renderer(ROOT / "scenes" / f"{name}.toml", passes=passes, photons_per_pass=photons, resolution=res,
-                 seed=seed, **opts, **extra)
-    t, e = [], []
-    for _ in range(passes):
-        r.step()
+class AdaptRun:
+    """One render of a switch comparison, stepped by :func:`ppm_cl.validation.interleave.interleave`.
+
+    Per pass: its CPU/2 clock and wall clock (``Clock``: the step alone, not the error measurement)
+    and the RMSE over the covered pixels that never see emission directly (or through mirrors and
+    glass: their error is the eye ray's, the same in both renders, and the lamp's 80x radiance would
+    swamp the RMSE) or, with ``emission``, over every pixel (the pixel sampling's comparisons, whose
+    point is the eye ray). At pass ``cover_at`` (the comparison's equal passes) the bound's coverage
+    over the covered pixels (those), the scale's percentiles and, guided, the learnt light
+    probabilities. ``switch = value`` is the option compared. The pixels that have seen emission are
+    those whose emission sum ``s_e`` is not 0 (the direct sums hold the shadow rays' light too)."""
+
+    def __init__(self, name, res, extra, L, photons, value, seed, switch="adaptive_radius", emission=False,
+                 cover_at=64):
+        from ppm_cl.validation.interleave import Clock
+        opts = dict(zip(switch, value)) if isinstance(switch, tuple) else {switch: value}
+        self.r = Renderer(ROOT / "scenes" / f"{name}.toml", passes=10 ** 6, photons_per_pass=photons,
+                          resolution=res, seed=seed, **opts, **extra)
+        self.L, self.emission, self.cover_at = L, emission, cover_at
+        self.timer = Clock()
+        self.out = {"time": [], "wall": [], "rmse": []}
+
+    clock = property(lambda self: self.timer.clock)
+    passes = property(lambda self: self.r.state.passes)
+
+    def step(self) -> None:
+        r, L, out = self.r, self.L, self.out
+        self.timer.time(r.step)
         Y = r.progressive.radiance()[:, 3]
         cov = (r.state.n_valid > 0) & (r.state.s_e == 0)
-        t.append(r.elapsed)
-        e.append(float(np.sqrt(np.mean(((Y - L) if emission else (Y - L)[cov]) ** 2))))
-    if emission:
-        cov = r.state.n_valid > 0
-    out = {"time": t, "rmse": e, "scale": np.percentile(r.state.scale[cov], [5, 50, 95]).tolist(),
-           "pixels": int(cov.sum())}
-    if getattr(r, "guided", None) is not None:
-        out["q"], out["share"] = r.guided.q.tolist(), r.guided.share.tolist()
-    for c in (0.9, 0.95):
-        est = estimate(r.progressive.view(luminance_only=True), r.radiance_kernel.k2, c, r.options.samples,
-                       r.photon_bound)
-        d = est.radiance[:, 0] - L
-        out[f"bound{int(100 * c)}"] = float(np.mean((np.abs(d) <= est.bound[:, 0])[cov]))
-        out[f"tight{int(100 * c)}"] = float(np.mean(est.bound[cov, 0]) / max(np.mean(np.abs(d[cov])), 1e-300))
-        out[f"centred{int(100 * c)}"] = float(np.mean((np.abs(d - est.bias[:, 0]) <= est.noise[:, 0])[cov]))
-    return out
+        out["time"].append(self.timer.clock)
+        out["wall"].append(self.timer.wall)
+        out["rmse"].append(float(np.sqrt(np.mean(((Y - L) if self.emission else (Y - L)[cov]) ** 2))))
+        if r.state.passes == self.cover_at:
+            self.cover(cov)
+
+    def cover(self, cov) -> None:
+        from ppm_cl.estimate import estimate
+        r, L, out = self.r, self.L, self.out
+        if self.emission:
+            cov = r.state.n_valid > 0
+        out.update(rmse_n=out["rmse"][-1], passes_n=r.state.passes, time_n=self.timer.clock,
+                   scale=np.percentile(r.state.scale[cov], [5, 50, 95]).tolist(), pixels=int(cov.sum()))
+        if getattr(r, "guided", None) is not None:
+            out["q"], out["share"] = r.guided.q.tolist(), r.guided.share.tolist()
+        for c in (0.9, 0.95):
+            est = estimate(r.progressive.view(luminance_only=True), r.radiance_kernel.k2, c, r.options.samples,
+                           r.photon_bound)
+            d = est.radiance[:, 0] - L
+            out[f"bound{int(100 * c)}"] = float(np.mean((np.abs(d) <= est.bound[:, 0])[cov]))
+            out[f"tight{int(100 * c)}"] = float(np.mean(est.bound[cov, 0]) / max(np.mean(np.abs(d[cov])), 1e-300))
+            out[f"centred{int(100 * c)}"] = float(np.mean((np.abs(d - est.bias[:, 0]) <= est.noise[:, 0])[cov]))
+
+
+#: the seed of the warm-up renders of main_adaptive (none of the compared renders uses it)
+WARM_UP_SEED = 99_999
+
+
+def compare_interleaved(runs: list, passes: int) -> float:
+    """Step ``runs`` (the first the baseline, "off") interleaved on their CPU/2 clocks: the baseline
+    to ``passes`` passes; every other run to ``passes`` passes too and on until its clock reaches the
+    baseline's at its end, T, which it returns: the equal-time point, that every run's rows reach
+    (a faster run goes past ``passes``, a slower one spends T in fewer passes and then goes on to
+    ``passes`` for the equal-pass figures)."""
+    from ppm_cl.validation.interleave import interleave
+    base = runs[0]
+
+    def done(r):
+        if r is base:
+            return r.passes >= passes
+        return r.passes >= passes and base.passes >= passes and r.clock >= base.clock
+    interleave(runs, done)
+    return base.clock
 
 
 def at_time(run, T):
-    """RMSE at wall time T (log-log interpolation between passes; clamped to the run's ends)."""
-    t, e = np.log(run["time"]), np.log(run["rmse"])
+    """RMSE at CPU/2 time T (log-log interpolation between passes; clamped to the run's ends)."""
+    t, e = np.log(run["time"]), np.log(np.maximum(run["rmse"], 1e-300))
     return float(np.exp(np.interp(np.log(T), t, e)))
 
 
 def switch_chart(rows, title: str, path: Path) -> None:
-    """RMSE against wall time (log-log), the switch off and on, one panel per scene."""
+    """RMSE against CPU/2 time (log-log), the switch off and on, one panel per scene."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -723,7 +768,7 @@ def switch_chart(rows, title: str, path: Path) -> None:
             if key in r:
                 ax.loglog(r[key]["time"], r[key]["rmse"], style, ms=2, lw=1, label=key)
         ax.set_title(r["scene"], fontsize=9)
-        ax.set_xlabel("wall s")
+        ax.set_xlabel("CPU/2 s")
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("RMSE (luminance)")
     axes[0][0].legend(fontsize=8)
@@ -736,21 +781,44 @@ def switch_chart(rows, title: str, path: Path) -> None:
 def guided_table(rows, passes: int, a) -> list[str]:
     """--guided: off / light shares only (on) / direction bins too, at equal passes and equal time."""
     pct = lambda x: f"{100 * x:+.1f} %"  # noqa: E731
-    lines = [f"guided emission, {passes} passes of {a.photons} photons per render, seed {a.first_seed}; off / "
+    lines = [f"guided emission, {passes} passes of {a.photons} photons per render, interleaved on a CPU/2 clock; off / "
              f"light shares only (guided_emission) / direction bins too (guided_bins = {a.guided_bins}); RMSE of "
-             f"the luminance at equal passes (the last), then at equal time (the fastest render's end)", "",
-             "| scene | RMSE off | lights | bins | lights, equal passes | bins, equal passes | seconds | "
+             f"the luminance at equal passes, then at equal CPU/2 time (the baseline's end)", "",
+             "| scene | seed | RMSE off | lights | bins | lights, equal passes | bins, equal passes | CPU/2 s | "
              "lights, equal time | bins, equal time | 90 % bound off / lights / bins | 95 % bound off / lights / bins "
              "| Q learnt (power share) | reference |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         f, n, b = r["off"], r["on"], r["bins"]
         cov = lambda k: f"{f[k]:.3f} / {n[k]:.3f} / {b[k]:.3f}"  # noqa: E731
         q = f"{'/'.join(f'{x:.2f}' for x in b['q'])} ({'/'.join(f'{x:.2f}' for x in b['share'])})"
-        lines.append(f"| {r['scene']} | {f['rmse'][-1]:.5f} | {n['rmse'][-1]:.5f} | {b['rmse'][-1]:.5f} | "
+        lines.append(f"| {r['scene']} | {r['seed']} | {f['rmse_n']:.5f} | {n['rmse_n']:.5f} | {b['rmse_n']:.5f} | "
                      f"{pct(r['change_passes'])} | {pct(r['change_bins_passes'])} | {r['T']:.1f} | "
                      f"{pct(r['change'])} | {pct(r['change_bins'])} | {cov('bound90')} | {cov('bound95')} | {q} | "
                      f"{r['reference']} |")
+    return lines
+
+
+def seed_summary(rows, title: str) -> list[str]:
+    """Per scene over its seeds: the change at equal CPU/2 time and at equal passes, mean +- sd (and
+    the range), and the coverage means, off / on."""
+    lines = [f"{title}: per scene over the seeds, change of the RMSE, mean +- sd (min .. max); coverage means", "",
+             "| scene | seeds | CPU/2 s | change at equal time | change at equal passes | 90 % bound off / on "
+             "| 95 % bound off / on | 90 % centred off / on | 95 % centred off / on |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name in dict.fromkeys(r["scene"] for r in rows):
+        rs = [r for r in rows if r["scene"] == name]
+
+        def ms(key):
+            v = 100 * np.array([r[key] for r in rs])
+            sd = f" ± {v.std(ddof=1):.1f}" if len(v) > 1 else ""
+            return f"{v.mean():+.1f}{sd} % ({v.min():+.1f} .. {v.max():+.1f})"
+
+        def cell(k):
+            return f"{np.mean([r['off'][k] for r in rs]):.3f} / {np.mean([r['on'][k] for r in rs]):.3f}"
+        lines.append(f"| {name} | {','.join(str(r['seed']) for r in rs)} | {np.mean([r['T'] for r in rs]):.1f} | "
+                     f"{ms('change')} | {ms('change_passes')} | {cell('bound90')} | {cell('bound95')} | "
+                     f"{cell('centred90')} | {cell('centred95')} |")
     return lines
 
 
@@ -763,58 +831,81 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
     ref_options = {"direct_light": "rays"} if mode == "direct" else None
     passes = a.passes or (64 if a.quick else 256)
     ref_passes = a.ref_passes or (16 * passes)
+    seeds = list(range(a.first_seed, a.first_seed + (a.seeds or 1)))
     t0 = time.perf_counter()
     rows = []
     for name in a.scenes or list(table):
         res, extra, kind = table[name]
         L, note = adapt_reference(name, res, extra, kind, a.photons, ref_passes, ref_options)
-        off = adapt_run(name, res, extra, L, a.photons, passes, v_off, a.first_seed, switch, emission)
-        on = adapt_run(name, res, extra, L, a.photons, passes, v_on, a.first_seed, switch, emission)
-        bins = (adapt_run(name, res, extra, L, a.photons, passes, (True, a.guided_bins), a.first_seed,
-                          GUIDED_BINS_SWITCH, emission) if mode == "guided" else None)
-        T = min(off["time"][-1], on["time"][-1], *([bins["time"][-1]] if bins else []))
-        row = {"scene": name, "reference": note, "passes": passes, "T": T, "rmse_off": at_time(off, T),
-               "rmse_on": at_time(on, T), "off": off, "on": on}
-        row["change"] = row["rmse_on"] / row["rmse_off"] - 1.0
-        row["change_passes"] = on["rmse"][-1] / off["rmse"][-1] - 1.0     # equal passes: immune to the machine's load
-        if bins:
-            row.update(bins=bins, rmse_bins=at_time(bins, T), guided_bins=a.guided_bins)
-            row["change_bins"] = row["rmse_bins"] / row["rmse_off"] - 1.0
-            row["change_bins_passes"] = bins["rmse"][-1] / off["rmse"][-1] - 1.0
-        rows.append(row)
-        what = (f"Q {'/'.join(f'{x:.2f}' for x in on['q'])} (power {'/'.join(f'{x:.2f}' for x in on['share'])})"
-                if mode == "guided" else f"s 5/50/95 % {on['scale'][0]:.2f}/{on['scale'][1]:.2f}/{on['scale'][2]:.2f}")
-        print(f"{name}: at {T:.2f} s RMSE off {row['rmse_off']:.5f} on {row['rmse_on']:.5f} ({100 * row['change']:+.1f} %); "
-              + (f"bins {row['rmse_bins']:.5f} ({100 * row['change_bins']:+.1f} %); equal passes on "
-                 f"{100 * row['change_passes']:+.1f} % bins {100 * row['change_bins_passes']:+.1f} %; " if bins else "")
-              + f"{what}; reference: {note}", flush=True)
+        args = (name, res, extra, L, a.photons)
+        settings = [(v_off, switch), (v_on, switch)] + ([((True, a.guided_bins), GUIDED_BINS_SWITCH)]
+                                                        if mode == "guided" else [])
+        # warm-up, not measured: the process's one-time costs (the OpenCL programs' first builds and
+        # launches, scipy's import at the adaptive rule's first block end: 0.2 s against 0.01 s a
+        # pass on fail-caustic) would otherwise fall on whichever render meets them first
+        for v, sw in settings:
+            w = AdaptRun(*args, v, WARM_UP_SEED, sw, emission, 0)
+            for _ in range(w.r.options.block_passes + 1):
+                w.r.step()
+            del w
+        for seed in seeds:
+            runs = [AdaptRun(*args, v, seed, sw, emission, passes) for v, sw in settings]
+            T = compare_interleaved(runs, passes)
+            off, on = runs[0].out, runs[1].out
+            bins = runs[2].out if mode == "guided" else None
+            row = {"scene": name, "seed": seed, "reference": note, "passes": passes, "T": T,
+                   "rmse_off": at_time(off, T), "rmse_on": at_time(on, T), "off": off, "on": on,
+                   "passes_at_T": [int(np.searchsorted(q.out["time"], T)) + 1 for q in runs]}
+            row["change"] = row["rmse_on"] / row["rmse_off"] - 1.0
+            row["change_passes"] = on["rmse_n"] / off["rmse_n"] - 1.0
+            if bins:
+                row.update(bins=bins, rmse_bins=at_time(bins, T), guided_bins=a.guided_bins)
+                row["change_bins"] = row["rmse_bins"] / row["rmse_off"] - 1.0
+                row["change_bins_passes"] = bins["rmse_n"] / off["rmse_n"] - 1.0
+            rows.append(row)
+            del runs
+            what = (f"Q {'/'.join(f'{x:.2f}' for x in on['q'])} (power {'/'.join(f'{x:.2f}' for x in on['share'])})"
+                    if mode == "guided" else f"s 5/50/95 % {on['scale'][0]:.2f}/{on['scale'][1]:.2f}/{on['scale'][2]:.2f}")
+            print(f"{name} seed {seed}: at {T:.2f} CPU/2 s (passes {'/'.join(map(str, row['passes_at_T']))}) RMSE off "
+                  f"{row['rmse_off']:.5f} on {row['rmse_on']:.5f} ({100 * row['change']:+.1f} %); equal passes "
+                  f"{100 * row['change_passes']:+.1f} %; "
+                  + (f"bins {row['rmse_bins']:.5f} ({100 * row['change_bins']:+.1f} %), equal passes "
+                     f"{100 * row['change_bins_passes']:+.1f} %; " if bins else "")
+                  + f"90 % cover {off['bound90']:.3f}/{on['bound90']:.3f}; {what}; reference: {note} "
+                  f"[{time.perf_counter() - t0:.0f} s]", flush=True)
+            (a.out / f"{mode}.json").write_text(json.dumps(rows))
     title = {"adaptive": "adaptive radius", "guided": "guided emission",
              "pixels": "pixel samples: independent (off) / sobol (on), every pixel",
              "edges": "edge rays: 0 (off) / 4 (on), every pixel",
              "combined": "adaptive radius and 4 edge rays together, off / on, every pixel",
              "direct": "direct light: photons (off) / shadow rays (on)"}[mode]
     col = {"guided": "Q learnt (power share)", "direct": "mean 90 % bound / mean error, off / on"}.get(mode, "s (5/50/95 %)")
-    lines = [f"{title}, {passes} passes of {a.photons} photons per render, seed {a.first_seed}; "
-             f"RMSE of the luminance at equal time (the faster render's end)", "",
-             f"| scene | seconds | RMSE off | RMSE on | change | change at equal passes | {col} | 90 % bound off / on | 95 % bound off / on "
-             "| 90 % centred off / on | 95 % centred off / on | reference |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [f"{title}, {passes} passes of {a.photons} photons per render, off and on interleaved in one process on a "
+             f"CPU/2 clock; RMSE of the luminance at equal CPU/2 time (the off render's at its last pass; passes at "
+             f"that time off / on) and at equal passes; coverage at equal passes", "",
+             f"| scene | seed | CPU/2 s | passes at T | RMSE off | RMSE on | change at equal time | change at equal passes "
+             f"| {col} | 90 % bound off / on | 95 % bound off / on | 90 % centred off / on | 95 % centred off / on "
+             "| reference |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         f, n = r["off"], r["on"]
         cell = lambda k: f"{f[k]:.3f} / {n[k]:.3f}"  # noqa: E731
         what = (f"{'/'.join(f'{x:.2f}' for x in n['q'])} ({'/'.join(f'{x:.2f}' for x in n['share'])})"
                 if mode == "guided" else f"{f['tight90']:.2f} / {n['tight90']:.2f}" if mode == "direct"
                 else '/'.join(f'{x:.2f}' for x in n['scale']))
-        lines.append(f"| {r['scene']} | {r['T']:.1f} | {r['rmse_off']:.5f} | {r['rmse_on']:.5f} | "
+        lines.append(f"| {r['scene']} | {r['seed']} | {r['T']:.1f} | {'/'.join(map(str, r['passes_at_T']))} | "
+                     f"{r['rmse_off']:.5f} | {r['rmse_on']:.5f} | "
                      f"{100 * r['change']:+.1f} % | {100 * r['change_passes']:+.1f} % | {what} | {cell('bound90')} | "
                      f"{cell('bound95')} | {cell('centred90')} | {cell('centred95')} | {r['reference']} |")
     if mode == "guided":
         lines = guided_table(rows, passes, a)
+    if len(seeds) > 1:
+        lines += [""] + seed_summary(rows, title)
     md = "\n".join(lines) + "\n"
     print(md)
     (a.out / f"{mode}.md").write_text(md)
     (a.out / f"{mode}.json").write_text(json.dumps(rows))
-    switch_chart(rows, title, a.out / f"{mode}.png")
+    switch_chart([r for r in rows if r["seed"] == seeds[0]], title, a.out / f"{mode}.png")
     if a.docs:
         shutil.copy(a.out / f"{mode}.png", ROOT / "docs" / "img" / f"switch-{mode}{'-quick' if a.quick else ''}.png")
     print(f"wrote {a.out}/{mode}.json, .md, .png in {time.perf_counter() - t0:.0f} s")
@@ -842,8 +933,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", nargs="+", default=None,
                     choices=sorted(set(TERM_SCENES) | set(ADAPT_SCENES) | set(GUIDED_SCENES) | set(DIRECT_SCENES)),
                     help="--termination / --adaptive: these scenes (default all)")
-    ap.add_argument("--seeds", type=int, default=None, help="--termination: seeds per scene (default 8; quick 3)")
-    ap.add_argument("--first-seed", type=int, default=1, help="--termination: seeds from this one (default 1)")
+    ap.add_argument("--seeds", type=int, default=None,
+                    help="seeds per scene (--termination: default 8, quick 3; --adaptive and the other switches: 1)")
+    ap.add_argument("--first-seed", type=int, default=1, help="seeds from this one (default 1)")
     ap.add_argument("--merge", type=Path, nargs="+", default=None,
                     help="--termination: only summarise these termination.json files together")
     ap.add_argument("--ref-dir", type=Path, default=None,
