@@ -203,6 +203,50 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
     return name, shlex.split(opts)
 
 
+def write_result(result: dict, out: Path, docs: bool) -> None:
+    md = tables(result)
+    print("\n" + md)
+    (out / "vs_pbrt.json").write_text(json.dumps(result, indent=1, default=float))
+    (out / "vs_pbrt.md").write_text(md + "\n")
+    chart(result, out / "vs_pbrt.png")
+    if docs:
+        shutil.copy(out / "vs_pbrt.png", ROOT / "docs" / "img" / "vs-pbrt.png")
+    print(f"wrote {out}/vs_pbrt.json, .md, .png")
+
+
+def extend(a) -> int:
+    """``--extend``: more pbrt iterations for a finished run (errors below pbrt's ladder were
+    extrapolated along its last segment; measured points replace that), then the ratios again."""
+    pbrt_bin = a.pbrt or shutil.which("pbrt")
+    if not pbrt_bin or not a.pbrt_iterations:
+        raise SystemExit("--extend needs a pbrt binary (--pbrt) and --pbrt-iterations")
+    result = json.loads(a.extend.read_text())
+    table = scenes(a.bench)
+    a.out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in a.scenes:
+            if name not in result["scenes"]:
+                raise SystemExit(f"--extend: {a.extend} has no scene {name!r}")
+            s, got = table[name], result["scenes"][name]
+            if not got["pbrt_sources"] or not got["pbrt_sources"][0].endswith("run here"):
+                raise SystemExit(f"--extend: {a.extend}'s {name} has no pbrt curve run here")
+            ref = read_rgb(s["ref"])
+            curve = got["pbrt"][0]
+            for it in a.pbrt_iterations:
+                out = Path(tmp) / f"{name}-pbrt-{it}.exr"
+                t = run_pbrt_timed(pbrt_bin, s["pbrt"], it, 200_000, 2, out)
+                curve.append({"iterations": it, **t, "cpu2": t["cpu_seconds"] / 2, "loadavg": os.getloadavg()[0],
+                              **metrics(read_rgb(out), ref)})
+                print(f"{name} pbrt {it} iterations: {t['seconds']:.1f} s, RMSE {curve[-1]['rmse']:.4f}", flush=True)
+            curve.sort(key=lambda c: c["iterations"])
+            for runs in got["ppmcl"].values():
+                ratios(runs, got["pbrt"], "cpu2")
+                ratios(runs, got["pbrt"][:1], "seconds")          # the wall clock: this run's pbrt only
+    result["loadavg_end"] = os.getloadavg()
+    write_result(result, a.out, a.docs)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="ppm-cl at 2, 5, 10 s; pbrt (if run) 8 and 16 iterations")
@@ -216,7 +260,12 @@ def main(argv=None) -> int:
     ap.add_argument("--bench", type=Path, default=BENCH, help="the folder holding smallppm's pbrt reference")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "vs_pbrt")
     ap.add_argument("--docs", action="store_true", help="copy the chart to docs/img/vs-pbrt.png")
+    ap.add_argument("--extend", type=Path, default=None, metavar="JSON",
+                    help="pbrt only: run --pbrt-iterations more on a previous run's vs_pbrt.json (its ppm-cl "
+                         "runs kept), add them to its pbrt curve and redo the ratios and tables")
     a = ap.parse_args(argv)
+    if a.extend is not None:
+        return extend(a)
     times = a.times or ([2, 5, 10] if a.quick else [2, 5, 10, 20, 40])
     iters = a.pbrt_iterations or ([8, 16] if a.quick else [8, 16, 32, 64])
     pbrt_bin = a.pbrt or shutil.which("pbrt")
@@ -267,18 +316,11 @@ def main(argv=None) -> int:
             for v in runs:
                 ratios(runs[v], curves, "cpu2")
                 if pbrt_bin:          # the wall clock only against a pbrt of the same run: a shipped curve's is another load's
-                    ratios(runs[v], curves, "seconds")
+                    ratios(runs[v], curves[:1], "seconds")
             result["scenes"][name] = {"res": s["res"], "reference": Path(s["ref"]).name, "pbrt": curves,
                                       "pbrt_sources": sources, "ppmcl": runs}
     result["loadavg_end"] = os.getloadavg()
-    md = tables(result)
-    print("\n" + md)
-    (a.out / "vs_pbrt.json").write_text(json.dumps(result, indent=1, default=float))
-    (a.out / "vs_pbrt.md").write_text(md + "\n")
-    chart(result, a.out / "vs_pbrt.png")
-    if a.docs:
-        shutil.copy(a.out / "vs_pbrt.png", ROOT / "docs" / "img" / "vs-pbrt.png")
-    print(f"wrote {a.out}/vs_pbrt.json, .md, .png")
+    write_result(result, a.out, a.docs)
     return 0
 
 
