@@ -251,8 +251,8 @@ class Renderer:
         ``direct_light = "rays"`` the direct radiance ``W E`` at the diffuse hitpoints (W the eye
         weight, E the irradiance of :meth:`DirectLight.image` at the eye pass's device buffers:
         exact for point-like lights, sampled for area lights with pass ``pass_index``'s random
-        numbers), float64. The exact part is kept
-        while the hitpoints stay (``mode = "ppm"``: ``new_hitpoints`` False)."""
+        numbers), float64. The exact part is kept while the hitpoints stay (``mode = "ppm"``:
+        ``new_hitpoints`` False), whose buffers then still hold them for the area samples."""
         dl = self.direct_light
         if dl is None:
             return eye.direct
