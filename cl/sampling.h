@@ -5,9 +5,10 @@
 #include "types.h"
 
 /* atan2(y, x) in radians, within ~2 float32 ulps: Cephes' atanf (range reduction to |z| <=
- * tan(pi/8), then its degree-9 odd polynomial) and the quadrant. Inline, because PoCL 3.0 calls its
- * builtin atan2 out of line: two of them (with hypot) cost 25 of direct_luminaire's 42 ms at
- * 512x384 (cl/trace.cl; docs/performance.md, "Round four"). tests/test_sampling.py checks it against numpy. */
+ * tan(pi/8), then its degree-9 odd polynomial) and the quadrant. Inline, because PoCL 3.0 calls
+ * its builtin atan2 out of line: two of them (with hypot) cost 25 of a luminaire's 42 ms in
+ * direct_point at 512x384 (cl/trace.cl; docs/performance.md, "Round four").
+ * tests/test_sampling.py checks it against numpy. */
 inline float ppm_atan2(const float y, const float x) {
     const float ax = fabs(x), ay = fabs(y);
     const float big = fmax(ax, ay), small = fmin(ax, ay);

@@ -15,8 +15,8 @@ and 0 within ``eps`` of the light (where no shadow ray can be tested and ``1/d^2
 float32 value: a hitpoint at a light gives 0, never inf). At sensor points this is computed once,
 in float64 on the host (the shadow ray, ``ppm_cl.intersect.occluded``, is the only float32 step
 and it only says yes or no), so on an unoccluded plane it equals the closed form to float64
-precision. At the image's hitpoints, which are float32 kernel results anyway, the kernels
-``direct_point`` and ``direct_luminaire`` (``cl/trace.cl``) compute it in float32 from the eye
+precision. At the image's hitpoints, which are float32 kernel results anyway, the kernel
+``direct_point`` (``cl/trace.cl``) computes it in float32 from the eye
 pass's buffers (point and spot lights, and measured luminaires with their bilinear candela
 table); a light whose intensity is any other host function stays float64 on the host with its
 shadow rays started on the device (``intersect.visible_from_point``). An area light (uniform
@@ -126,7 +126,7 @@ class DirectLight:
     move every pass: :meth:`image`.
 
     Where the kernels do the work: point and spot lights, measured luminaires and every area light
-    are evaluated by ``direct_point``, ``direct_luminaire`` and ``direct_area`` (``cl/trace.cl``) at
+    are evaluated by ``direct_point`` and ``direct_area`` (``cl/trace.cl``) at
     points already on the device, in float32, one launch per light and pass for the whole image
     (the lights in kernel arguments, an area light's triangles in a
     :data:`ppm_cl.layouts.AREA_TRIANGLE` table, a luminaire's C and gamma angles and candela as
@@ -150,34 +150,33 @@ class DirectLight:
         #: the point-like sources the kernels do not evaluate (host intensity functions)
         self.host_sources = [s for li, s in zip(scene.lights, self.sources)
                              if s is not None and not isinstance(li, (PointLight, SpotLight, LuminaireLight))]
-        #: ``direct_luminaire``'s per measured luminaire: position, local +X, +Y, +Z (float4, w 0),
-        #: W/sr per cd (float4), the C and gamma counts, and its table [C, gamma, candela] (float32)
-        self._luminaire_args, self._luminaire_tables = [], []
+        #: ``direct_point``'s arguments per point-like light the kernel evaluates: position (w 0),
+        #: ax, ay, az, rgb (float4 each), nc, ng, and its table (float32, or None). A point or spot
+        #: light: ax its axis (w: falloff exponent), rgb its intensity (w: the cone's cosine, -2 for
+        #: none), nc = ng = 0; a measured luminaire: ax, ay, az its local +X, +Y, +Z, rgb its W/sr
+        #: per cd, nc and ng its C and gamma counts, table [C angles, gamma angles, candela].
+        self._point_args, self._point_tables = [], []
         for li, s in zip(scene.lights, self.sources):
-            if s is None or not isinstance(li, LuminaireLight):
+            if s is None or not isinstance(li, (PointLight, SpotLight, LuminaireLight)):
                 continue
-            f4 = [np.zeros(4, np.float32) for _ in range(5)]
-            f4[0][:3] = li.position
-            for k in range(3):
-                f4[1 + k][:3] = np.asarray(li.frame, float)[:, k]
-            f4[4][:3] = li.watts_per_lumen()
-            ph = li.photometry
-            self._luminaire_args.append((*f4, np.int32(len(ph.c_angles)), np.int32(len(ph.gamma_angles))))
-            self._luminaire_tables.append(np.concatenate([ph.c_angles, ph.gamma_angles,
-                                                          np.asarray(ph.candela).ravel()]).astype(np.float32))
-        #: ``direct_point``'s arguments per point or spot light: position (w: 0), axis (w: falloff
-        #: exponent), intensity (w: cos of the cone, -2 for none), float4 each
-        self._point_args = []
-        for li, s in zip(scene.lights, self.sources):
-            if s is None or not isinstance(li, (PointLight, SpotLight)):
-                continue
-            pos, axis, inten = (np.zeros(4, np.float32) for _ in range(3))
-            pos[:3], inten[:3], inten[3] = li.position, li.intensity, -2.0
-            if isinstance(li, SpotLight):
-                a = np.asarray(li.direction, float)
-                axis[:3], axis[3] = a / np.linalg.norm(a), float(li.falloff)
-                inten[3] = np.float32(li.cos_cone())           # what the photons' sampler uses
-            self._point_args.append((pos, axis, inten))
+            pos, ax, ay, az, rgb = (np.zeros(4, np.float32) for _ in range(5))
+            pos[:3] = li.position
+            table, nc, ng = None, 0, 0
+            if isinstance(li, LuminaireLight):
+                for f, k in zip((ax, ay, az), range(3)):
+                    f[:3] = np.asarray(li.frame, float)[:, k]
+                rgb[:3] = li.watts_per_lumen()
+                ph = li.photometry
+                nc, ng = len(ph.c_angles), len(ph.gamma_angles)
+                table = np.concatenate([ph.c_angles, ph.gamma_angles, np.asarray(ph.candela).ravel()]).astype(np.float32)
+            else:
+                rgb[:3], rgb[3] = li.intensity, -2.0
+                if isinstance(li, SpotLight):
+                    d = np.asarray(li.direction, float)
+                    ax[:3], ax[3] = d / np.linalg.norm(d), float(li.falloff)
+                    rgb[3] = np.float32(li.cos_cone())             # what the photons' sampler uses
+            self._point_args.append((pos, ax, ay, az, rgb, np.int32(nc), np.int32(ng)))
+            self._point_tables.append(table)
         #: ``direct_area``'s per light: radiance (w: total area), first triangle row, triangle count
         self._area_args, tris = [], []
         for a in self.areas:
@@ -282,21 +281,20 @@ class DirectLight:
     def kernel_irradiance(self, device_points: tuple, n: int, seed: int = 0, pass_index: int = 0,
                           stream: int = IMAGE_STREAM, points: bool = True, area: bool = True) -> np.ndarray:
         """(n, 3) float64: ``direct_point`` and ``direct_area`` (cl/trace.cl), one launch per light,
-        at the ``n`` points of ``device_points`` (as for :meth:`exact_at`): the point and spot
-        lights exactly (``points``) plus pass ``pass_index``'s sample of the area lights (``area``;
+        at the ``n`` points of ``device_points`` (as for :meth:`exact_at`): the point, spot and
+        luminaire lights exactly (``points``) plus pass ``pass_index``'s sample of the area lights (``area``;
         Philox keyed by (seed, pass), counted by (point, ``stream``)). 0 where ``nrm.w`` is not
         positive."""
-        launches = ([("p", a) for a in self._point_args] if points else []) + \
-                   ([("l", a) for a in range(len(self._luminaire_args))] if points else []) + \
+        launches = ([("p", k) for k in range(len(self._point_args))] if points else []) + \
                    ([("a", a) for a in self._area_args] if area else [])
         n = int(n)
         if not n or not launches:
             return np.zeros((n, 3))
         dev, ds = self.dscene.device, self.dscene
         if self._device is None or self._device[0] is not dev:
-            self._device = (dev, dev.to_device(self._triangle_table), {},
-                            [dev.to_device(t) for t in self._luminaire_tables])
-        _, tri, outs, lum = self._device
+            tri = dev.to_device(self._triangle_table)
+            self._device = (dev, tri, {}, [tri if t is None else dev.to_device(t) for t in self._point_tables])
+        _, tri, outs, tables = self._device                 # (a point light's table: any buffer, unread)
         out = outs.get(n)
         if out is None:
             out = outs[n] = dev.empty(16 * n)
@@ -304,10 +302,8 @@ class DirectLight:
         for k, (kind, a) in enumerate(launches):
             add = np.int32(k > 0)
             if kind == "p":
-                dev.launch(dev.kernel("trace.cl", "direct_point"), n, *ds.scene_args, *device_points, *a, eps, add, out)
-            elif kind == "l":
-                dev.launch(dev.kernel("trace.cl", "direct_luminaire"), n, *ds.scene_args, *device_points,
-                           *self._luminaire_args[a], lum[a], eps, add, out)
+                dev.launch(dev.kernel("trace.cl", "direct_point"), n, *ds.scene_args, *device_points,
+                           *self._point_args[a], tables[a], eps, add, out)
             else:
                 dev.launch(dev.kernel("trace.cl", "direct_area"), n, *ds.scene_args, *device_points, *a, tri,
                            np.int32(self.area_samples), eps, np.uint32(seed), np.uint32(pass_index),

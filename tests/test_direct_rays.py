@@ -74,8 +74,8 @@ def test_direct_term_equals_the_closed_form_at_every_hitpoint():
 @pytest.mark.parametrize("scene", ["scenes/luminaires.toml", "scenes/headlamp.toml", "scenes/fail-big-ground.toml",
                                    "scenes/smallppm.toml"])
 def test_the_image_direct_light_equals_the_host_float64_one(scene):
-    """The image's direct light (``DirectLight.image``: the kernels ``direct_point`` and
-    ``direct_luminaire`` in float32, shadow rays from the eye pass's device buffers) against the
+    """The image's direct light (``DirectLight.image``: the kernel ``direct_point`` in float32 for
+    point, spot and luminaire lights, shadow rays from the eye pass's device buffers) against the
     sensors' path (``exact_at``: float64 on the host, shadow rays crossing over from the host), at
     the same hitpoints: luminaires, point lights behind glass and mirrors, and a spot light, with
     their shadows. Lit values agree to 2e-4 relative: the kernels' float32 angles in degrees have
