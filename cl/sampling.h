@@ -4,47 +4,77 @@
 #define PPM_SAMPLING_H
 #include "types.h"
 
-/* atan2(y, x) in radians, within ~2 float32 ulps: Cephes' atanf (range reduction to |z| <=
- * tan(pi/8), then its degree-9 odd polynomial) and the quadrant. Inline, because PoCL 3.0 calls
- * its builtin atan2 out of line: two of them (with hypot) cost 25 of a luminaire's 42 ms in
- * direct_point at 512x384 (cl/trace.cl; docs/performance.md, "Round four").
- * tests/test_sampling.py checks it against numpy. */
+/* atan2(y, x) in radians, within 2.2 float32 ulps (the builtin: 0.9; measured over 10^6 angles
+ * in [0, pi]): Cephes' atanf (range reduction to |z| <= tan(pi/8), then its degree-9 odd
+ * polynomial) and the quadrant. Inline, because PoCL 3.0 calls its builtin atan2 out of line: two
+ * of them (with hypot) cost 25 of a luminaire's 42 ms in direct_point at 512x384 (cl/trace.cl;
+ * docs/performance.md, "Round four"). tests/test_sampling.py checks it against numpy. */
 inline float ppm_atan2(const float y, const float x) {
     const float ax = fabs(x), ay = fabs(y);
     const float big = fmax(ax, ay), small = fmin(ax, ay);
     if (!(big > 0.0f)) return 0.0f;                   /* atan2(0, 0) = 0, as numpy's */
-    float z = small / big, base = 0.0f;               /* in [0, 1]: atan(z), then the octant */
-    if (z > 0.4142135623730950f) { base = 0.7853981633974483f; z = (z - 1.0f) / (z + 1.0f); }
+    /* the octant's constants (pi/4, pi/2, pi) as float32 head + tail, the tail added last, so that
+     * the result is within an ulp of its own size, not of the constant's */
+    float z = small / big, base = 0.0f, tail = 0.0f;  /* in [0, 1]: atan(z), then the octant */
+    if (z > 0.4142135623730950f) {    /* atan z = pi/4 + atan((z - 1) / (z + 1)), from small and big */
+        base = 0.78539818525314331f; tail = -2.1855695e-8f; z = (small - big) / (small + big);
+    }
     const float zz = z * z;
-    float a = base + ((((8.05374449538e-2f * zz - 1.38776856032e-1f) * zz + 1.99777106478e-1f) * zz
-                       - 3.33329491539e-1f) * zz * z + z);
-    if (ay > ax) a = 1.5707963267948966f - a;
-    if (x < 0.0f) a = 3.141592653589793f - a;
+    float a = ((((8.05374449538e-2f * zz - 1.38776856032e-1f) * zz + 1.99777106478e-1f) * zz
+                - 3.33329491539e-1f) * zz * z + z) + tail;
+    a = base + a;
+    if (ay > ax) a = (1.57079637050628662f - a) - 4.371139e-8f;
+    if (x < 0.0f) a = (3.14159274101257324f - a) - 8.742278e-8f;
     return y < 0.0f ? -a : a;
+}
+
+/* (sin x, cos x) within ~2 float32 ulps for |x| up to a few thousand (the samplers' phi is in
+ * [0, 2 pi)): the quadrant j = round(x / (pi/2)), r = x - j pi/2 in three parts (Cody and Waite),
+ * Cephes' sinf and cosf polynomials on |r| <= pi/4, and the quadrant's swap and signs. Inline for
+ * the same reason as ppm_atan2: PoCL 3.0's builtin sin and cos cost 35 ns a pair here against 4.6
+ * ns for this (2^22 pairs on 2 threads: 145 against 19 ms), and every photon's emission and
+ * diffuse bounce draws one. tests/test_sampling.py checks it against numpy. */
+inline float2 ppm_sincos(const float x) {
+    const float j = rint(x * 0.63661977236758134f);
+    const float r = ((x - j * 1.5703125f) - j * 4.837512969970703125e-4f) - j * 7.54978995489188216e-8f;
+    const float z = r * r;
+    const float s = r + r * z * ((-1.9515295891e-4f * z + 8.3321608736e-3f) * z - 1.6666654611e-1f);
+    const float c = 1.0f - 0.5f * z + z * z * ((2.443315711809948e-5f * z - 1.388731625493765e-3f) * z
+                                               + 4.166664568298827e-2f);
+    const int q = (int)j & 3;
+    return q == 0 ? (float2)(s, c) : (q == 1 ? (float2)(c, -s) : (q == 2 ? (float2)(-s, -c) : (float2)(-c, s)));
+}
+
+/* x^y for x >= 0, y > 0, as exp2(y log2 x) (0 at x = 0): relative error ~ln 2 |y log2 x| 6e-8 plus
+ * an ulp, 4e-6 at |y log2 x| = 100. PoCL 3.0's builtin pow costs 48 ns here against 9 ns for this
+ * (2^22 calls on 2 threads); spots draw two per photon (sample_cone_pow_local) and one per lit
+ * hitpoint (cl/trace.cl, spot_factor). */
+inline float ppm_pow(const float x, const float y) {
+    return x > 0.0f ? exp2(y * log2(x)) : 0.0f;
 }
 
 /* Uniform on the unit sphere: pdf 1/(4 pi). */
 inline float3 sample_sphere(float u1, float u2) {
     float z = 1.0f - 2.0f * u1;
     float s = sqrt(fmax(0.0f, 1.0f - z * z));
-    float phi = 2.0f * PPM_PI * u2;
-    return (float3)(s * cos(phi), s * sin(phi), z);
+    const float2 sc = ppm_sincos(2.0f * PPM_PI * u2);
+    return (float3)(s * sc.y, s * sc.x, z);
 }
 
 /* Cosine-weighted hemisphere around +z: pdf cos(theta)/pi. */
 inline float3 sample_cosine_local(float u1, float u2) {
     float r = sqrt(u1);
-    float phi = 2.0f * PPM_PI * u2;
-    return (float3)(r * cos(phi), r * sin(phi), sqrt(fmax(0.0f, 1.0f - u1)));
+    const float2 sc = ppm_sincos(2.0f * PPM_PI * u2);
+    return (float3)(r * sc.y, r * sc.x, sqrt(fmax(0.0f, 1.0f - u1)));
 }
 
 /* Cone around +z with cos(theta) >= cos_max and density proportional to cos(theta)^n. */
 inline float3 sample_cone_pow_local(float u1, float u2, float cos_max, float n) {
-    float c0 = pow(cos_max, n + 1.0f);
-    float mu = pow(c0 + u1 * (1.0f - c0), 1.0f / (n + 1.0f));
+    float c0 = ppm_pow(cos_max, n + 1.0f);
+    float mu = ppm_pow(c0 + u1 * (1.0f - c0), 1.0f / (n + 1.0f));
     float s = sqrt(fmax(0.0f, 1.0f - mu * mu));
-    float phi = 2.0f * PPM_PI * u2;
-    return (float3)(s * cos(phi), s * sin(phi), mu);
+    const float2 sc = ppm_sincos(2.0f * PPM_PI * u2);
+    return (float3)(s * sc.y, s * sc.x, mu);
 }
 
 /* Uniform barycentrics (b1, b2) on a triangle: p = v0 + b1 e1 + b2 e2. */
@@ -113,14 +143,16 @@ inline float3 sample_luminaire_local(__global const float* lum, uint off, float 
     const float op = fmax(0.0f, opc[k] + sk * (opc[k + 1] - opc[k]));
     const float cg = 0.5f * (op - om);
     const float sg = sqrt(om * op);
-    const float g = atan2(sg, cg);
+    const float g = atan2(sg, cg);    /* the builtin (< 1 ulp): ppm_atan2's 2.2 ulps moved a weight near
+                                        * a zero of I by 1.7e-4 (tests/test_luminaires.py) */
     const float s = clamp((g - g_edges[k]) / (g_edges[k + 1] - g_edges[k]), 0.0f, 1.0f);
     __global const float* i0 = inorm + j * ng;
     __global const float* i1 = i0 + ng;
     const float I = (1.0f - tc) * ((1.0f - s) * i0[k] + s * i0[k + 1]) + tc * ((1.0f - s) * i1[k] + s * i1[k + 1]);
     const float p = pdf[j * (ng - 1) + k];
     *w = p > 0.0f ? I / p : 0.0f;
-    return (float3)(sg * cos(c), sg * sin(c), -cg);
+    const float2 sc = ppm_sincos(c);
+    return (float3)(sg * sc.y, sg * sc.x, -cg);
 }
 
 inline float3 to_world(float3 l, float3 n) {

@@ -70,7 +70,7 @@ __kernel void visible_from_point(const int n, SCENE_PARAMS,
 inline float spot_factor(const float3 w, const float4 axis, const float cos_cone) {
     if (cos_cone < -1.0f) return 1.0f;
     const float ca = dot(w, axis.xyz);
-    return ca < cos_cone ? 0.0f : (axis.w > 0.0f ? pow(fmax(ca, 0.0f), axis.w) : 1.0f);
+    return ca < cos_cone ? 0.0f : (axis.w > 0.0f ? ppm_pow(ca, axis.w) : 1.0f);
 }
 
 /* The cell j in 0 .. n - 2 of the increasing a[0 .. n-1] that holds v: the last j with a[j] <= v,

@@ -417,3 +417,41 @@ def test_inline_atan2_is_numpy_arctan2(device):
     # (-1e-30, -1) sits at -pi, where +-pi are one angle: compare on the circle
     d = np.abs(np.angle(np.exp(1j * (got - want))))
     assert d.max() < 3e-7, (d.max(), yx[np.argmax(d)])
+
+
+def test_inline_sincos_is_numpy(device):
+    """``ppm_sincos`` (cl/sampling.h: every photon's emission and diffuse bounce) against numpy's
+    float64 sin and cos of the same float32 angles over [-4 pi, 4 pi] (the samplers use [0, 2 pi)),
+    the quadrant boundaries included: within 2.5e-7 absolute (about 2 float32 ulps of 1; OpenCL 1.2
+    allows 4 ulps). A wrong quadrant, sign or swap is off by up to 2, a dropped polynomial term by
+    at least 1e-6."""
+    rng = np.random.default_rng(12)
+    x = np.concatenate([rng.uniform(-4 * np.pi, 4 * np.pi, 40000), np.arange(-8, 9) * (np.pi / 4),
+                        np.arange(-8, 9) * (np.pi / 4) + 1e-4, [0.0, -0.0, 1e-30]]).astype(np.float32)
+    kern = device.kernel(F, "t_sincos")
+    a, out = device.to_device(x), device.empty(8 * len(x))
+    device.launch(kern, len(x), a, out)
+    got = device.read(out, (len(x), 2), np.float32).astype(np.float64)
+    xd = x.astype(np.float64)
+    err = np.abs(got - np.stack([np.sin(xd), np.cos(xd)], axis=1))
+    assert err.max() < 2.5e-7, (err.max(), x[np.argmax(err.max(axis=1))])
+
+
+def test_inline_pow_is_numpy(device):
+    """``ppm_pow`` (cl/sampling.h: spot emission and the spots' direct light) against numpy's
+    float64 power of the same float32 arguments, x in [0, 1] (cosines) and y in (0, 200] (falloff
+    exponents and their reciprocals): within 1e-5 relative wherever the power exceeds 1e-30 (its
+    stated error, ~ln 2 |y log2 x| 6e-8, is below that there), exactly 0 at x = 0 and 1 at x = 1."""
+    rng = np.random.default_rng(13)
+    x = np.concatenate([rng.random(20000), [0.0, 1.0, 1e-6]])
+    y = np.concatenate([10.0 ** rng.uniform(-2.3, 2.3, 20000), [3.0, 50.0, 2.0]])
+    xy = np.stack([x, y], axis=1).astype(np.float32)
+    kern = device.kernel(F, "t_pow")
+    a, out = device.to_device(xy), device.empty(4 * len(xy))
+    device.launch(kern, len(xy), a, out)
+    got = device.read(out, len(xy), np.float32).astype(np.float64)
+    want = xy[:, 0].astype(np.float64) ** xy[:, 1].astype(np.float64)
+    assert got[-3] == 0.0 and got[-2] == 1.0
+    big = want > 1e-30
+    assert np.all(np.abs(got[big] - want[big]) <= 1e-5 * want[big]), \
+        np.max(np.abs(got[big] / want[big] - 1))

@@ -171,3 +171,17 @@ __kernel void t_atan2(const int n, __global const float2* yx, __global float* ou
     if (i >= n) return;
     out[i] = ppm_atan2(yx[i].x, yx[i].y);
 }
+
+__kernel void t_sincos(const int n, __global const float* x, __global float2* out)
+{
+    int i = get_global_id(0);
+    if (i >= n) return;
+    out[i] = ppm_sincos(x[i]);
+}
+
+__kernel void t_pow(const int n, __global const float2* xy, __global float* out)
+{
+    int i = get_global_id(0);
+    if (i >= n) return;
+    out[i] = ppm_pow(xy[i].x, xy[i].y);
+}
