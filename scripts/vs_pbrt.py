@@ -263,12 +263,17 @@ def main(argv=None) -> int:
     ap.add_argument("--extend", type=Path, default=None, metavar="JSON",
                     help="pbrt only: run --pbrt-iterations more on a previous run's vs_pbrt.json (its ppm-cl "
                          "runs kept), add them to its pbrt curve and redo the ratios and tables")
+    ap.add_argument("--pbrt-from", type=Path, default=None, metavar="JSON",
+                    help="take pbrt's curve from a previous run's vs_pbrt.json on this machine instead of running "
+                         "pbrt (pbrt unchanged: only ppm-cl is measured again; its wall ratios are then against "
+                         "that run's pbrt)")
     a = ap.parse_args(argv)
     if a.extend is not None:
         return extend(a)
     times = a.times or ([2, 5, 10] if a.quick else [2, 5, 10, 20, 40])
     iters = a.pbrt_iterations or ([8, 16] if a.quick else [8, 16, 32, 64])
-    pbrt_bin = a.pbrt or shutil.which("pbrt")
+    prev = json.loads(a.pbrt_from.read_text()) if a.pbrt_from is not None else None
+    pbrt_bin = None if prev is not None else (a.pbrt or shutil.which("pbrt"))
     a.out.mkdir(parents=True, exist_ok=True)
     table = scenes(a.bench)
     unknown = [s for s in a.scenes if s not in table]
@@ -279,7 +284,11 @@ def main(argv=None) -> int:
         for key in ("toml", "ref") + (("pbrt",) if pbrt_bin else ()):
             if not Path(s[key]).is_file():
                 raise SystemExit(f"{name}: {key} file {s[key]} does not exist (see scenes/pbrt/README.md)")
-        if not pbrt_bin and not Path(s["curves"][0]).is_file():
+        if prev is not None:
+            got = prev["scenes"].get(name, {})
+            if not got.get("pbrt_sources") or not got["pbrt_sources"][0].endswith("run here"):
+                raise SystemExit(f"--pbrt-from {a.pbrt_from}: no pbrt curve run there for {name}")
+        elif not pbrt_bin and not Path(s["curves"][0]).is_file():
             raise SystemExit(f"{name}: no pbrt binary and no curve {s['curves'][0]}")
     from bench import machine_info
     result = {"machine": machine_info(), "loadavg_start": os.getloadavg(), "scenes": {}}
@@ -306,8 +315,12 @@ def main(argv=None) -> int:
                     print(f"{name} pbrt {it} iterations: {t['seconds']:.1f} s, RMSE {curve[-1]['rmse']:.4f}", flush=True)
                 curves.append(curve)
                 sources.append(f"{Path(s['pbrt']).name}, run here")
+            elif prev is not None:
+                curves.append(prev["scenes"][name]["pbrt"][0])
+                sources.append(f"{Path(s['pbrt']).name}, run here ({a.pbrt_from.name})")
+            measured = pbrt_bin or prev is not None
             for path in s["curves"]:           # the shipped curves (another radius, say) count too
-                if Path(path).is_file() and not (pbrt_bin and path == s["curves"][0]):
+                if Path(path).is_file() and not (measured and path == s["curves"][0]):
                     c = load_curve(path)
                     for run in c:
                         run.setdefault("cpu2", run["cpu_seconds"] / 2 if "cpu_seconds" in run else None)
@@ -315,7 +328,7 @@ def main(argv=None) -> int:
                     sources.append(Path(path).name)
             for v in runs:
                 ratios(runs[v], curves, "cpu2")
-                if pbrt_bin:          # the wall clock only against a pbrt of the same run: a shipped curve's is another load's
+                if measured:          # the wall clock only against a pbrt measured here: a shipped curve's is another load's
                     ratios(runs[v], curves[:1], "seconds")
             result["scenes"][name] = {"res": s["res"], "reference": Path(s["ref"]).name, "pbrt": curves,
                                       "pbrt_sources": sources, "ppmcl": runs}
