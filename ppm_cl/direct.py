@@ -249,7 +249,7 @@ class DirectLight:
         cos = np.einsum("ij,ij->i", d, normals) / np.maximum(r, 1e-300)
         out = np.zeros((len(points), 3))
         front = (cos > GRAZING_COS) & (r > self.eps)
-        if device_points is not None:                # the image's hot path: every pass, every pixel
+        if device_points is not None:                # the image's host-evaluated lights: rays from its buffers
             front &= self._device_visible(s.position, len(points), device_points)
             g = np.divide(cos, r2, out=np.zeros_like(r2), where=front)
             if s.isotropic is not None:
@@ -282,9 +282,9 @@ class DirectLight:
                           stream: int = IMAGE_STREAM, points: bool = True, area: bool = True) -> np.ndarray:
         """(n, 3) float64: ``direct_point`` and ``direct_area`` (cl/trace.cl), one launch per light,
         at the ``n`` points of ``device_points`` (as for :meth:`exact_at`): the point, spot and
-        luminaire lights exactly (``points``) plus pass ``pass_index``'s sample of the area lights (``area``;
-        Philox keyed by (seed, pass), counted by (point, ``stream``)). 0 where ``nrm.w`` is not
-        positive."""
+        luminaire lights exactly (``points``) plus pass ``pass_index``'s sample of the area lights
+        (``area``; Philox keyed by (seed, pass), counted by (point, ``stream``)). 0 where ``nrm.w``
+        is not positive."""
         launches = ([("p", k) for k in range(len(self._point_args))] if points else []) + \
                    ([("a", a) for a in self._area_args] if area else [])
         n = int(n)
