@@ -73,7 +73,12 @@ References: closed forms, the shipped Mitsuba EXRs (their own noise counted in n
 ``ring`` a non-adaptive render of ``--ref-passes`` passes (its own RMS 90 % bound is printed: it
 is part of every number measured against it; one per scene, whatever the seeds). Pixels that see
 emission directly (or through mirrors and glass) are left out of every number: their error is the
-eye ray's, identical in both renders. Writes ``OUT/adaptive.{json,md,png}``.
+eye ray's, identical in both renders. Writes ``OUT/adaptive.{json,md,png}``. ``--scenes`` may also
+name ``ADAPT_MORE_SCENES``, the rest of the issue's list, which the default run leaves out:
+``smallppm`` at 128x96 against pbrt-v4's 512x384 render box-averaged 4x4 (``pbrt_reference``; the
+shared bench folder beside the checkout; luminance, as pbrt is spectral; its own error is stated,
+not measured), and ``doorway``, ``headlamp`` and ``office`` against long renders as ``ring``
+(office: the image; its sensors' radii do not adapt, so the switch leaves them unchanged).
 
 ``--pixels`` and ``--edges`` do the same for the pixel samples (``pixel_sampling`` independent
 against sobol, issue 15) and the edge rays (``edge_rays`` 0 against 4, issue 16 part 3) on
@@ -618,6 +623,53 @@ ADAPT_SCENES = {
     "cornell-caustics": ((64, 48), {"photon_slots": 16}, "mitsuba"),
     "ring": ((64, 48), {}, "long"),
 }
+#: --adaptive --scenes NAME...: the rest of issue 16's list (not in the default run, whose rows stay
+#: as they were): smallppm against pbrt-v4's render box-averaged to this resolution, the doorway
+#: (most light wasted), headlamp and office (the image: the sensors' own radii do not adapt,
+#: ppm_cl/sensors.py) against long non-adaptive renders
+ADAPT_MORE_SCENES = {
+    "smallppm": ((128, 96), {}, "pbrt"),
+    "doorway": ((64, 48), {}, "long"),
+    "headlamp": ((64, 48), {}, "long"),
+    "office": ((64, 48), {}, "long"),
+}
+#: smallppm's pbrt-v4 SPPM render (512x384, 1024 iterations of 200k photons, box pixel filter of
+#: radius 0.5), in the shared bench folder beside the checkout; its own luminance RMSE is ~0.007
+#: at 512x384 (docs/performance.md), and it is spectral: a few per cent of colour shift
+PBRT_REFERENCES = {"smallppm": ROOT.parent / "shared" / "bench" / "smallppm_pbrt4_sppm_1024x200k.exr"}
+PBRT_OWN_RMSE = {"smallppm": 0.007}
+
+
+def box_downsample(img: np.ndarray, res) -> np.ndarray:
+    """(H, W, ...) -> (res[1], res[0], ...): the mean over each f x f block of pixels (f = W / res[0],
+    an integer, the same for both axes). With a box pixel filter of radius 0.5 (pbrt's here, and
+    ppm-cl's pixel sample, uniform over the pixel) a low-resolution pixel's expected value is the
+    mean of the high-resolution pixels it covers."""
+    H, W = img.shape[:2]
+    w, h = res
+    f = W // w
+    if f * w != W or f * h != H:
+        raise ValueError(f"{W}x{H} is not an integer multiple of {w}x{h} on both axes")
+    return img.reshape(h, f, w, f, *img.shape[2:]).mean(axis=(1, 3))
+
+
+def pbrt_reference(name, res, path: Path | None = None):
+    """(luminance per pixel (P,), note): the pbrt-v4 render ``PBRT_REFERENCES[name]`` (or ``path``)
+    box-averaged to ``res``, its Rec. 709 luminance as ppm-cl's (pbrt is spectral: luminance is the
+    fairer comparison), the pixels in ppm-cl's order (row-major from the top)."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from pbrt_curve import luminance, read_rgb
+    path = Path(path or PBRT_REFERENCES[name])
+    if not path.exists():
+        raise SystemExit(f"{path}: the pbrt-v4 reference of {name} is missing")
+    rgb = read_rgb(path)
+    f = rgb.shape[1] // res[0]
+    L = luminance(box_downsample(rgb, res)).reshape(-1)
+    own = PBRT_OWN_RMSE.get(name)
+    note = (f"pbrt-v4 SPPM 1024 x 200k, {rgb.shape[1]}x{rgb.shape[0]} box-averaged {f}x{f}"
+            + (f" (its own luminance RMSE ~{own} at full size, noise part ~{own / f:.4f} here; its spectral "
+               "shift stays)" if own else ""))
+    return L, note
 
 
 #: guided emission (--guided): the scenes with several lights seen by the camera, the doorway, the
@@ -661,6 +713,8 @@ SWITCH = {"adaptive": ("adaptive_radius", False, True, False), "guided": ("guide
 def adapt_reference(name, res, extra, kind, photons, ref_passes, ref_options=None):
     """(L, note): the closed form, the shipped Mitsuba EXR, or a long non-adaptive render (with
     ``ref_options`` besides the defaults)."""
+    if kind == "pbrt":
+        return pbrt_reference(name, res)
     if kind != "long":
         L, _ = term_reference(name, res, None)
         return L, "closed form" if kind == "closed" else "Mitsuba (shipped EXR)"
@@ -826,6 +880,9 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
     a.out.mkdir(parents=True, exist_ok=True)
     switch, v_off, v_on, emission = SWITCH[mode]
     table = {"guided": GUIDED_SCENES, "direct": DIRECT_SCENES}.get(mode, ADAPT_SCENES)
+    default = list(table)
+    if mode == "adaptive":      # ADAPT_MORE_SCENES by name only (--scenes): the default run as it was
+        table = {**ADAPT_SCENES, **ADAPT_MORE_SCENES}
     # the direct rays' long references use the rays: their direct part has no density-estimation
     # bias, so the reference's own bias is the photon part's alone (the same in both renders)
     ref_options = {"direct_light": "rays"} if mode == "direct" else None
@@ -834,7 +891,7 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
     seeds = list(range(a.first_seed, a.first_seed + (a.seeds or 1)))
     t0 = time.perf_counter()
     rows = []
-    for name in a.scenes or list(table):
+    for name in a.scenes or default:
         res, extra, kind = table[name]
         L, note = adapt_reference(name, res, extra, kind, a.photons, ref_passes, ref_options)
         args = (name, res, extra, L, a.photons)
@@ -931,7 +988,8 @@ def main(argv=None) -> int:
     ap.add_argument("--termination", action="store_true",
                     help="the termination study: both targets on every scene with a reference")
     ap.add_argument("--scenes", nargs="+", default=None,
-                    choices=sorted(set(TERM_SCENES) | set(ADAPT_SCENES) | set(GUIDED_SCENES) | set(DIRECT_SCENES)),
+                    choices=sorted(set(TERM_SCENES) | set(ADAPT_SCENES) | set(ADAPT_MORE_SCENES) | set(GUIDED_SCENES)
+                                | set(DIRECT_SCENES)),
                     help="--termination / --adaptive: these scenes (default all)")
     ap.add_argument("--seeds", type=int, default=None,
                     help="seeds per scene (--termination: default 8, quick 3; --adaptive and the other switches: 1)")
@@ -941,7 +999,8 @@ def main(argv=None) -> int:
     ap.add_argument("--ref-dir", type=Path, default=None,
                     help="--termination: Mitsuba references NAME-WxH.exr from here (default: scenes/ref/)")
     ap.add_argument("--adaptive", action="store_true",
-                    help="the adaptive radius against the default at equal time (ADAPT_SCENES)")
+                    help="the adaptive radius against the default at equal time (ADAPT_SCENES; "
+                         "--scenes may name ADAPT_MORE_SCENES too)")
     ap.add_argument("--ref-passes", type=int, default=None,
                     help="--adaptive / --guided: passes of the long reference renders (default 16x --passes)")
     ap.add_argument("--guided", action="store_true",
@@ -971,8 +1030,8 @@ def main(argv=None) -> int:
             raise SystemExit(f"--guided scenes: choose from {sorted(GUIDED_SCENES)}")
         return main_adaptive(a, "guided")
     if a.adaptive:
-        if a.scenes and set(a.scenes) - set(ADAPT_SCENES):
-            raise SystemExit(f"--adaptive scenes: choose from {sorted(ADAPT_SCENES)}")
+        if a.scenes and set(a.scenes) - set(ADAPT_SCENES) - set(ADAPT_MORE_SCENES):
+            raise SystemExit(f"--adaptive scenes: choose from {sorted(set(ADAPT_SCENES) | set(ADAPT_MORE_SCENES))}")
         return main_adaptive(a)
     if a.termination:
         return main_termination(a)
