@@ -6,6 +6,7 @@
     python scripts/speed_accuracy.py --quick --docs    # also docs/img/speed-accuracy*.png
     python scripts/speed_accuracy.py --termination --quick [--docs]   # both targets, every scene
     python scripts/speed_accuracy.py --adaptive --quick    # adaptive radius on/off: RMSE at equal time
+    python scripts/speed_accuracy.py --adaptive --quick --scenes smallppm doorway headlamp office
     python scripts/speed_accuracy.py --guided --quick      # guided emission on/off: RMSE at equal time
 
 Scene: ``cornell-diffuse`` (64 x 48) against the Mitsuba reference of ``scripts/reference.py``
