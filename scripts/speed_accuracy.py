@@ -7,6 +7,8 @@
     python scripts/speed_accuracy.py --termination --quick [--docs]   # both targets, every scene
     python scripts/speed_accuracy.py --adaptive --quick    # adaptive radius on/off: RMSE at equal time
     python scripts/speed_accuracy.py --adaptive --quick --scenes smallppm doorway headlamp office
+    python scripts/speed_accuracy.py --adaptive --quick --scenes fail-shadow fail-stripes fail-tiny-light \
+        sphere-point fail-big-ground luminaires corridor
     python scripts/speed_accuracy.py --guided --quick      # guided emission on/off: RMSE at equal time
 
 Scene: ``cornell-diffuse`` (64 x 48) against the Mitsuba reference of ``scripts/reference.py``
@@ -79,7 +81,10 @@ name ``ADAPT_MORE_SCENES``, the rest of the issue's list, which the default run 
 ``smallppm`` at 128x96 against pbrt-v4's 512x384 render box-averaged 4x4 (``pbrt_reference``; the
 shared bench folder beside the checkout; luminance, as pbrt is spectral; its own error is stated,
 not measured), and ``doorway``, ``headlamp`` and ``office`` against long renders as ``ring``
-(office: the image; its sensors' radii do not adapt, so the switch leaves them unchanged).
+(office: the image; its sensors' radii do not adapt, so the switch leaves them unchanged), and the
+remaining shipped scenes with an image: ``fail-shadow``, ``fail-stripes``, ``fail-tiny-light`` and
+``sphere-point`` against their closed forms (as ``DIRECT_SCENES``), ``fail-big-ground``,
+``luminaires`` and ``corridor`` (its image) against long renders.
 
 ``--pixels`` and ``--edges`` do the same for the pixel samples (``pixel_sampling`` independent
 against sobol, issue 15) and the edge rays (``edge_rays`` 0 against 4, issue 16 part 3) on
@@ -633,6 +638,15 @@ ADAPT_MORE_SCENES = {
     "doorway": ((64, 48), {}, "long"),
     "headlamp": ((64, 48), {}, "long"),
     "office": ((64, 48), {}, "long"),
+    # the remaining shipped scenes with an image: the closed forms of --direct (DIRECT_SCENES) and
+    # long renders for the rest (corridor: the image; its sensors' radii do not adapt either)
+    "fail-shadow": ((64, 64), {}, "closed"),
+    "fail-stripes": ((64, 64), {}, "closed"),
+    "fail-tiny-light": ((64, 48), {}, "closed"),
+    "sphere-point": ((48, 48), {"photon_slots": 16}, "closed"),
+    "fail-big-ground": ((64, 48), {}, "long"),
+    "luminaires": ((64, 48), {}, "long"),
+    "corridor": ((64, 48), {}, "long"),
 }
 #: smallppm's pbrt-v4 SPPM render (512x384, 1024 iterations of 200k photons, box pixel filter of
 #: radius 0.5), in the shared bench folder beside the checkout; its own luminance RMSE is ~0.007
