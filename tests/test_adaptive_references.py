@@ -63,3 +63,22 @@ def test_adaptive_radius_leaves_the_sensors_unchanged():
         out[on] = (r.sensors.progressive.radiance().copy(), r.progressive.radiance()[:, 3].copy())
     assert np.array_equal(out[False][0], out[True][0])
     assert not np.array_equal(out[False][1], out[True][1])
+
+
+def test_adaptive_scene_tables_are_consistent():
+    """Every --adaptive scene (ADAPT_SCENES, ADAPT_MORE_SCENES): a "closed" reference exactly where
+    ppm_cl.validation.closed_form has one, the same kind as the other tables that name the scene
+    (DIRECT_SCENES, GUIDED_SCENES), and a resolution of the scene's own camera aspect."""
+    import speed_accuracy as sa
+    from ppm_cl.scene.format import load_scene
+    from ppm_cl.validation.closed_form import has_reference
+    table = {**sa.ADAPT_SCENES, **sa.ADAPT_MORE_SCENES}
+    assert not set(sa.ADAPT_SCENES) & set(sa.ADAPT_MORE_SCENES)
+    for name, (res, extra, kind) in table.items():
+        scene = load_scene(ROOT / "scenes" / f"{name}.toml")
+        assert kind in ("closed", "mitsuba", "long", "pbrt"), (name, kind)
+        assert (kind == "closed") == has_reference(scene), (name, kind)
+        assert res[0] * scene.camera.height == res[1] * scene.camera.width, (name, res)
+        for other in (sa.DIRECT_SCENES, sa.GUIDED_SCENES):
+            if name in other:
+                assert other[name][2] == kind and other[name][0] == res, (name, other[name])
