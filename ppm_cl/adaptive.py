@@ -82,14 +82,34 @@ def photon_flags(est, state):
     return replace(est, curvature=(lap / np.maximum(lp, floor))[:, None])
 
 
-def flag_distance(flagged, shape) -> np.ndarray:
+def flag_distance(flagged, shape, limit: float | None = None) -> np.ndarray:
     """(P,) each pixel's distance in pixels (centre to centre, Euclidean) to the nearest flagged
-    pixel (0 on one; inf where none is flagged)."""
+    pixel (0 on one; inf where none is flagged), exactly where it is at most ``limit`` and inf
+    beyond (default: no limit). numpy only (scipy.ndimage's transform would cost its ~0.3 s
+    import): the vertical distance g to the nearest flag of each column by two scans, then d^2 =
+    min over |dx| <= limit of dx^2 + g(x + dx)^2 along the rows. Exact: every candidate is a flagged
+    pixel's squared distance, and the nearest one within ``limit`` has |dx| <= limit. The same
+    float64 values as ``scipy.ndimage.distance_transform_edt(~flagged)`` (both the square root of
+    the integer squared distance; tests/test_adaptive.py)."""
     img = np.asarray(flagged, bool).reshape(shape)
     if not img.any():
         return np.full(img.size, np.inf)
-    from scipy import ndimage              # only with adaptive_radius: its import costs ~0.3 s
-    return ndimage.distance_transform_edt(~img).ravel()
+    H, W = img.shape
+    g = np.where(img, 0.0, np.inf)
+    for y in range(1, H):                                   # the nearest flag above ...
+        np.minimum(g[y], g[y - 1] + 1.0, out=g[y])
+    for y in range(H - 2, -1, -1):                          # ... or below, in the same column
+        np.minimum(g[y], g[y + 1] + 1.0, out=g[y])
+    g2 = g * g
+    d2 = g2.copy()
+    K = W - 1 if limit is None or not np.isfinite(limit) else min(int(np.ceil(limit)), W - 1)
+    for dx in range(1, K + 1):
+        c = dx * dx + g2
+        np.minimum(d2[:, dx:], c[:, :-dx], out=d2[:, dx:])
+        np.minimum(d2[:, :-dx], c[:, dx:], out=d2[:, :-dx])
+    if limit is not None:
+        d2[d2 > float(K) * K] = np.inf
+    return np.sqrt(d2).ravel()
 
 
 def pixel_footprint(position, valid, shape) -> np.ndarray:
@@ -185,7 +205,10 @@ class RadiusAdaptation:
         # below 1 there: the limit only takes growth back.
         if self.footprint is not None and self.shape is not None and flagged.any():
             r_next = np.sqrt(st.r1_sq * schedule_factor(i + 1, self.alpha))
-            d = flag_distance(flagged, self.shape)
+            # only distances below s R / w can bind (room >= s beyond): the transform stops there
+            grow = (s > 1.0) & np.isfinite(self.footprint) & (self.footprint > 0)
+            need = float(np.max(s[grow] * r_next[grow] / self.footprint[grow])) if grow.any() else 0.0
+            d = flag_distance(flagged, self.shape, limit=need)
             room = np.where(d > 0, d * np.where(d > 0, self.footprint, 1.0), 0.0) / r_next   # 0 on a flag (inf w there)
             s = np.where(s > 1.0, np.minimum(s, np.maximum(room, 1.0)), s)
         known = (st.n_valid > 0) & (st.s_count > 0) & (vx > 0) & (se > 0) & np.isfinite(s)

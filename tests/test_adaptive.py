@@ -180,6 +180,26 @@ def test_pixel_footprint_and_flag_distance():
     assert np.all(flag_distance(np.zeros(12, bool), (3, 4)) == np.inf)
 
 
+def test_flag_distance_is_scipys_transform_within_its_limit():
+    """``flag_distance`` (numpy) against ``scipy.ndimage.distance_transform_edt`` on seeded random
+    masks, sparse and dense, non-square: the same float64 values bit for bit without a limit; with
+    ``limit`` the same wherever scipy's distance is at most the limit and inf wherever it is above
+    (the adaptive rule asks only for the distances that can bind, s R / w)."""
+    from scipy import ndimage
+
+    from ppm_cl.adaptive import flag_distance
+    rng = np.random.default_rng(21)
+    for shape, p in (((37, 53), 0.002), ((37, 53), 0.05), ((64, 48), 0.3), ((5, 90), 0.01)):
+        m = rng.random(shape) < p
+        m[rng.integers(shape[0]), rng.integers(shape[1])] = True
+        want = ndimage.distance_transform_edt(~m).ravel()
+        assert np.array_equal(flag_distance(m.ravel(), shape), want), shape
+        for limit in (0.5, 3.0, 7.3):
+            got = flag_distance(m.ravel(), shape, limit=limit)
+            near = want <= np.ceil(limit)
+            assert np.array_equal(got[near], want[near]) and np.all(got[~near] == np.inf), (shape, limit)
+
+
 def test_rule_keeps_one_where_the_laplacian_is_noise():
     """A Laplacian whose sign the data cannot tell (|DL| < 2 se): neither limit of its interval
     agrees on a direction at a noise level where the point estimate alone would move s, so s stays 1."""
