@@ -25,7 +25,9 @@ insensitive to the estimates' noise (a factor 2 in ``c`` or ``DL^2`` moves s by 
 of one pass per disc on average (``ppm_cl.constants`` says why).
 
 Where the second-order model fails (the curvature flag, its ratio taken against the photon part
-alone: :func:`photon_flags`) the scale is the fixed ``ADAPTIVE_EDGE_SCALE``, and no grown disc may
+alone: ``estimate(..., curvature_of="photons")``, because a caustic edge on top of direct light is as
+sharp as one on a dark floor; on fail-caustic the ratio against the whole sample, halved there by
+the direct light, left most of its caustic's sides unflagged) the scale is the fixed ``ADAPTIVE_EDGE_SCALE``, and no grown disc may
 reach a flagged pixel: ``s <= max(1, d w / R)``, d the pixels to the nearest flagged one, w the
 pixel's world length at its centre hitpoint (:func:`pixel_footprint`), R the next block's first
 global radius.
@@ -39,13 +41,13 @@ coverage.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from .constants import (ADAPTIVE_EDGE_SCALE, ADAPTIVE_LAPLACIAN_T, ADAPTIVE_MIN_PHOTONS, ADAPTIVE_SCALE_MAX, ADAPTIVE_SCALE_MIN)
 from .estimate import estimate
-from .progressive import LUMA, block_last_pass, schedule_factor
+from .progressive import block_last_pass, schedule_factor
 
 
 def schedule_means(n: int, alpha: float) -> tuple[float, float]:
@@ -62,24 +64,6 @@ def balance_scale(bias_coef, var_coef, A, H, n) -> np.ndarray:
     num = np.asarray(var_coef, np.float64) * H
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(b2 > 0, (num / np.maximum(2.0 * n * b2 * A * A, 1e-300)) ** (1.0 / 6.0), np.inf)
-
-
-def photon_flags(est, state):
-    """``est`` (a luminance estimate) with its curvature ratio taken against the photon part alone:
-    ``1/2 k2 R_lap^2 |DL|_lo / max(|L_p|, 0.05 mean L_p)``, ``L_p`` the pixel's mean less the mean of
-    what did not go through the radius (``direct_sum``: the emission seen, and with ``direct_light
-    = "rays"`` the shadow rays' light). The bias the rule balances is the photon part's, and so is
-    the relative change at which its second-order model fails: a caustic edge on top of direct
-    light is as sharp as one on a dark floor (fail-caustic: the full-sample ratio halved there by
-    the direct light left most of its caustic's sides unflagged)."""
-    if est.curvature is None or state.passes < 1:
-        return est
-    full = np.abs(est.radiance[:, -1])
-    cov = est.covered
-    lap = est.curvature[:, -1] * np.maximum(full, 0.05 * (full[cov].mean() if cov.any() else 1.0) + 1e-300)
-    lp = np.abs(est.radiance[:, -1] - (state.direct_sum @ LUMA) / state.passes)
-    floor = 0.05 * (lp[cov].mean() if cov.any() else 1.0) + 1e-300
-    return replace(est, curvature=(lap / np.maximum(lp, floor))[:, None])
 
 
 def flag_distance(flagged, shape, limit: float | None = None) -> np.ndarray:
@@ -196,7 +180,8 @@ class RadiusAdaptation:
         # is first order in R and the Laplacian, smoothed over its larger disc, underestimates it
         # (docs/validation.md): there the radius shrinks by a fixed ADAPTIVE_EDGE_SCALE (never
         # below the photon floor), which halves a first-order bias for 4x the variance.
-        flagged = photon_flags(estimate(prog.view(luminance_only=True), self.k2), st).flagged(self.shape, dilate=self.dilate)
+        flagged = estimate(prog.view(luminance_only=True), self.k2, curvature_of="photons").flagged(
+            self.shape, dilate=self.dilate)
         s = np.where(flagged, np.maximum(lower, self.edge_scale), s)
         # A grown disc must not reach the flagged pixels either: its bias there is the edge's, first
         # order in its radius, not the h (sR)^2 DL the balance assumed (measured on fail-caustic and
@@ -207,9 +192,12 @@ class RadiusAdaptation:
             r_next = np.sqrt(st.r1_sq * schedule_factor(i + 1, self.alpha))
             # only distances below s R / w can bind (room >= s beyond): the transform stops there
             grow = (s > 1.0) & np.isfinite(self.footprint) & (self.footprint > 0)
-            need = float(np.max(s[grow] * r_next[grow] / self.footprint[grow])) if grow.any() else 0.0
-            d = flag_distance(flagged, self.shape, limit=need)
-            room = np.where(d > 0, d * np.where(d > 0, self.footprint, 1.0), 0.0) / r_next   # 0 on a flag (inf w there)
-            s = np.where(s > 1.0, np.minimum(s, np.maximum(room, 1.0)), s)
+            if grow.any():
+                need = float(np.max(s[grow] * r_next[grow] / self.footprint[grow]))
+                d = flag_distance(flagged, self.shape, limit=need)
+                room = np.zeros_like(d)                            # 0 on a flag (where w may be inf)
+                far = d > 0
+                room[far] = d[far] * self.footprint[far] / r_next[far]
+                s = np.where(s > 1.0, np.minimum(s, np.maximum(room, 1.0)), s)
         known = (st.n_valid > 0) & (st.s_count > 0) & (vx > 0) & (se > 0) & np.isfinite(s)
         return np.where(known, s, 1.0)

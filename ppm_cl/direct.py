@@ -67,12 +67,11 @@ class PointSource:
 
     position: np.ndarray
     intensity: Intensity
-    isotropic: np.ndarray | None = None    # (3,) the same intensity towards every direction (a point light)
 
 
 def _point(light: PointLight) -> PointSource:
     I = np.asarray(light.intensity, float)
-    return PointSource(np.asarray(light.position, float), lambda w: np.broadcast_to(I, (len(w), 3)).copy(), I)
+    return PointSource(np.asarray(light.position, float), lambda w: np.broadcast_to(I, (len(w), 3)).copy())
 
 
 def _spot(light: SpotLight) -> PointSource:
@@ -252,8 +251,6 @@ class DirectLight:
         if device_points is not None:                # the image's host-evaluated lights: rays from its buffers
             front &= self._device_visible(s.position, len(points), device_points)
             g = np.divide(cos, r2, out=np.zeros_like(r2), where=front)
-            if s.isotropic is not None:
-                return np.multiply(g[:, None], s.isotropic[None, :], out=out)
             idx = np.flatnonzero(front)
             w = d[idx]
             w /= -r[idx, None]                           # from the light towards the points

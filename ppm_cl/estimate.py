@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from . import lazy
-from .progressive import Progressive
+from .progressive import LUMA, Progressive
 
 METRICS = ("mean", "median", "p95", "max")
 CHANNELS = ("luminance", "rgb")
@@ -204,8 +204,19 @@ def dilate_cross(img: np.ndarray, iterations: int) -> np.ndarray:
     return img
 
 
+def photon_part(L: np.ndarray, direct_sum: np.ndarray, passes: int) -> np.ndarray:
+    """(P, C): the mean estimate ``L`` ((P, 4) RGB and luminance, or (P, 1) luminance) less the mean
+    of the direct term (``direct_sum / passes``, (P, 3) RGB): what went through the radius."""
+    d = direct_sum / passes
+    out = L.copy()
+    out[:, -1] -= d @ LUMA
+    if L.shape[1] == 4:
+        out[:, :3] -= d
+    return out
+
+
 def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str = "paired",
-             photon_bound: float | None = None) -> ErrorEstimate:
+             photon_bound: float | None = None, curvature_of: str = "radiance") -> ErrorEstimate:
     """The per-pixel error estimate after ``prog.state.passes`` passes.
 
     ``samples`` chooses the bias-corrected samples whose spread gives the noise bound:
@@ -233,6 +244,8 @@ def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str
         raise ValueError(f"confidence = {confidence}: must be in (0, 1)")
     if samples not in SAMPLES:
         raise ValueError(f"samples = {samples!r}: choose one of {SAMPLES}")
+    if curvature_of not in ("radiance", "photons"):
+        raise ValueError(f"curvature_of = {curvature_of!r}: choose 'radiance' or 'photons'")
     # in place where it can be (a handful of (P, 4) float64 arrays at the peak, not a dozen), each
     # operation the one the formula above writes, in its order: the same bits
     s = prog.state
@@ -300,9 +313,10 @@ def estimate(prog: Progressive, k2: float, confidence: float = 0.9, samples: str
     lap_lo -= np.multiply(se_d, tq, out=t)
     del se_d
     np.maximum(lap_lo, 0.0, out=lap_lo)
-    Lc = np.abs(L[covered, -1]).mean() if covered.any() else 1.0
+    ref = L if curvature_of == "radiance" else photon_part(L, s.direct_sum, i)
+    Lc = np.abs(ref[covered, -1]).mean() if covered.any() else 1.0
     curvature = np.multiply(h * prog.radii()[1][:, None], lap_lo, out=lap_lo)
-    curvature /= np.maximum(np.abs(L, out=t), 0.05 * Lc + 1e-300, out=t)
+    curvature /= np.maximum(np.abs(ref, out=t), 0.05 * Lc + 1e-300, out=t)
     del t
     if any(a.any() for a in (s.s_a, s.s_b, s.s_aa, s.s_bb, s.s_ab)):
         d_mean = (s.s_a - h * s.s_b) / i

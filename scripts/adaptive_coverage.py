@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from speed_accuracy import ADAPT_SCENES, adapt_reference  # noqa: E402
-from ppm_cl.adaptive import flag_distance, photon_flags  # noqa: E402
+from ppm_cl.adaptive import flag_distance  # noqa: E402
 from ppm_cl.estimate import estimate  # noqa: E402
 from ppm_cl.render import Renderer  # noqa: E402
 
@@ -68,7 +68,7 @@ def pixel_stats(r, L):
     var_q = h * h * np.maximum(st.s_qq[:, -1] - st.s_q[:, -1] ** 2 / i, 0) / (i - 1)
     sx = (st.s_l - h * st.s_q)[:, -1]
     var_x = np.maximum((st.s_ll - 2 * h * st.s_lq + h * h * st.s_qq)[:, -1] - sx * sx / i, 0) / (i - 1)
-    flags = photon_flags(estimate(r.progressive.view(luminance_only=True), k2), st).flagged(
+    flags = estimate(r.progressive.view(luminance_only=True), k2, curvature_of="photons").flagged(
         (r.height, r.width), dilate=r.flag_dilation)
     return {"bound": np.abs(d) <= np.abs(B) + E, "centred": np.abs(d - B) <= E,
             "exact": np.abs(d) <= exact_given_b(B, E, est.t_quantile, i - 1),

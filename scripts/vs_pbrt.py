@@ -214,6 +214,28 @@ def write_result(result: dict, out: Path, docs: bool) -> None:
     print(f"wrote {out}/vs_pbrt.json, .md, .png")
 
 
+def pbrt_ladder(pbrt_bin: str, name: str, s: dict, ref: np.ndarray, iterations, tmp: Path) -> list[dict]:
+    """pbrt-v4 at each of ``iterations`` (200k photons, 2 threads) on scene ``s``: wall and CPU
+    time, load, and the errors against ``ref``, one whole process each."""
+    curve = []
+    for it in iterations:
+        out = Path(tmp) / f"{name}-pbrt-{it}.exr"
+        t = run_pbrt_timed(pbrt_bin, s["pbrt"], it, 200_000, 2, out)
+        curve.append({"iterations": it, **t, "cpu2": t["cpu_seconds"] / 2, "loadavg": os.getloadavg()[0],
+                      **metrics(read_rgb(out), ref)})
+        print(f"{name} pbrt {it} iterations: {t['seconds']:.1f} s, RMSE {curve[-1]['rmse']:.4f}", flush=True)
+    return curve
+
+
+def measured_curve(result: dict, name: str, path: Path, flag: str) -> list[dict]:
+    """The pbrt curve measured in the run ``result`` (a vs_pbrt.json, read from ``path``) for scene
+    ``name``, refused by name when that run did not run pbrt."""
+    got = result["scenes"].get(name)
+    if got is None or not got["pbrt_sources"] or "run here" not in got["pbrt_sources"][0]:
+        raise SystemExit(f"{flag} {path}: no pbrt curve run there for {name}")
+    return got["pbrt"][0]
+
+
 def extend(a) -> int:
     """``--extend``: more pbrt iterations for a finished run (errors below pbrt's ladder were
     extrapolated along its last segment; measured points replace that), then the ratios again."""
@@ -225,19 +247,9 @@ def extend(a) -> int:
     a.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         for name in a.scenes:
-            if name not in result["scenes"]:
-                raise SystemExit(f"--extend: {a.extend} has no scene {name!r}")
-            s, got = table[name], result["scenes"][name]
-            if not got["pbrt_sources"] or not got["pbrt_sources"][0].endswith("run here"):
-                raise SystemExit(f"--extend: {a.extend}'s {name} has no pbrt curve run here")
-            ref = read_rgb(s["ref"])
-            curve = got["pbrt"][0]
-            for it in a.pbrt_iterations:
-                out = Path(tmp) / f"{name}-pbrt-{it}.exr"
-                t = run_pbrt_timed(pbrt_bin, s["pbrt"], it, 200_000, 2, out)
-                curve.append({"iterations": it, **t, "cpu2": t["cpu_seconds"] / 2, "loadavg": os.getloadavg()[0],
-                              **metrics(read_rgb(out), ref)})
-                print(f"{name} pbrt {it} iterations: {t['seconds']:.1f} s, RMSE {curve[-1]['rmse']:.4f}", flush=True)
+            curve = measured_curve(result, name, a.extend, "--extend")
+            curve += pbrt_ladder(pbrt_bin, name, table[name], read_rgb(table[name]["ref"]), a.pbrt_iterations, tmp)
+            got = result["scenes"][name]
             curve.sort(key=lambda c: c["iterations"])
             for runs in got["ppmcl"].values():
                 ratios(runs, got["pbrt"], "cpu2")
@@ -285,9 +297,7 @@ def main(argv=None) -> int:
             if not Path(s[key]).is_file():
                 raise SystemExit(f"{name}: {key} file {s[key]} does not exist (see scenes/pbrt/README.md)")
         if prev is not None:
-            got = prev["scenes"].get(name, {})
-            if not got.get("pbrt_sources") or not got["pbrt_sources"][0].endswith("run here"):
-                raise SystemExit(f"--pbrt-from {a.pbrt_from}: no pbrt curve run there for {name}")
+            measured_curve(prev, name, a.pbrt_from, "--pbrt-from")
         elif not pbrt_bin and not Path(s["curves"][0]).is_file():
             raise SystemExit(f"{name}: no pbrt binary and no curve {s['curves'][0]}")
     from bench import machine_info
@@ -306,17 +316,11 @@ def main(argv=None) -> int:
                           f"RMSE {r['rmse']:.4f}, lum {r['rmse_luminance']:.4f}, relMSE {r['relmse']:.4f}", flush=True)
             curves, sources = [], []
             if pbrt_bin:
-                curve = []
-                for it in iters:
-                    out = Path(tmp) / f"{name}-pbrt-{it}.exr"
-                    t = run_pbrt_timed(pbrt_bin, s["pbrt"], it, 200_000, 2, out)
-                    curve.append({"iterations": it, **t, "cpu2": t["cpu_seconds"] / 2, "loadavg": os.getloadavg()[0],
-                                  **metrics(read_rgb(out), s["ref_img"])})
-                    print(f"{name} pbrt {it} iterations: {t['seconds']:.1f} s, RMSE {curve[-1]['rmse']:.4f}", flush=True)
+                curve = pbrt_ladder(pbrt_bin, name, s, s["ref_img"], iters, Path(tmp))
                 curves.append(curve)
                 sources.append(f"{Path(s['pbrt']).name}, run here")
             elif prev is not None:
-                curves.append(prev["scenes"][name]["pbrt"][0])
+                curves.append(measured_curve(prev, name, a.pbrt_from, "--pbrt-from"))
                 sources.append(f"{Path(s['pbrt']).name}, run here ({a.pbrt_from.name})")
             measured = pbrt_bin or prev is not None
             for path in s["curves"]:           # the shipped curves (another radius, say) count too
