@@ -229,6 +229,7 @@ def make_payload(r: Renderer, threads: dict | None = None) -> dict:
     image's, and the sensors' with their pilot, as ``SensorStats.initial_arrays``: a worker runs no
     pilot of its own), the host's version and source digest, and a key (a hash of all of it) for
     the worker's cache."""
+    refuse_unsplittable(r.options)
     host = socket.gethostname()
     scene = replace(r.scene, path=f"{host}:{r.scene.path} (parsed on the host)", files=[])
     o = worker_options(r.options)
@@ -421,14 +422,18 @@ class ClusterRenderer(Renderer):
         bad = resume_conflicts(asdict(r.options), options)
         if bad:
             raise OptionError("attach: these options shape the passes: " + "; ".join(bad))
-        refuse_unsplittable(r.options)
+        # 'auto' chose the adaptive radius, and no block has changed a radius yet: so far the render
+        # is the non-adaptive one, which the cluster can split, so it goes on without
+        auto_off = bool(r.options.adaptive_radius and getattr(r, "adaptive_auto", False)
+                        and not np.any(r.state.scale != 1.0))
+        o = r.options.replace(adaptive_radius=False) if auto_off else r.options
+        refuse_unsplittable(o)
         self = cls.__new__(cls)
         self.__dict__.update(r.__dict__)
-        if options:
-            self.options = r.options.replace(**options)
-        if state is not None:
-            self.progressive = Progressive(state, r.progressive.schedule, r.progressive.alpha,
-                                           r.progressive.alpha_laplacian)
+        self.options = o.replace(**options) if options else o
+        if state is not None or auto_off:        # a new Progressive: r's is left as it was
+            self.progressive = Progressive(r.progressive.state if state is None else state, r.progressive.schedule,
+                                           r.progressive.alpha, r.progressive.alpha_laplacian)
         if r.sensors is not None:                # the sensors read this renderer's options
             if state is not None and sensor_state is None:
                 raise OptionError("attach: a scene with sensors needs sensor_state beside state (the sensors' "
@@ -642,6 +647,8 @@ def render(scene, output=None, device=None, *, cluster, checkpoint=None, referen
     parse_cluster(cluster)
     sc = scene if isinstance(scene, Scene) else load_scene(scene)
     o = from_sources(sc.render_settings, sc.path, **options)
+    if o.adaptive_radius is None:                # 'auto': a cluster cannot split the adaptive radius
+        o = o.replace(adaptive_radius=False)
     refuse_unsplittable(o)
     files = OutputSet.for_output(output, checkpoint) if output is not None else None
     if files is not None:

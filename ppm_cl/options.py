@@ -40,6 +40,8 @@ SENSOR_DIRECT = ("shadow-rays", "photons")
 DIRECT_LIGHT = ("photons", "rays")
 
 MODES = ("sppm", "ppm")
+#: The value of a "switch" option (a bool or this) that lets the option decide from the others.
+AUTO = "auto"
 #: Where in its pixel each pass's eye ray starts (sppm): "independent" (a new uniform point every
 #: pass) or "sobol" (the pixel's Owen-scrambled Sobol (0,2)-sequence, point j - 1 at pass j: each
 #: point uniform, the passes stratified; cl/rng.h, pixel_sobol).
@@ -108,6 +110,11 @@ def _coerce(kind: str, v: Any) -> Any:
         if isinstance(v, str) and v.lower() in ("true", "false", "1", "0", "yes", "no"):
             return v.lower() in ("true", "1", "yes")
         return v if isinstance(v, bool) else "expected true or false"
+    if kind == "switch":                # a bool, or "auto" (None): the option decides from the others
+        if isinstance(v, str) and v.lower() == AUTO:
+            return None
+        v = _coerce("bool", v)
+        return v if isinstance(v, bool) else "expected true, false or 'auto'"
     if kind == "str":
         return v if isinstance(v, str) else "expected a string"
     if kind == "resolution":
@@ -123,12 +130,14 @@ def _coerce(kind: str, v: Any) -> Any:
 
 def option(default: Any, help: str, *, kind: str, unit: str | None = None, choices: tuple | None = None,
            aliases: dict | None = None, resume: bool = False, check: Callable[[Any], str | None] | None = None,
-           old_names: tuple = (), flag: str | None = None, cli: bool = True, group: str = "render"):
+           old_names: tuple = (), flag: str | None = None, cli: bool = True, group: str = "render",
+           shown_default: str | None = None):
     """A :class:`RenderOptions` field with its table row in ``metadata``. ``check(value)`` returns
     why a value is refused (or None); ``aliases`` maps accepted spellings to choices; ``resume``:
-    may differ from the checkpoint's value on ``--resume``."""
+    may differ from the checkpoint's value on ``--resume``; ``shown_default``: what ``--help`` prints
+    for a None default (``none`` unless given)."""
     meta = dict(help=help, kind=kind, unit=unit, choices=choices, aliases=aliases or {}, resume=resume,
-                check=check, old_names=old_names, flag=flag, cli=cli, group=group)
+                check=check, old_names=old_names, flag=flag, cli=cli, group=group, shown_default=shown_default)
     if isinstance(default, list):
         return field(default_factory=lambda: list(default), metadata=meta)
     return field(default=default, metadata=meta)
@@ -238,10 +247,13 @@ class RenderOptions:
     alpha: float = option(2.0 / 3.0, "radius schedule exponent alpha", kind="float", check=_open_unit)
     radius: float | None = option(None, "initial radius (default: from radius_photons)", kind="float",
                                   unit="scene units", check=_positive)
-    adaptive_radius: bool = option(False, "per-pixel radius scale s in [1/4, 2] times the global schedule, set after "
-                                   "each block of block_passes passes from the pixel's estimated bias^2/variance "
-                                   "balance (docs/error-framework.md, 'Adaptive radius'; global schedule only)",
-                                   kind="bool")
+    adaptive_radius: bool | None = option(None, "per-pixel radius scale s in [1/4, 2] times the global schedule, "
+                                          "set after each block of block_passes passes from the pixel's estimated "
+                                          "bias^2/variance balance (docs/error-framework.md, 'Adaptive radius'); "
+                                          "auto: on wherever it applies (an image, the global schedule and the "
+                                          "error estimate; off with --cluster, which cannot split it): it lowered "
+                                          "the RMSE at equal time on every shipped scene measured "
+                                          "(docs/validation.md)", kind="switch", shown_default=AUTO)
     guided_emission: bool = option(False, "learn each light's share of the photons from its photons' second moment "
                                    "at the hitpoints, after each block of block_passes passes, frozen within the "
                                    "next; each photon weighs power share / probability, so passes stay unbiased "
@@ -321,6 +333,26 @@ class RenderOptions:
         return self.edge_rays > 0 and self.mode == "sppm" and not self.no_image
 
     @property
+    def adaptive_radius_conflict(self) -> str | None:
+        """Why the adaptive radius cannot apply to this render (None: it can)."""
+        if self.radius_schedule != "global":
+            return "radius_schedule = 'per-pixel' shrinks each pixel's radius its own way"
+        if not self.estimate_error:
+            return "estimate_error = false: the rule needs the Laplacian and the variance"
+        if self.no_image:
+            return "image = false: the rule scales the image's radii (the sensors' stay on the global schedule)"
+        return None
+
+    def resolved(self) -> "RenderOptions":
+        """These options with every 'auto' (None) switch decided: ``adaptive_radius`` on wherever
+        it applies (:attr:`adaptive_radius_conflict`). The renderer keeps the resolved options, so
+        a checkpoint records what the render did and a resume cannot change it. (A cluster render
+        resolves 'auto' to off first: ``ppm_cl.cluster.splittable``.)"""
+        if self.adaptive_radius is None:
+            return self.replace(adaptive_radius=self.adaptive_radius_conflict is None)
+        return self
+
+    @property
     def pass_cap(self) -> float:
         """``passes``, or 64 without an error target; with a target only ``max_time`` or an
         explicit ``passes`` caps the render."""
@@ -352,11 +384,9 @@ class RenderOptions:
         if self.error is not None and not self.estimate_error:
             raise OptionError(f"{source} error = {self.error!r}: a target needs the error estimate "
                               f"(estimate_error = true)")
-        if self.adaptive_radius and (self.radius_schedule != "global" or not self.estimate_error):
-            why = ("radius_schedule = 'per-pixel' shrinks each pixel's radius its own way" if self.radius_schedule != "global"
-                   else "estimate_error = false: the rule needs the Laplacian and the variance")
-            raise OptionError(f"{source} adaptive_radius = true: {why}; it scales the global schedule from the error "
-                              f"estimate")
+        if self.adaptive_radius and (why := self.adaptive_radius_conflict) is not None:
+            raise OptionError(f"{source} adaptive_radius = true: {why}; it scales the global schedule from the "
+                              f"image's error estimate (leave it 'auto' to have it wherever it applies)")
         if self.guided_emission and (self.no_image or self.target == SENSOR_TARGET):
             raise OptionError(f"{source} guided_emission = true: it learns each light's share from the image's "
                               f"hitpoints, and this render's target is its sensors (image = false or target = "
@@ -460,7 +490,7 @@ def _help(f) -> str:
         parts.append(f"[{m['unit']}]")
     if m["choices"]:
         parts.append("{" + "|".join(m["choices"]) + "}" + (f" (also {', '.join(m['aliases'])})" if m["aliases"] else ""))
-    parts.append(f"(default: {'none' if d is None else d})")
+    parts.append(f"(default: {(m['shown_default'] or 'none') if d is None else d})")
     return " ".join(parts).replace("%", "%%")
 
 
@@ -476,7 +506,7 @@ def add_arguments(parser) -> None:
         g = groups.get(m["group"]) or groups.setdefault(m["group"], parser.add_argument_group(f"{m['group']} options"))
         flags = list(dict.fromkeys([flag_of(f.name), "--" + f.name.replace("_", "-")]))
         kw = dict(dest=f.name, default=argparse.SUPPRESS, help=_help(f))
-        if m["kind"] == "bool":
+        if m["kind"] in ("bool", "switch"):
             g.add_argument(*flags, action=argparse.BooleanOptionalAction, **kw)
         elif m["kind"] == "probes":
             g.add_argument(*flags, action="append", type=_arg_type("probes", f.name), metavar="X,Y", **kw)

@@ -219,9 +219,36 @@ def test_options_refuse_what_the_rule_cannot_do():
         RenderOptions(adaptive_radius=True, radius_schedule="ppm")
     with pytest.raises(OptionError, match="adaptive_radius"):
         RenderOptions(adaptive_radius=True, estimate_error=False)
+    with pytest.raises(OptionError, match="adaptive_radius"):
+        RenderOptions(adaptive_radius=True, image=False)
     from ppm_cl.cluster import refuse_unsplittable
     with pytest.raises(OptionError, match="adaptive_radius"):
         refuse_unsplittable(RenderOptions(adaptive_radius=True))
+
+
+def test_auto_adaptive_radius_is_on_wherever_it_applies():
+    """The default 'auto' (None) resolves on with an image, the global schedule and the error
+    estimate, and off (not an error) wherever an explicit true is refused; the scene file's and the
+    command line's spellings; a wrong value names the option. (Seen failing with the default back
+    at False and with the no-image case left out of the conflicts.)"""
+    import argparse
+
+    from ppm_cl.options import add_arguments
+    assert RenderOptions().adaptive_radius is None
+    assert RenderOptions().resolved().adaptive_radius is True
+    for off in (dict(radius_schedule="per-pixel"), dict(estimate_error=False), dict(image=False)):
+        o = RenderOptions(**off)
+        assert o.adaptive_radius_conflict is not None and o.resolved().adaptive_radius is False, off
+    assert RenderOptions(adaptive_radius=False).resolved().adaptive_radius is False
+    assert RenderOptions(adaptive_radius="auto").adaptive_radius is None
+    assert RenderOptions(adaptive_radius="true").adaptive_radius is True
+    with pytest.raises(OptionError, match="adaptive_radius = 'sometimes': expected true, false or 'auto'"):
+        RenderOptions(adaptive_radius="sometimes")
+    ap = argparse.ArgumentParser()
+    add_arguments(ap)
+    assert ap.parse_args(["--no-adaptive-radius"]).adaptive_radius is False
+    assert not hasattr(ap.parse_args([]), "adaptive_radius")                  # not given: the table's auto
+    assert "(default: auto)" in " ".join(ap.format_help().split())
 
 
 def test_adaptive_render_bias_corrected_value_within_the_bound_at_the_nominal_rate():

@@ -396,14 +396,18 @@ def test_mean_error_flagged_pixels_count_at_their_bound():
     assert mean_error_estimate(arr, flagged=np.zeros(P, bool)).upper == base.upper
 
 
-@pytest.mark.parametrize("pixel_sampling", ["independent", "sobol"])
-def test_mean_error_flagged_on_the_cornell_box(device, pixel_sampling):
+@pytest.mark.parametrize("pixel_sampling, adaptive", [("independent", False), ("sobol", False), ("sobol", True)])
+def test_mean_error_flagged_on_the_cornell_box(device, pixel_sampling, adaptive):
     """cornell-diffuse at 64x48, 48 passes of 50k photons, seed 6, against the shipped Mitsuba
-    reference. With independent pixel samples its 4 % flagged pixels (edges, light leaks) carry an
-    error the bias model misses, and the actual mean relative error is above ``upper`` without the
-    flagged allowance (measured actual / upper 1.038) and below it with (0.971). With the Sobol
-    pixel samples (the default) the edges' pixel-sampling error is much smaller and the actual error
-    is below ``upper`` already without the allowance (measured 0.937; with it 0.881)."""
+    reference. Without the adaptive radius: with independent pixel samples its 4 % flagged pixels
+    (edges, light leaks) carry an error the bias model misses, and the actual mean relative error is
+    above ``upper`` without the flagged allowance (measured actual / upper 1.038) and below it with
+    (0.971). With the Sobol pixel samples the edges' pixel-sampling error is much smaller and the
+    actual error is below ``upper`` already without the allowance (measured 0.937; with it 0.881).
+    With the adaptive radius (the default, ``auto``) the actual error is lower (0.0504 against
+    0.0562) and the bound more conservative, by design: the rule raises |B|/E, and |B| + E covers
+    more as it grows (docs/validation.md section 10): measured upper / actual 1.18 with the
+    allowance, so its "not useless" limit is 1.25 instead of 1.15."""
     from ppm_cl.outputs import blind_pixels
     from ppm_cl.render import Renderer
     from ppm_cl.validation import references
@@ -412,7 +416,7 @@ def test_mean_error_flagged_on_the_cornell_box(device, pixel_sampling):
     scene = Path(__file__).resolve().parents[1] / "scenes" / "cornell-diffuse.toml"
     L, _, _ = references.load_reference(references.shipped_reference(scene, res), scene, res)
     r = Renderer("scenes/cornell-diffuse.toml", device=device, passes=48, photons_per_pass=50_000, resolution=res,
-                 seed=6, photon_slots=16, pixel_sampling=pixel_sampling, **PHOTON_DIRECT)
+                 seed=6, photon_slots=16, pixel_sampling=pixel_sampling, adaptive_radius=adaptive, **PHOTON_DIRECT)
     for _ in range(48):
         rec = r.step()
     est = r.estimate(luminance_only=True)
@@ -425,7 +429,7 @@ def test_mean_error_flagged_on_the_cornell_box(device, pixel_sampling):
         assert actual > without.upper and actual < with_.upper, (actual, without.upper, with_.upper)
     else:
         assert actual < without.upper < with_.upper, (actual, without.upper, with_.upper)
-    assert with_.upper < 1.15 * actual                        # conservative, not useless
+    assert with_.upper < (1.25 if adaptive else 1.15) * actual    # conservative, not useless
     assert rec["mean_error"]["flagged"] > 0                   # the log record uses them too
 
 
