@@ -8,11 +8,12 @@ metadata and log records in :mod:`.outputs`, checkpoints in :mod:`.checkpoint`.
 """
 from __future__ import annotations
 
+
 import importlib
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import fields
+from dataclasses import fields, replace
 from functools import cached_property
 
 import numpy as np
@@ -206,9 +207,10 @@ class Renderer:
         adapt = None
         if o.adaptive_radius:
             from .adaptive import RadiusAdaptation
+            # its footprint (an eye pass at the pixel centres) comes before the first block's last
+            # pass (run_pass): a render that ends sooner, the 1-pass first image, never traces it
             adapt = RadiusAdaptation(self.radiance_kernel.k2, o.block_passes, o.alpha, shape=(self.height, self.width),
-                                     dilate=self.flag_dilation,
-                                     footprint=None if o.no_image else self.centre_footprint())
+                                     dilate=self.flag_dilation)
         self.progressive = Progressive(state, o.radius_schedule, o.alpha, o.alpha_laplacian, adapt)
         if o.edge_rays_on and state.edge.any():     # a resumed render: the current block's marks
             self.group.set_edge_pixels(state.edge > 0)
@@ -413,6 +415,11 @@ class Renderer:
         :mod:`.cluster`). Returns the pass's radii and the host seconds of the update."""
         o, st = self.options, self.state
         j = st.passes + 1
+        adapt = self.progressive.adapt
+        if adapt is not None and adapt.footprint is None and not o.no_image and adapt.block_end(j):
+            # the adaptive radius' pixel footprint, first needed at this pass's end: traced before
+            # this pass's eye rays, whose hitpoints the rest of the pass reads on the device
+            self.progressive.adapt = replace(adapt, footprint=self.centre_footprint())
         new_eye = True
         if o.no_image:                          # sensors only: no eye pass, no image gather
             P = self.width * self.height

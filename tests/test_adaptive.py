@@ -277,3 +277,25 @@ def test_adaptive_render_bias_corrected_value_within_the_bound_at_the_nominal_ra
         centred = np.mean(np.abs(d - est.bias[:, 3]) <= est.noise[:, 3])
         assert abs(centred - c) <= 0.03, f"{c}: centred coverage {centred:.3f}"
         assert np.mean(np.abs(d) <= est.bound[:, 3]) >= centred - 1e-12
+
+
+def test_the_footprint_is_traced_only_before_the_first_block_end(monkeypatch):
+    """The grown discs' limit needs each pixel's footprint, an extra eye pass at the pixel centres
+    (~50-150 ms at 512x384): a render is built without it (the 1-pass first image never pays it),
+    and it is traced once, at the start of the first block's last pass, before that pass's own
+    eye rays. (Seen failing with the footprint traced in the constructor again: 1 call before
+    any pass.) Bit-identity with the constructor-time footprint was checked on ring,
+    fail-caustic, cornell-caustics and ppm-mode cornell-diffuse (64x48, 24 passes)."""
+    from ppm_cl.render import Renderer
+    calls = []
+    real = Renderer.centre_footprint
+    monkeypatch.setattr(Renderer, "centre_footprint", lambda self: calls.append(self.state.passes) or real(self))
+    r = Renderer("scenes/fail-caustic.toml", resolution=(32, 32), photons_per_pass=5000, passes=12, block_passes=4,
+                 seed=2)
+    assert r.progressive.adapt is not None and calls == []
+    r.step(record=False)
+    assert calls == []
+    for _ in range(11):
+        r.step(record=False)
+    assert calls == [3]                        # before pass 4, the first block's last
+    assert r.progressive.adapt.footprint is not None and np.any(r.state.scale != 1.0)
