@@ -27,7 +27,9 @@ of one pass per disc on average (``ppm_cl.constants`` says why).
 Where the second-order model fails (the curvature flag, its ratio taken against the photon part
 alone: ``estimate(..., curvature_of="photons")``, because a caustic edge on top of direct light is as
 sharp as one on a dark floor; on fail-caustic the ratio against the whole sample, halved there by
-the direct light, left most of its caustic's sides unflagged) the scale is the fixed ``ADAPTIVE_EDGE_SCALE``, and no grown disc may
+the direct light, left most of its caustic's sides unflagged) the scale is the fixed ``ADAPTIVE_EDGE_SCALE``
+(the first-order balance bias^2 = variance, ``s = (V / B^2)^(1/4)``, at the edges' measured B^2 / V;
+per-pixel estimates of the first-order bias were measured and lost: docs/validation.md), and no grown disc may
 reach a flagged pixel: ``s <= max(1, d w / R)``, d the pixels to the nearest flagged one, w the
 pixel's world length at its centre hitpoint (:func:`pixel_footprint`), R the next block's first
 global radius.
@@ -179,7 +181,8 @@ class RadiusAdaptation:
         # Where the second-order model fails (edges, caustic outlines: ErrorEstimate.flagged) the bias
         # is first order in R and the Laplacian, smoothed over its larger disc, underestimates it
         # (docs/validation.md): there the radius shrinks by a fixed ADAPTIVE_EDGE_SCALE (never
-        # below the photon floor), which halves a first-order bias for 4x the variance.
+        # below the photon floor): with b ~ s and variance ~ 1/s^2 the MSE is least where bias^2 =
+        # variance, s = (V / B^2)^(1/4), 0.55-0.64 at the measured edges (ppm_cl.constants).
         flagged = estimate(prog.view(luminance_only=True), self.k2, curvature_of="photons").flagged(
             self.shape, dilate=self.dilate)
         s = np.where(flagged, np.maximum(lower, self.edge_scale), s)

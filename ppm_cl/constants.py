@@ -155,9 +155,15 @@ ADAPTIVE_MIN_PHOTONS = 8.0
 ADAPTIVE_LAPLACIAN_T = 2.0
 #: Where the bias model fails (ErrorEstimate.flagged: edges, caustic outlines; the bias is first
 #: order in R there and larger than the Laplacian says) the scale is this (or the photon floor).
-#: On fail-caustic (64 x 64, 50k photons, 64 passes) the image's squared error was 0.98 / 0.78 /
-#: 0.71 / 0.77 of the non-adaptive render's for 1, 0.7, 0.5 and the photon floor (~1/4) there.
-ADAPTIVE_EDGE_SCALE = 0.5
+#: With a first-order bias (b ~ s) and the variance ~ 1/s^2 the MSE is least where bias^2 =
+#: variance, at s = (V / B^2)^(1/4) from the flagged pixels' variance V and squared bias B^2 at
+#: s = 1: measured on the non-adaptive renders (64 x 64 / 64 x 48, 50k photons, 64 passes, seeds
+#: 1-3) 0.55 on fail-caustic (B^2 / V = 10.5) and 0.64 on ring (6.0). The image's squared error,
+#: as a fraction of the non-adaptive render's, with the edge scale 1 / 0.85 / 0.7 / 0.6 / 0.5 /
+#: 0.35: fail-caustic 0.92 / 0.81 / 0.73 / 0.69 / 0.69 / 0.82, ring 1.00 / 0.59 / 0.38 / 0.40 /
+#: 0.59 / 1.02, cornell-caustics 0.80 / 0.80 / 0.81 / 0.81 / 0.81 / 0.82 (docs/validation.md,
+#: section 10). No per-pixel estimate of the first-order bias did better (same section).
+ADAPTIVE_EDGE_SCALE = 0.6
 
 #: Guided emission (ppm_cl.guided, ``guided_emission``): this fraction of every block's photons is
 #: emitted in proportion to power whatever was learnt (the defensive floor: a light the learning

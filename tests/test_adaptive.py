@@ -97,7 +97,7 @@ def test_rule_moves_the_right_way_and_clamps():
        edge): shrinks, to the balance s^6 = c H / (2 n b^2 A^2) = 0.5 after pass 24 (0.4 < s < 0.75);
     2. the same with 10 photons per disc per pass: the photon floor sqrt(8 / 10) = 0.89 holds it;
     3. a sharp feature (DL = 200: curvature ratio ~ 1.1 > 3 %, the bias model's flag): the fixed
-       edge scale 1/2.
+       edge scale (ADAPTIVE_EDGE_SCALE).
     The Laplacian's noise (sigma_D = 0.05) keeps its t-statistic far from the dead zone for 1-3."""
     n = 64
     kinds = np.repeat(np.arange(4), n)
@@ -117,6 +117,27 @@ def test_rule_moves_the_right_way_and_clamps():
     assert np.allclose(s[kinds == 3], ADAPTIVE_EDGE_SCALE)
     # the sums carry the radii actually used (the bias, the paired samples and the bound read them)
     assert np.allclose(px.state.s_r2, px.r2_used, rtol=1e-12)
+
+
+def test_edge_scale_is_the_first_order_balance_of_the_measured_edges():
+    """At the flagged pixels the bias is first order in the radius (b ~ s) and the variance ~ 1/s^2,
+    so over the pixels at the edge scale MSE(s) = B^2 s^2 + V / s^2, least at s = (V / B^2)^(1/4)
+    (bias^2 = variance there), B^2 and V those pixels' squared bias and variance at s = 1. Measured
+    on the non-adaptive renders (64 passes of 50k photons, seeds 1-3, the pixels the rule sets to the
+    edge scale): B^2 / V = 10.5 on fail-caustic and 6.0 on ring, optima 0.55 and 0.64. The edge
+    scale lies between them and is within 2 % of each scene's least model MSE (the 1/2 it replaced
+    was 12 % over on ring: measured, ring's squared error 0.59 of the non-adaptive one at 1/2 and
+    0.40 at 0.6, fail-caustic's 0.69 at both; docs/validation.md, section 10). A grid search
+    checks the closed-form optimum."""
+    s_grid = np.exp(np.linspace(np.log(0.1), np.log(2.0), 20001))
+    optima = []
+    for ratio in (10.5, 6.0):                                  # B^2 / V: fail-caustic, ring
+        mse = lambda s: ratio * s ** 2 + 1.0 / s ** 2          # noqa: E731  (V = 1)
+        best = s_grid[np.argmin(mse(s_grid))]
+        assert best == pytest.approx(ratio ** -0.25, rel=1e-3)
+        optima.append(best)
+        assert mse(ADAPTIVE_EDGE_SCALE) <= 1.02 * mse(best)
+    assert min(optima) <= ADAPTIVE_EDGE_SCALE <= max(optima)
 
 
 def test_grown_discs_stay_clear_of_the_flagged_pixels():
@@ -149,7 +170,7 @@ def test_edge_flag_reads_the_photon_part():
     """A sharp photon feature under bright direct light: photon part L = 2 with DL = 100 (curvature
     ratio 1/2 k2 R_lap^2 DL / L ~ 15 % of the photon part, an edge), plus 20 of direct light that
     does not go through the radius (against L + 20 the ratio is ~1.4 %, under the flag's 3 %). The
-    rule flags it and sets the edge scale 1/2; read against the whole sample the flag misses it and
+    rule flags it and sets the edge scale (0.6); read against the whole sample the flag misses it and
     the balance takes it to the photon floor sqrt(8 / 50) = 0.4 instead."""
     from ppm_cl.estimate import estimate
     P = 64
