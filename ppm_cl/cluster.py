@@ -113,7 +113,9 @@ def refuse_unsplittable(o: RenderOptions) -> None:
     photon counts of every pass before j, so pass j cannot start before pass j - 1 is merged.
     (The sensors always use the global schedule: they split like the image.) The adaptive radius
     cannot either: each block's scale comes from the merged blocks before it; nor guided emission
-    (ppm_cl.guided), whose light selection is learnt from the block before."""
+    (ppm_cl.guided), whose light selection is learnt from the block before. What is left 'auto' is
+    not refused: a cluster render turns it off (:meth:`RenderOptions.splittable`)."""
+    o = o.splittable()
     if o.guided_emission:
         raise OptionError("--cluster with guided_emission = true: each block's light selection is learnt from the "
                           "last pass of the block before it, so blocks cannot run ahead on the workers; render "
@@ -422,11 +424,16 @@ class ClusterRenderer(Renderer):
         bad = resume_conflicts(asdict(r.options), options)
         if bad:
             raise OptionError("attach: these options shape the passes: " + "; ".join(bad))
-        # 'auto' chose the adaptive radius, and no block has changed a radius yet: so far the render
-        # is the non-adaptive one, which the cluster can split, so it goes on without
-        auto_off = bool(r.options.adaptive_radius and getattr(r, "adaptive_auto", False)
-                        and not np.any(r.state.scale != 1.0))
-        o = r.options.replace(adaptive_radius=False) if auto_off else r.options
+        # what 'auto' turned on and a cluster cannot split, while no block has used it yet (no radius
+        # scaled, no edge pixel marked): so far the render is the one without it, so it goes on without
+        auto = getattr(r, "auto_options", ())
+        off = {}
+        if r.options.adaptive_radius and "adaptive_radius" in auto and not np.any(r.state.scale != 1.0):
+            off["adaptive_radius"] = False
+        if r.options.edge_rays_on and "edge_rays" in auto and not np.any(r.state.edge):
+            off["edge_rays"] = 0
+        auto_off = "adaptive_radius" in off
+        o = r.options.replace(**off) if off else r.options
         refuse_unsplittable(o)
         self = cls.__new__(cls)
         self.__dict__.update(r.__dict__)
@@ -646,9 +653,7 @@ def render(scene, output=None, device=None, *, cluster, checkpoint=None, referen
     from .scene.types import Scene
     parse_cluster(cluster)
     sc = scene if isinstance(scene, Scene) else load_scene(scene)
-    o = from_sources(sc.render_settings, sc.path, **options)
-    if o.adaptive_radius is None:                # 'auto': a cluster cannot split the adaptive radius
-        o = o.replace(adaptive_radius=False)
+    o = from_sources(sc.render_settings, sc.path, **options).splittable()   # 'auto': off what blocks cannot split
     refuse_unsplittable(o)
     files = OutputSet.for_output(output, checkpoint) if output is not None else None
     if files is not None:

@@ -164,6 +164,12 @@ ADAPTIVE_LAPLACIAN_T = 2.0
 #: 0.59 / 1.02, cornell-caustics 0.80 / 0.80 / 0.81 / 0.81 / 0.81 / 0.82 (docs/validation.md,
 #: section 10). No per-pixel estimate of the first-order bias did better (same section).
 ADAPTIVE_EDGE_SCALE = 0.6
+#: ``edge_rays = auto``: this many extra emission-only eye rays per pass in the marked pixels
+#: (ppm_cl/footprint.py), wherever they apply. cornell-caustics (64x48, 20k photons a pass, 128
+#: passes) gained the same with 16 as with 4 (−23 % and −18 % RMSE over every pixel, seeds 1 and 2);
+#: the marked pixels are under 1 % of the image, so their cost is not measurable per pass
+#: (docs/validation.md section 9).
+EDGE_RAYS_AUTO = 4
 
 #: Guided emission (ppm_cl.guided, ``guided_emission``): this fraction of every block's photons is
 #: emitted in proportion to power whatever was learnt (the defensive floor: a light the learning

@@ -23,7 +23,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from typing import Any, Callable
 
 from . import smoothing
-from .constants import GUIDED_FLOOR, GUIDED_MAX_BINS
+from .constants import EDGE_RAYS_AUTO, GUIDED_FLOOR, GUIDED_MAX_BINS
 from .errors import PpmClError
 from .estimate import CHANNELS, METRICS, SAMPLES
 from .progressive import SCHEDULE_ALIASES, SCHEDULES
@@ -40,7 +40,8 @@ SENSOR_DIRECT = ("shadow-rays", "photons")
 DIRECT_LIGHT = ("photons", "rays")
 
 MODES = ("sppm", "ppm")
-#: The value of a "switch" option (a bool or this) that lets the option decide from the others.
+#: The value of a "switch" (a bool) or "count" (a whole number) option that lets it decide from the
+#: others (RenderOptions.resolved).
 AUTO = "auto"
 #: Where in its pixel each pass's eye ray starts (sppm): "independent" (a new uniform point every
 #: pass) or "sobol" (the pixel's Owen-scrambled Sobol (0,2)-sequence, point j - 1 at pass j: each
@@ -110,11 +111,13 @@ def _coerce(kind: str, v: Any) -> Any:
         if isinstance(v, str) and v.lower() in ("true", "false", "1", "0", "yes", "no"):
             return v.lower() in ("true", "1", "yes")
         return v if isinstance(v, bool) else "expected true or false"
-    if kind == "switch":                # a bool, or "auto" (None): the option decides from the others
+    if kind in ("switch", "count"):     # a bool / a whole number, or "auto" (None): decided from the others
         if isinstance(v, str) and v.lower() == AUTO:
             return None
-        v = _coerce("bool", v)
-        return v if isinstance(v, bool) else "expected true, false or 'auto'"
+        v = _coerce("bool" if kind == "switch" else "int", v)
+        if isinstance(v, str):
+            return "expected true, false or 'auto'" if kind == "switch" else "expected a whole number or 'auto'"
+        return v
     if kind == "str":
         return v if isinstance(v, str) else "expected a string"
     if kind == "resolution":
@@ -219,11 +222,13 @@ class RenderOptions:
     pixel_sampling: str = option("sobol", "sppm: where each pass's eye ray starts in its pixel: independent "
                                  "(uniform, new every pass) or sobol (the pixel's scrambled Sobol sequence across "
                                  "passes: stratified, each point still uniform)", kind="str", choices=PIXEL_SAMPLINGS)
-    edge_rays: int = option(0, "sppm: extra eye rays per pass, for the emission they see only, in the pixels where "
-                            "the emission seen (an emitter's outline, directly or through mirror and glass) is "
-                            "at least a quarter of the pixel's per-pass variance, chosen after each block of "
-                            "block_passes passes (ppm_cl/footprint.py); 0: off", kind="int", unit="rays",
-                            check=_at_least(0))
+    edge_rays: int | None = option(None, "sppm: extra eye rays per pass, for the emission they see only, in the "
+                                   "pixels where the emission seen (an emitter's outline, directly or through "
+                                   "mirror and glass) is at least a quarter of the pixel's per-pass variance, "
+                                   "chosen after each block of block_passes passes (ppm_cl/footprint.py); 0: off; "
+                                   f"auto: {EDGE_RAYS_AUTO} wherever they apply (sppm with an image; off with "
+                                   "--cluster, which cannot split them)", kind="count", unit="rays",
+                                   check=_at_least(0), shown_default=AUTO)
     seed: int = option(1, "random seed (the kernels' counter-based RNG key)", kind="int",
                        check=lambda v: None if 0 <= v < 2**32 else
                        "must be an integer in [0, 2**32 - 1] (the kernels' RNG key is 32-bit)")
@@ -328,9 +333,14 @@ class RenderOptions:
         return not self.image
 
     @property
+    def edge_rays_apply(self) -> bool:
+        """Whether edge rays can apply: ``sppm`` with an image."""
+        return self.mode == "sppm" and not self.no_image
+
+    @property
     def edge_rays_on(self) -> bool:
-        """Whether the eye pass traces edge rays: ``edge_rays`` > 0 in ``sppm`` with an image."""
-        return self.edge_rays > 0 and self.mode == "sppm" and not self.no_image
+        """Whether the eye pass traces edge rays: ``edge_rays`` > 0 (or 'auto') where they apply."""
+        return (EDGE_RAYS_AUTO if self.edge_rays is None else self.edge_rays) > 0 and self.edge_rays_apply
 
     @property
     def adaptive_radius_conflict(self) -> str | None:
@@ -343,14 +353,28 @@ class RenderOptions:
             return "image = false: the rule scales the image's radii (the sensors' stay on the global schedule)"
         return None
 
+    def auto_names(self) -> tuple[str, ...]:
+        """The options left 'auto' (None) here."""
+        return tuple(n for n in AUTO_OPTIONS if getattr(self, n) is None)
+
     def resolved(self) -> "RenderOptions":
-        """These options with every 'auto' (None) switch decided: ``adaptive_radius`` on wherever
-        it applies (:attr:`adaptive_radius_conflict`). The renderer keeps the resolved options, so
-        a checkpoint records what the render did and a resume cannot change it. (A cluster render
-        resolves 'auto' to off first: ``ppm_cl.cluster.splittable``.)"""
+        """These options with every 'auto' (None) decided: ``adaptive_radius`` on wherever it
+        applies (:attr:`adaptive_radius_conflict`), ``edge_rays`` ``EDGE_RAYS_AUTO`` wherever they
+        apply (:attr:`edge_rays_apply`), else 0. The renderer keeps the resolved options, so a
+        checkpoint records what the render did and a resume cannot change it. (A cluster render
+        resolves them to off first: :meth:`splittable`.)"""
+        kw = {}
         if self.adaptive_radius is None:
-            return self.replace(adaptive_radius=self.adaptive_radius_conflict is None)
-        return self
+            kw["adaptive_radius"] = self.adaptive_radius_conflict is None
+        if self.edge_rays is None:
+            kw["edge_rays"] = EDGE_RAYS_AUTO if self.edge_rays_apply else 0
+        return self.replace(**kw) if kw else self
+
+    def splittable(self) -> "RenderOptions":
+        """These options with what 'auto' would turn on and a cluster cannot split (each block
+        of the adaptive radius and of the edge rays depends on the merged blocks before it) off."""
+        kw = {k: v for k, v in (("adaptive_radius", False), ("edge_rays", 0)) if getattr(self, k) is None}
+        return self.replace(**kw) if kw else self
 
     @property
     def pass_cap(self) -> float:
@@ -407,6 +431,8 @@ class RenderOptions:
 
 
 OPTIONS = {f.name: f for f in fields(RenderOptions)}
+#: The options that may be 'auto' (their kind "switch" or "count").
+AUTO_OPTIONS = tuple(n for n, f in OPTIONS.items() if f.metadata["kind"] in ("switch", "count"))
 OLD_NAMES = {old: f.name for f in OPTIONS.values() for old in f.metadata["old_names"]}
 
 
@@ -446,7 +472,7 @@ def check_value(name: str, value: Any, source: str = "render option") -> Any:
                 + (f" (did you mean {hint[0]!r}?)" if hint else ""))
     elif m["kind"] == "str":
         bad("expected a string")
-    if m["check"] is not None and (why := m["check"](v)) is not None:
+    if v is not None and m["check"] is not None and (why := m["check"](v)) is not None:   # None: 'auto'
         bad(why)
     return v
 

@@ -170,9 +170,9 @@ class Renderer:
             o = from_sources(self.scene.render_settings, self.scene.path, **kw)
         else:
             o = options.replace(**kw) if kw else options.validate()
-        #: whether the adaptive radius was left to 'auto' (a cluster may still turn it off before any
-        #: block has adapted: ppm_cl.cluster.ClusterRenderer.attach)
-        self.adaptive_auto = o.adaptive_radius is None
+        #: the options left 'auto' (a cluster may still turn off what they turned on before any block
+        #: has used it: ppm_cl.cluster.ClusterRenderer.attach)
+        self.auto_options = o.auto_names()
         o = self.options = o.resolved()
         if o.resolution is not None:
             self.scene.camera.width, self.scene.camera.height = o.resolution

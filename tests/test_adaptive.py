@@ -320,3 +320,28 @@ def test_the_footprint_is_traced_only_before_the_first_block_end(monkeypatch):
         r.step(record=False)
     assert calls == [3]                        # before pass 4, the first block's last
     assert r.progressive.adapt.footprint is not None and np.any(r.state.scale != 1.0)
+
+
+def test_auto_edge_rays_where_they_apply():
+    """edge_rays 'auto' (None, the default) resolves to EDGE_RAYS_AUTO in sppm with an image and to 0
+    in ppm mode and without an image; a number or 'auto' in a scene file, the flag's value on the
+    command line, a wrong one names the option; a cluster render turns what 'auto' would turn on
+    off (RenderOptions.splittable). (Seen failing with ppm mode left out of edge_rays_apply.)"""
+    import argparse
+
+    from ppm_cl.constants import EDGE_RAYS_AUTO
+    from ppm_cl.options import add_arguments
+    assert RenderOptions().edge_rays is None and RenderOptions().resolved().edge_rays == EDGE_RAYS_AUTO
+    assert RenderOptions(mode="ppm").resolved().edge_rays == 0
+    assert RenderOptions(image=False).resolved().edge_rays == 0
+    assert RenderOptions(edge_rays="auto").edge_rays is None and RenderOptions(edge_rays=2).resolved().edge_rays == 2
+    with pytest.raises(OptionError, match="edge_rays = 'many': expected a whole number or 'auto'"):
+        RenderOptions(edge_rays="many")
+    with pytest.raises(OptionError, match="edge_rays = -1: must be >= 0"):
+        RenderOptions(edge_rays=-1)
+    o = RenderOptions().splittable()
+    assert (o.edge_rays, o.adaptive_radius) == (0, False)
+    assert RenderOptions(edge_rays=2).splittable().edge_rays == 2            # asked for: the cluster refuses it
+    ap = argparse.ArgumentParser()
+    add_arguments(ap)
+    assert ap.parse_args(["--edge-rays", "auto"]).edge_rays is None and ap.parse_args(["--edge-rays", "0"]).edge_rays == 0

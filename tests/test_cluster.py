@@ -30,12 +30,13 @@ from ppm_cl.render import Renderer  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = "scenes/smallppm.toml"
-#: adaptive_radius off: a cluster cannot split it, so the renders a cluster's are compared with are
-#: the non-adaptive ones ('auto' off; test_auto_adaptive_radius_is_off_on_a_cluster)
-SMALL = dict(resolution=(48, 36), photons_per_pass=4000, seed=5, adaptive_radius=False)
+#: adaptive_radius and edge rays off: a cluster cannot split them, so the renders a cluster's are
+#: compared with are the ones without ('auto' off; test_auto_options_are_off_on_a_cluster)
+NOT_SPLIT = dict(adaptive_radius=False, edge_rays=0)
+SMALL = dict(resolution=(48, 36), photons_per_pass=4000, seed=5, **NOT_SPLIT)
 #: An area light over a sensor grid (its direct light sampled every pass) and an image of 24x24.
 SENSORS, SENSORS_SMALL = "scenes/sensor-area.toml", dict(resolution=(24, 24), photons_per_pass=4000, seed=5,
-                                                         adaptive_radius=False)
+                                                         **NOT_SPLIT)
 CLI_SMALL = ["--resolution", "48x36", "--photons-per-pass", "4000", "--seed", "5"]
 
 
@@ -167,18 +168,19 @@ def test_equal_to_a_single_process_render_up_to_rounding(base, conn):
     assert np.allclose(est.bound, est_single.bound, rtol=1e-8, atol=1e-10)
 
 
-def test_auto_adaptive_radius_is_off_on_a_cluster(base, conn):
-    """adaptive_radius left 'auto' is on in a single process, and a cluster, which cannot split it,
-    runs without it: a renderer built with 'auto' attaches (before any block has adapted) and
-    renders the same bits as the explicitly non-adaptive renderer's serial blocks, and is itself
-    left adaptive; one whose blocks have already changed radii is refused by name. (Seen failing:
-    with attach's 'auto' hand-off removed, the first attach raised; with the scale check removed,
-    the adapted renderer attached.)"""
-    auto = {k: v for k, v in SMALL.items() if k != "adaptive_radius"}
+def test_auto_options_are_off_on_a_cluster(base, conn):
+    """adaptive_radius and edge_rays left 'auto' are on in a single process, and a cluster, which
+    cannot split them, runs without them: a renderer built with 'auto' attaches (before any block
+    has adapted or marked a pixel) and renders the same bits as the explicitly plain renderer's
+    serial blocks, and is itself left as it was; one whose blocks have already changed radii, or
+    marked edge pixels, is refused by name. (Seen failing: with attach's 'auto' hand-off removed,
+    the first attach raised; with the scale check removed, the adapted renderer attached.)"""
+    auto = {k: v for k, v in SMALL.items() if k not in NOT_SPLIT}
     r_auto = Renderer(SCENE, **auto)
     assert r_auto.options.adaptive_radius is True and r_auto.progressive.adapt is not None
+    assert r_auto.options.edge_rays == 4 and set(r_auto.auto_options) == set(NOT_SPLIT)
     r, res = on_cluster(r_auto, conn, 6, 3)
-    assert r.options.adaptive_radius is False and r.progressive.adapt is None
+    assert r.options.adaptive_radius is False and r.progressive.adapt is None and r.options.edge_rays == 0
     assert r_auto.options.adaptive_radius is True and r_auto.progressive.adapt is not None
     assert_same(r.state, serial(base, 6, 3))
     adapted = Renderer(SCENE, **auto, block_passes=2)
@@ -187,6 +189,10 @@ def test_auto_adaptive_radius_is_off_on_a_cluster(base, conn):
     assert np.any(adapted.state.scale != 1.0)
     with pytest.raises(OptionError, match="adaptive_radius"):
         cluster.ClusterRenderer.attach(adapted, conn.client)
+    marked = Renderer(SCENE, **auto, adaptive_radius=False)
+    marked.state.edge[:5] = 1.0                         # as a block end of a scene with an emitter in view
+    with pytest.raises(OptionError, match="edge_rays = 4"):
+        cluster.ClusterRenderer.attach(marked, conn.client)
 
 
 def _allowed_failures(n, dask_scheduler=None):

@@ -60,12 +60,15 @@ def test_edge_rays_mark_the_outline_and_stay_unbiased(lamp):
     passes each pixel's mean emission is its covered fraction: |mean - c| within 4.5 standard
     errors of the per-pass spread plus 1e-6 (sobol points: the per-pass spread over-states the
     mean's error, so this is loose but can fail); and on the marked pixels the per-pass variance is
-    at most 1/3 of the one-ray render's (5 rays: 1/5 or less expected; measured 0.13)."""
+    at most 1/3 of the one-ray render's (5 rays: 1/5 or less expected; measured 0.13). Without a
+    value edge_rays is 'auto': 4 here (sppm with an image)."""
     path, cov = lamp
-    r0, e0 = per_pass_emission(path, 64)
+    r0, e0 = per_pass_emission(path, 64, edge_rays=0)
     r4, e4 = per_pass_emission(path, 64, edge_rays=4)
     marked = r4.state.edge > 0
     assert not r0.state.edge.any()
+    ra, ea = per_pass_emission(path, 8)                          # 'auto': the 4-ray render's passes
+    assert ra.options.edge_rays == 4 and np.array_equal(ea, e4[:8])
     assert marked[(cov > 0.1) & (cov < 0.9)].all()
     assert not marked[(cov < 0.02) | (cov > 0.98)].any()
     for e in (e0, e4):
