@@ -218,6 +218,20 @@ __kernel void guided_planes(const int n_max, __global const uint* n_dev, __globa
     out[i + 2u * stride] = c == 2 ? v : 0.0f;
 }
 
+/* Guided emission's cost (ppm_cl/guided.py, guided_cost): counts[id] += 1 for every photon of the
+ * radiance grid (the pass's stored photons), id = row_group[e] * cells + cell (the photon pass stored
+ * its emitter row e in the position's w and its direction cell, 0 without bins, in the flux's w).
+ * Integer atomics: the counts are exact whatever the order, so reproducible. */
+__kernel void guided_cell_counts(const int n_max, __global const uint* n_dev, __global const uint* order,
+                                 __global const float4* ph, __global const int* row_group, const int cells,
+                                 __global uint* counts)
+{
+    const uint i = (uint)get_global_id(0);
+    if ((int)i >= n_max || i >= n_dev[0]) return;
+    const uint s = order[i];
+    atomic_inc(&counts[row_group[(int)ph[3u * s].w] * cells + (int)ph[3u * s + 1u].w]);
+}
+
 /* Guided emission's direction bins (ppm_cl/guided.py, guided_bins): for the sorted photon i, ids[i] =
  * its (light group, cell) index row_group[e] * cells + cell (the photon pass stored its emitter row e
  * in the position's w and its cell in the flux's w) and vals[i] = (luminance(flux) * inv_phi0)^2, the

@@ -164,6 +164,15 @@ ADAPTIVE_EDGE_SCALE = 0.5
 #: rates useless keeps GUIDED_FLOOR of its power share, so its photon weight is at most
 #: 1 / GUIDED_FLOOR and nothing it lights is starved).
 GUIDED_FLOOR = 0.25
+#: Guided emission's cost-aware rule (``guided_cost``, ppm_cl.guided): a photon of cell (g, b) costs
+#: c = 1 + GUIDED_COST_KAPPA s_gb (s: photons stored per photon emitted there) in units of an emitted
+#: photon's base cost (its emission and first segment). Measured (2 shared cores, CPU/2 clock, three
+#: renders interleaved, median of the 20 passes 18-40 outside the learning ones) as the fit
+#: t_pass = T0 + a N + b S (N emitted, S stored per pass) over headlamp 64x48 at 50k and 100k photons
+#: without guiding (S = 5.1k, 10.1k) and 50k with guided_bins = 8 (S = 39.4k): a = 176 ns, b = 655 ns,
+#: T0 ~ 0 (-0.9 ms), b / a = 3.7. On doorway and cornell-caustics the bins move S by < 16 % and the
+#: same fit is ill-conditioned (a < 0); point-plane (nothing stored) gives a = 77 ns per photon.
+GUIDED_COST_KAPPA = 3.7
 #: Guided emission with ``relative``: a pixel's weight in the learnt error is 1 / max(L, floor)^2 with
 #: the floor this fraction of the image's mean radiance (dark pixels would otherwise dominate).
 GUIDED_RELATIVE_FLOOR = 0.05

@@ -53,21 +53,34 @@ on the host: bit-reproducible. The cell weights are computed from the float32 CD
 samples with, so the weight is exactly 1/B over the probability actually used. With ``guided_bins
 = 1`` nothing of this runs and the light-only path is bit-identical to before; with n > 1 a scene with
 one light learns too (its cells).
+
+Cost (``guided_cost``; docs/error-framework.md, "Emission cost"). The rule above minimises the
+variance per photon emitted; a photon sent into nothing costs one ray segment, one sent at the
+scene is traced through its bounces, stored, sorted and gathered. With a cost c_gb per photon of
+cell (g, b) (light g with bins = 1) a pass takes time ~ sum pi_gb c_gb, and variance x time is
+least at pi_gb ~ sqrt(M_gb / c_gb) (Cauchy-Schwarz), so the rule's roots become sqrt(M_gb / c_gb),
+the floor unchanged. ``c_gb = 1 + GUIDED_COST_KAPPA s_gb``, s_gb the photons stored per photon
+emitted in that cell, summed over the learning passes: the stored ones counted per (light, cell)
+id on the device (cl/gather.cl ``guided_cell_counts``: integer atomics, so exact and reproducible),
+the emitted ones N pi_gb (their expectation: each of the pass's N photons picks the cell with the
+probability pi_gb). A cell never emitted from (pi = 0: a light of no power) has no cost measured
+and gets c = 1.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .constants import GUIDED_GROUPS_PER_GATHER, GUIDED_RELATIVE_FLOOR
+from .constants import GUIDED_COST_KAPPA, GUIDED_GROUPS_PER_GATHER, GUIDED_RELATIVE_FLOOR
 from .progressive import block_last_pass
 
 
 class GuidedEmission:
     """The learnt light selection of one render: ``GuidedEmission(scene, floor, block_passes,
-    relative, state=None)``; ``state`` from :meth:`arrays` (a checkpoint) continues it exactly."""
+    relative, state=None, bins=1, cost=False)``; ``state`` from :meth:`arrays` (a checkpoint) continues it
+    exactly; ``cost``: the cost-aware rule (``guided_cost``), each cell's root sqrt(M / c)."""
 
     def __init__(self, scene, floor: float, block_passes: int, relative: bool = False, state: dict | None = None,
-                 bins: int = 1):
+                 bins: int = 1, cost: bool = False, kappa: float = GUIDED_COST_KAPPA):
         if not 0.0 < floor <= 1.0:
             raise ValueError(f"guided_floor = {floor}: must be in (0, 1]")
         self.bins = int(bins)                       # direction cells per axis (1: the light shares only)
@@ -83,6 +96,10 @@ class GuidedEmission:
         self.m_shape = (self.n_groups,) if self.bins == 1 else (self.n_groups, self.n_cells)
         self.m_sum = np.zeros(self.m_shape)
         self.n_learn = 0
+        self.cost, self.kappa = bool(cost), float(kappa)
+        # guided_cost: sums over learning passes of the photons stored and (expected) emitted per cell
+        self.stored_sum = np.zeros(self.m_shape)
+        self.emitted_sum = np.zeros(self.m_shape)
         self.q = self.share.copy()
         self.q_bins = np.full((self.n_groups, self.n_cells), 1.0 / self.n_cells)   # q_gb: cells within light g
         if state:
@@ -91,6 +108,9 @@ class GuidedEmission:
             self.q = np.asarray(state["q"], np.float64).copy()
             if "q_bins" in state:
                 self.q_bins = np.asarray(state["q_bins"], np.float64).copy()
+            if "stored_sum" in state:
+                self.stored_sum = np.asarray(state["stored_sum"], np.float64).reshape(self.m_shape).copy()
+                self.emitted_sum = np.asarray(state["emitted_sum"], np.float64).reshape(self.m_shape).copy()
             if self.m_sum.shape != self.m_shape or self.q.shape != (self.n_groups,) \
                     or self.q_bins.shape != (self.n_groups, self.n_cells):
                 raise ValueError(f"guided emission state of shape {self.m_sum.shape} (lights, cells); this render "
@@ -105,6 +125,8 @@ class GuidedEmission:
         out = {"m_sum": self.m_sum, "n_learn": np.array(self.n_learn), "q": self.q}
         if self.bins > 1:
             out["q_bins"] = self.q_bins
+        if self.cost:
+            out["stored_sum"], out["emitted_sum"] = self.stored_sum, self.emitted_sum
         return out
 
     def learns_after(self, j: int) -> bool:
@@ -112,22 +134,45 @@ class GuidedEmission:
         return (self.n_groups > 1 or self.bins > 1) and block_last_pass(j, self.block_passes) == j
 
     # the distribution --------------------------------------------------------------------
-    def probabilities(self, m: np.ndarray | None = None) -> np.ndarray:
-        """(G,) Q from the second moments ``m`` (default: the mean of those learnt), with the floor."""
+    def costs(self, stored: np.ndarray | None = None, emitted: np.ndarray | None = None) -> np.ndarray:
+        """c = 1 + kappa s per light (bins = 1) or (G, B) cell: s = ``stored / emitted`` (default:
+        the sums learnt), the photons stored per photon emitted there; 1 where nothing was emitted
+        (no cost measured) and everywhere without ``cost``."""
+        stored = self.stored_sum if stored is None else np.asarray(stored, np.float64)
+        emitted = self.emitted_sum if emitted is None else np.asarray(emitted, np.float64)
+        if not self.cost:
+            return np.ones(np.shape(stored))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.where(emitted > 0, stored / emitted, 0.0)
+        s = np.where(np.isfinite(s), np.maximum(s, 0.0), 0.0)
+        return 1.0 + self.kappa * s
+
+    def _roots(self, m: np.ndarray, c: np.ndarray | None) -> np.ndarray:
+        """sqrt(M) (or with the cost, sqrt(M / c)): the rule's unnormalised shares."""
+        m = np.maximum(m, 0.0)
+        if self.cost:
+            c = self.costs() if c is None else np.asarray(c, np.float64).reshape(m.shape)
+            m = m / np.where(np.isfinite(c) & (c > 0), c, 1.0)      # no cost known: 1
+        return np.sqrt(m)
+
+    def probabilities(self, m: np.ndarray | None = None, c: np.ndarray | None = None) -> np.ndarray:
+        """(G,) Q from the second moments ``m`` (default: the mean of those learnt) and, with
+        ``cost``, the costs ``c`` (default: :meth:`costs`), with the floor."""
         m = self.m_sum / max(self.n_learn, 1) if m is None else np.asarray(m, np.float64)
-        root = np.sqrt(np.maximum(m, 0.0)) * (self.share > 0)
+        root = self._roots(m, c) * (self.share > 0)
         if not np.isfinite(root).all() or root.sum() <= 0:
             return self.share.copy()
         q = self.floor * self.share + (1.0 - self.floor) * root / root.sum()
         return q / q.sum()
 
-    def joint(self, m: np.ndarray | None = None) -> np.ndarray:
-        """(G, B) pi_gb from the (G, B) second moments ``m`` (default: the mean of those learnt),
-        with the floor f P_g / B in every cell; nothing learnt: P_g / B."""
+    def joint(self, m: np.ndarray | None = None, c: np.ndarray | None = None) -> np.ndarray:
+        """(G, B) pi_gb from the (G, B) second moments ``m`` (default: the mean of those learnt)
+        and, with ``cost``, the (G, B) costs ``c`` (default: :meth:`costs`), with the floor f P_g / B
+        in every cell; nothing learnt: P_g / B."""
         m = self.m_sum / max(self.n_learn, 1) if m is None else np.asarray(m, np.float64)
         m = m.reshape(self.n_groups, self.n_cells)
         even = np.repeat(self.share[:, None] / self.n_cells, self.n_cells, axis=1)
-        root = np.sqrt(np.maximum(m, 0.0)) * (self.share > 0)[:, None]
+        root = self._roots(m, c) * (self.share > 0)[:, None]
         if not np.isfinite(root).all() or root.sum() <= 0:
             return even
         pi = self.floor * even + (1.0 - self.floor) * root / root.sum()
@@ -192,10 +237,19 @@ class GuidedEmission:
         w = self.pixel_weights(radiance_y) * np.asarray(eye_weight_y, np.float64) ** 2 / np.maximum(r2, 1e-300) ** 2
         return np.asarray(sums, np.float64).T @ w
 
-    def learn(self, s: np.ndarray) -> np.ndarray:
+    def current(self) -> np.ndarray:
+        """The current selection per light (bins = 1) or the joint pi_gb = Q_g q_gb (bins > 1)."""
+        return self.q[:, None] * self.q_bins if self.bins > 1 else self.q.copy()
+
+    def learn(self, s: np.ndarray, stored: np.ndarray | None = None, n_photons: int = 0) -> np.ndarray:
         """Fold one learning pass's S_g (with bins: (G, B) S_gb; measured under the current Q and
-        q_gb) in; sets and returns the next block's Q (and q_gb)."""
+        q_gb) in; sets and returns the next block's Q (and q_gb). With ``cost``, ``stored``: that
+        pass's stored photons per light (or (light, cell) id) and ``n_photons`` its photons emitted,
+        of which N pi_gb per cell on average."""
         s = np.asarray(s, np.float64)
+        if self.cost and stored is not None and n_photons > 0:
+            self.stored_sum += np.asarray(stored, np.float64).reshape(self.m_shape)
+            self.emitted_sum += n_photons * self.current()
         if self.bins > 1:               # (G, B) S_gb under pi_gb = Q_g q_gb
             s = s.reshape(self.m_shape)
             if np.isfinite(s).all():

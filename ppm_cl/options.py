@@ -266,6 +266,10 @@ class RenderOptions:
                               "in proportion (docs/error-framework.md, 'Emission direction bins'); 1: the light "
                               "shares only", kind="int", unit="cells per axis",
                               check=lambda v: None if 1 <= v <= GUIDED_MAX_BINS else f"must be in 1..{GUIDED_MAX_BINS}")
+    guided_cost: bool = option(False, "guided emission: weigh each light's (or cell's) share by its photons' cost "
+                               "too, sqrt(M / c) instead of sqrt(M), c = 1 + kappa x the photons stored per photon "
+                               "emitted there (docs/error-framework.md, 'Emission cost'): least variance x time "
+                               "instead of variance per photon", kind="bool")
     radius_photons: float = option(20.0, "default initial radius: this many photons of one pass per disc on average "
                                    "(20 at 100k photons a pass: docs/performance.md, 'Defaults by measurement')",
                                    kind="float", unit="photons", check=_positive)
@@ -391,6 +395,9 @@ class RenderOptions:
             raise OptionError(f"{source} guided_emission = true: it learns each light's share from the image's "
                               f"hitpoints, and this render's target is its sensors (image = false or target = "
                               f"'sensors'); leave guided_emission off")
+        if self.guided_cost and not self.guided_emission:
+            raise OptionError(f"{source} guided_cost = true: the cost-aware rule is part of guided emission; set "
+                              f"guided_emission = true as well (or guided_cost = false)")
         if self.guided_bins > 1 and not self.guided_emission:
             raise OptionError(f"{source} guided_bins = {self.guided_bins}: the direction bins are part of guided "
                               f"emission; set guided_emission = true as well (or guided_bins = 1)")

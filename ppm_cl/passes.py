@@ -406,6 +406,8 @@ class PassKernels:
             out["guided direction bins: tables, learning ids and values"] = (
                 self.em_group, self.bin_cdf, self.bin_weight,
                 *((self._bin_ids, self._bin_vals) if getattr(self, "_bin_stride", None) else ()))
+        if getattr(self, "_count_ids", None):                     # guided_cost's stored counts per cell
+            out["guided cost: stored photons per cell"] = (self._count_group, self._cell_count_buf)
         return out
 
     def buffer_bytes(self) -> dict[str, int]:
@@ -515,6 +517,8 @@ class PassKernels:
                 self._bin_planes(learn)
             else:
                 self._learning_planes(learn)
+            if getattr(learn, "cost", False):
+                self._cell_counts(learn)
         if self.laplacian:
             L = self.laplacian_every
             base, n_lap = laplacian_subset(index_offset, n, L)   # the launch's subset paths: base, base + L, ...
@@ -620,6 +624,25 @@ class PassKernels:
             out[:, lo:lo + k] = res[:, :k]
         self.times.add("gather", t0)
         return out
+
+    def _cell_counts(self, learn) -> None:
+        """guided_cost: the stored photons per (light, cell) id of this pass (gather.cl
+        ``guided_cell_counts``), read by :meth:`cell_counts`."""
+        d, g = self.device, self.grid
+        n_ids = learn.n_groups * learn.n_cells
+        if getattr(self, "_count_ids", None) != n_ids:
+            self._cell_count_buf = d.empty(4 * max(n_ids, 1))
+            self._count_ids = n_ids
+            self._count_group = d.to_device(np.asarray(learn.row_group, np.int32))
+            self._k_cell_counts = d.kernel("gather.cl", "guided_cell_counts")
+        cl.enqueue_fill_buffer(d.queue, self._cell_count_buf, np.uint32(0), 0, 4 * max(n_ids, 1))
+        if g.n:
+            d.launch(self._k_cell_counts, g.n, g.count, g.order, self.ph, self._count_group,
+                     np.int32(learn.n_cells), self._cell_count_buf)
+
+    def cell_counts(self) -> np.ndarray:
+        """(ids,) int64: the last learning pass's stored photons per (light, cell) id (guided_cost)."""
+        return self.device.read(self._cell_count_buf, self._count_ids, np.uint32).astype(np.int64)
 
     # --- guided emission's direction bins (ppm_cl/guided.py, guided_bins) ---------------------
     def set_bins(self, cdf: np.ndarray, weight: np.ndarray) -> None:

@@ -117,6 +117,10 @@ class PassGroup:
         """(n_ids,) float64: the direction bins' learning gather of the last pass, summed over devices."""
         return sum(self.each(lambda i, k: k.learn_bins(r2, factor, n_ids)))
 
+    def cell_counts(self) -> np.ndarray:
+        """(ids,) int64: the last learning pass's stored photons per (light, cell) id, summed over devices."""
+        return sum(self.each(lambda i, k: k.cell_counts()))
+
     def set_bins(self, cdf, weight) -> None:
         """The next passes' per-light direction-cell CDFs and weights on every device (guided_bins)."""
         for k in self.kernels:
@@ -216,7 +220,7 @@ class Renderer:
         if o.guided_emission:               # ppm_cl/guided.py: after the pilot passes, which emit by power
             from .guided import GuidedEmission
             self.guided = GuidedEmission(self.scene, o.guided_floor, o.block_passes, o.relative, guided_state,
-                                         bins=o.guided_bins)
+                                         bins=o.guided_bins, cost=o.guided_cost)
             self.group.set_emission(*self.guided.tables())
             if self.guided.bins > 1:
                 self.group.set_bins(*self.guided.bin_tables())
@@ -455,14 +459,16 @@ class Renderer:
             self.group.set_edge_pixels(st.edge > 0)
         if learn is not None:               # the next block's light selection, from this pass's photons
             g = self.guided
+            # guided_cost: this pass's stored photons per (light, cell), of its photons_per_pass emitted
+            cost = dict(stored=self.group.cell_counts(), n_photons=o.photons_per_pass) if g.cost else {}
             if g.bins > 1:                  # per (light, direction cell): one learning gather
                 factor = g.pixel_factors(eye.weight @ LUMA, r2, self.progressive.radiance()[:, -1])
-                g.learn(self.group.learn_bins(r2, factor, g.n_groups * g.n_cells))
+                g.learn(self.group.learn_bins(r2, factor, g.n_groups * g.n_cells), **cost)
                 self.group.set_bins(*g.bin_tables())
             else:
                 s = g.second_moments(self.group.learn_gather(r2, g.n_groups), eye.weight @ LUMA, r2,
                                      self.progressive.radiance()[:, -1])
-                g.learn(s)
+                g.learn(s, **cost)
             self.group.set_emission(*g.tables())
         if o.mode == "sppm":
             self._eye = None                 # traced again next pass (ppm keeps its fixed hitpoints)

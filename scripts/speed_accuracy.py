@@ -101,6 +101,9 @@ the light shares only (``guided_emission``) and the direction bins on top (``gui
 ``fail-caustic``) and ``point-plane`` (where guiding should change nothing) are in ``GUIDED_SCENES``
 too, their references the Mitsuba EXR and the closed forms. The table gives RMSE at equal passes
 first, then at equal CPU/2 time (the three interleaved). Writes ``OUT/guided.{json,md}``.
+``--guided-cost`` adds two renders, the light shares and the bins with the cost-aware rule
+(``guided_cost``: sqrt(M / c), docs/error-framework.md "Emission cost"), all five interleaved, and a
+second table comparing the old rule with the new one (``OUT/guided.md`` holds both).
 """
 from __future__ import annotations
 
@@ -717,6 +720,8 @@ DIRECT_SCENES = {
 }
 #: --guided: the third render, direction bins on top of the light shares (--guided-bins cells per axis)
 GUIDED_BINS_SWITCH = ("guided_emission", "guided_bins")
+#: --guided --guided-cost: the fourth and fifth renders, the light shares and the bins with the cost-aware rule
+GUIDED_COST_SWITCHES = (("guided_emission", "guided_cost"), ("guided_emission", "guided_bins", "guided_cost"))
 #: mode: (the option each comparison switches, its value off, on; whether pixels that see emission count)
 SWITCH = {"adaptive": ("adaptive_radius", False, True, False), "guided": ("guided_emission", False, True, False),
           "pixels": ("pixel_sampling", "independent", "sobol", True), "edges": ("edge_rays", 0, 4, True),
@@ -868,6 +873,28 @@ def guided_table(rows, passes: int, a) -> list[str]:
     return lines
 
 
+def guided_cost_table(rows, passes: int, a) -> list[str]:
+    """--guided --guided-cost: the old rule (sqrt M) against the cost-aware one (sqrt(M / c)), changes
+    against off, for the light shares and the bins, at equal passes and equal time, and coverage."""
+    pct = lambda x: f"{100 * x:+.1f} %"  # noqa: E731
+    lines = [f"guided emission, old rule sqrt(M) against the cost-aware rule sqrt(M / c) (guided_cost), {passes} "
+             f"passes of {a.photons} photons, five renders interleaved on a CPU/2 clock; RMSE change against off", "",
+             "| scene | lights, equal passes (old / cost) | bins, equal passes (old / cost) | CPU/2 s | "
+             "lights, equal time (old / cost) | bins, equal time (old / cost) | passes at T off/l/b/lc/bc | "
+             "90 % bound off / l / b / lc / bc | 95 % bound off / l / b / lc / bc | Q learnt, bins old / cost |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        runs = [r["off"], r["on"], r["bins"], r["cost"], r["bcost"]]
+        cov = lambda k: " / ".join(f"{x[k]:.3f}" for x in runs)  # noqa: E731
+        q = lambda x: "/".join(f"{v:.2f}" for v in x["q"])  # noqa: E731
+        lines.append(f"| {r['scene']} | {pct(r['change_passes'])} / {pct(r['change_cost_passes'])} | "
+                     f"{pct(r['change_bins_passes'])} / {pct(r['change_bcost_passes'])} | {r['T']:.1f} | "
+                     f"{pct(r['change'])} / {pct(r['change_cost'])} | {pct(r['change_bins'])} / {pct(r['change_bcost'])} | "
+                     f"{'/'.join(map(str, r['passes_at_T']))} | {cov('bound90')} | {cov('bound95')} | "
+                     f"{q(r['bins'])} / {q(r['bcost'])} |")
+    return lines
+
+
 def seed_summary(rows, title: str) -> list[str]:
     """Per scene over its seeds: the change at equal CPU/2 time and at equal passes, mean +- sd (and
     the range), and the coverage means, off / on."""
@@ -912,6 +939,8 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
         args = (name, res, extra, L, a.photons)
         settings = [(v_off, switch), (v_on, switch)] + ([((True, a.guided_bins), GUIDED_BINS_SWITCH)]
                                                         if mode == "guided" else [])
+        if mode == "guided" and a.guided_cost:
+            settings += [((True, True), GUIDED_COST_SWITCHES[0]), ((True, a.guided_bins, True), GUIDED_COST_SWITCHES[1])]
         # warm-up, not measured: the process's one-time costs (the OpenCL programs' first builds and
         # launches, scipy's import at the adaptive rule's first block end: 0.2 s against 0.01 s a
         # pass on fail-caustic) would otherwise fall on whichever render meets them first
@@ -934,6 +963,14 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
                 row.update(bins=bins, rmse_bins=at_time(bins, T), guided_bins=a.guided_bins)
                 row["change_bins"] = row["rmse_bins"] / row["rmse_off"] - 1.0
                 row["change_bins_passes"] = bins["rmse_n"] / off["rmse_n"] - 1.0
+            if mode == "guided" and a.guided_cost:
+                for key, run in (("cost", runs[3].out), ("bcost", runs[4].out)):
+                    row[key] = run
+                    row[f"change_{key}"] = at_time(run, T) / row["rmse_off"] - 1.0
+                    row[f"change_{key}_passes"] = run["rmse_n"] / off["rmse_n"] - 1.0
+                print(f"  cost-aware: lights {100 * row['change_cost']:+.1f} % at equal time, "
+                      f"{100 * row['change_cost_passes']:+.1f} % at equal passes; bins {100 * row['change_bcost']:+.1f} % "
+                      f"/ {100 * row['change_bcost_passes']:+.1f} %", flush=True)
             rows.append(row)
             del runs
             what = (f"Q {'/'.join(f'{x:.2f}' for x in on['q'])} (power {'/'.join(f'{x:.2f}' for x in on['share'])})"
@@ -971,6 +1008,8 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
                      f"{cell('bound95')} | {cell('centred90')} | {cell('centred95')} | {r['reference']} |")
     if mode == "guided":
         lines = guided_table(rows, passes, a)
+        if a.guided_cost:
+            lines += [""] + guided_cost_table(rows, passes, a)
     if len(seeds) > 1:
         lines += [""] + seed_summary(rows, title)
     md = "\n".join(lines) + "\n"
@@ -1020,6 +1059,8 @@ def main(argv=None) -> int:
                     help="--adaptive / --guided: passes of the long reference renders (default 16x --passes)")
     ap.add_argument("--guided", action="store_true",
                     help="guided emission against the default at equal time (GUIDED_SCENES)")
+    ap.add_argument("--guided-cost", action="store_true",
+                    help="--guided: also the light shares and the bins with the cost-aware rule (guided_cost)")
     ap.add_argument("--guided-bins", type=int, default=8,
                     help="--guided: direction cells per axis of the third render (guided_bins; default 8)")
     ap.add_argument("--pixels", action="store_true",

@@ -49,6 +49,22 @@ Direction bins (``guided_bins``):
   measured 1.31x, in sqrt of the second moments). Seen to fail:
   with the learning's cell tag dropped (every photon in cell 0: ``(int)f.w`` replaced by 0 in
   guided_bin_planes) cell 0 gets everything and the up cells' test fails.
+
+The cost-aware rule (``guided_cost``: sqrt(M / c), c = 1 + kappa stored / emitted):
+
+* The rule: two lights of equal power and equal M with costs 1 and 4 get shares above the floor in
+  ratio 2 : 1 (and two of one light's 2 x 2 cells likewise, the M = 0 cells exactly at the floor);
+  equal costs give the old rule (bit-identical with c = 1); a cost of 0, nan or inf counts as 1;
+  costs() is 1 + kappa stored / emitted, 1 where nothing was emitted and everywhere without the
+  switch; learn() adds the stored counts and N pi_gb. The option is refused without guided_emission.
+  Seen to fail: with the rule's ``m / c`` replaced by ``m`` (the old rule) the ratio is 1 and the
+  learnt-cells test below finds the old q.
+* The device counts: one point light over the square, camera down (as above): the up cells store
+  nothing (s = 0 exactly, c = 1), the down ones 0.3-0.7 per photon emitted, most straight down; the
+  counts add up to the learning passes' stored photons; the learnt q differs from the old rule's;
+  same seed and a checkpoint mid-block (which carries the cost sums) bit-identical. Seen to fail:
+  with ``guided_cell_counts`` dropping the cell (every photon counted in its light's cell 0) the
+  up cells' s is not 0.
 """
 from __future__ import annotations
 
@@ -328,3 +344,81 @@ def test_bins_learn_the_cells_that_light_what_is_seen(tmp_path):
     assert np.allclose(up, g.floor / 16, rtol=1e-9, atol=0), up
     assert np.isclose(down.sum(), 1.0 - g.floor / 2)
     assert down[:, 1:3].mean() > 1.2 * down[:, [0, 3]].mean(), down     # |z| < 1/2: towards the square seen
+
+
+# --- the cost-aware rule (guided_cost) -----------------------------------------------------------
+def test_cost_aware_rule(tmp_path):
+    # two cells (one light, bins = ... here the light shares: two lights of equal power) with the same
+    # second moment and costs 1 and 4: above the floor their shares are in ratio sqrt(4) = 2 : 1
+    scene = load_scene(write_scene(tmp_path, "equal-lights", TWO_LIGHTS.replace("[4.0, 4.0, 4.0]", "[10.0, 10.0, 10.0]")))
+    f = 0.25
+    g = GuidedEmission(scene, floor=f, block_passes=4, cost=True)
+    assert np.allclose(g.share, 0.5)
+    q = g.probabilities(np.array([1.0, 1.0]), np.array([1.0, 4.0]))
+    above = q - f * g.share
+    assert np.isclose(above[0] / above[1], 2.0, rtol=1e-12) and np.isclose(q.sum(), 1.0)
+    assert np.allclose(q, [f / 2 + (1 - f) * 2 / 3, f / 2 + (1 - f) / 3])
+    # equal costs: the old rule (costs 1, nothing stored anywhere: bit-identical); no cost
+    # information (0, nan, inf): as cost 1
+    old = GuidedEmission(scene, f, 4).probabilities(np.array([1.0, 3.0]))
+    assert np.allclose(g.probabilities(np.array([1.0, 3.0]), np.array([2.0, 2.0])), old, rtol=1e-12, atol=0)
+    assert np.array_equal(g.probabilities(np.array([1.0, 3.0]), np.array([1.0, 1.0])), old)
+    for c in ([0.0, 1.0], [np.nan, 1.0], [np.inf, 1.0]):
+        assert np.allclose(g.probabilities(np.array([1.0, 1.0]), np.array(c)), 0.5), c
+    # costs() from the counts: 1 + kappa stored / emitted; nothing emitted there: 1; without cost: 1
+    c = g.costs(np.array([30.0, 5.0]), np.array([10.0, 0.0]))
+    assert np.allclose(c, [1.0 + g.kappa * 3.0, 1.0])
+    assert np.array_equal(GuidedEmission(scene, f, 4).costs(np.array([30.0, 5.0]), np.array([10.0, 10.0])), [1.0, 1.0])
+    # without cost the costs given are ignored (the old rule)
+    assert np.allclose(GuidedEmission(scene, f, 4).probabilities(np.array([1.0, 1.0]), np.array([1.0, 4.0])), 0.5)
+    # the joint rule with bins: two cells of one light, equal M, costs 1 and 4, the rest M = 0 (the floor)
+    gb = GuidedEmission(load_scene(write_scene(tmp_path, "one-light", ONE_LIGHT)), f, 4, bins=2, cost=True)
+    m, cc = np.zeros((1, 4)), np.ones((1, 4))
+    m[0, :2], cc[0, :2] = 1.0, [1.0, 4.0]
+    above = gb.joint(m, cc)[0] - f / 4
+    assert np.isclose(above[0] / above[1], 2.0, rtol=1e-12) and np.allclose(above[2:], 0.0, atol=1e-15)
+    # learn(): the stored counts over the expected emitted N pi_gb, summed over learning passes
+    gb.learn(np.zeros((1, 4)), stored=np.array([0, 2000, 4000, 8000]), n_photons=8000)
+    assert np.allclose(gb.emitted_sum, 2000.0) and np.allclose(gb.costs(), 1.0 + gb.kappa * np.array([0, 1, 2, 4]))
+
+
+def test_guided_cost_option_checks():
+    from ppm_cl.options import RenderOptions
+    with pytest.raises(OptionError, match="guided_cost = true"):
+        RenderOptions(guided_cost=True)                       # without guided_emission
+    assert RenderOptions(guided_emission=True, guided_cost=True).guided_cost
+
+
+def test_cost_counts_the_stored_photons_per_cell(tmp_path):
+    # one point light over the square, camera looking down (as the learning test above): the up cells
+    # store nothing (cost exactly 1), the down ones about a photon per photon emitted; the device's
+    # counts add up to the pass's stored photons; the learnt pi with the cost differs from the old rule
+    scene = write_scene(tmp_path, "one-light", ONE_LIGHT)
+    kw = dict(passes=4, photons_per_pass=20000, seed=5, radius=0.1, guided_emission=True, guided_bins=4,
+              block_passes=2, **PHOTON_DIRECT)
+    r = Renderer(scene, guided_cost=True, **kw)
+    stored = []
+    for _ in range(4):
+        s0 = r.group.kernels[0].times.stored
+        r.step()
+        stored.append(r.group.kernels[0].times.stored - s0)
+    g = r.guided
+    assert g.cost and g.n_learn == 2
+    assert g.stored_sum.sum() == stored[1] + stored[3]             # passes 1 and 3 learnt
+    assert np.isclose(g.emitted_sum.sum(), 2 * 20000)
+    s = (g.stored_sum / g.emitted_sum).reshape(4, 4)
+    assert (s[:2] == 0).all() and (s[2:] > 0.3).all(), s             # up cells: nothing stored
+    assert s[2:, 1:3].min() > s[2:, [0, 3]].max(), s                 # straight down: the square, all of it
+    assert np.allclose(g.costs().reshape(4, 4)[:2], 1.0)
+    old = Renderer(scene, **kw)
+    for _ in range(4):
+        old.step()
+    assert not np.allclose(old.guided.q_bins, g.q_bins)
+    # deterministic, and a checkpoint carries the cost sums
+    r2 = Renderer(scene, guided_cost=True, **{**kw, "passes": 4})
+    for _ in range(3):
+        r2.step()
+    r3 = checkpoint.load(checkpoint.save(r2, tmp_path / "c.ckpt.npz"))
+    assert r3.guided.cost and np.array_equal(r3.guided.stored_sum, r2.guided.stored_sum)
+    r3.step()
+    assert np.array_equal(r3.image(), r.image()) and np.array_equal(r3.guided.q_bins, g.q_bins)
