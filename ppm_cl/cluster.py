@@ -432,13 +432,13 @@ class ClusterRenderer(Renderer):
             off["adaptive_radius"] = False
         if r.options.edge_rays_on and "edge_rays" in auto and not np.any(r.state.edge):
             off["edge_rays"] = 0
-        auto_off = "adaptive_radius" in off
+        adapt_off = "adaptive_radius" in off
         o = r.options.replace(**off) if off else r.options
         refuse_unsplittable(o)
         self = cls.__new__(cls)
         self.__dict__.update(r.__dict__)
         self.options = o.replace(**options) if options else o
-        if state is not None or auto_off:        # a new Progressive: r's is left as it was
+        if state is not None or adapt_off:       # a new Progressive (no adaptation): r's is left as it was
             self.progressive = Progressive(r.progressive.state if state is None else state, r.progressive.schedule,
                                            r.progressive.alpha, r.progressive.alpha_laplacian)
         if r.sensors is not None:                # the sensors read this renderer's options

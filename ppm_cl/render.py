@@ -8,7 +8,6 @@ metadata and log records in :mod:`.outputs`, checkpoints in :mod:`.checkpoint`.
 """
 from __future__ import annotations
 
-
 import importlib
 import os
 import time
