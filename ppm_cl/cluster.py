@@ -59,13 +59,16 @@ import numpy as np
 
 from . import __version__
 from .errors import PpmClError
-from .options import OPTIONS, OptionError, RenderOptions, from_sources
+from .options import NOT_SPLITTABLE, OPTIONS, OptionError, RenderOptions, from_sources
 from .progressive import SCHEDULE_ALIASES, Progressive, ProgressiveState, block_last_pass, schedule_factor
 from .render import NonFiniteError, Renderer
 
 #: Fields of :class:`ProgressiveState` that are not sums over passes (the radii constants, the
 #: per-pixel schedule's accumulators, the counters merged on their own).
 NOT_SUMMED = ("passes", "emitted", "r1_sq", "rl1_sq", "r_sq", "n_acc", "tau", "scale", "edge")
+#: Whether a render's state already shows the work of an 'auto' option a cluster cannot split
+#: (options.NOT_SPLITTABLE): a radius scaled, an edge pixel marked.
+USED = {"adaptive_radius": lambda st: bool(np.any(st.scale != 1.0)), "edge_rays": lambda st: bool(np.any(st.edge))}
 #: The per-pass sums a block returns and the host adds, in this order.
 SUMMED = tuple(f.name for f in fields(ProgressiveState) if f.name not in NOT_SUMMED)
 #: Tries of one block before the render gives up on it (worker deaths the scheduler itself
@@ -427,11 +430,8 @@ class ClusterRenderer(Renderer):
         # what 'auto' turned on and a cluster cannot split, while no block has used it yet (no radius
         # scaled, no edge pixel marked): so far the render is the one without it, so it goes on without
         auto = getattr(r, "auto_options", ())
-        off = {}
-        if r.options.adaptive_radius and "adaptive_radius" in auto and not np.any(r.state.scale != 1.0):
-            off["adaptive_radius"] = False
-        if r.options.edge_rays_on and "edge_rays" in auto and not np.any(r.state.edge):
-            off["edge_rays"] = 0
+        off = {k: v for k, v in NOT_SPLITTABLE.items()
+               if k in auto and getattr(r.options, k) != v and not USED[k](r.state)}
         adapt_off = "adaptive_radius" in off
         o = r.options.replace(**off) if off else r.options
         refuse_unsplittable(o)

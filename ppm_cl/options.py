@@ -43,6 +43,10 @@ MODES = ("sppm", "ppm")
 #: The value of a "switch" (a bool) or "count" (a whole number) option that lets it decide from the
 #: others (RenderOptions.resolved).
 AUTO = "auto"
+#: The 'auto' options a cluster cannot split (each block of the adaptive radius and of the edge rays
+#: depends on the merged blocks before it), and their value off: RenderOptions.splittable and
+#: ppm_cl.cluster.ClusterRenderer.attach.
+NOT_SPLITTABLE = {"adaptive_radius": False, "edge_rays": 0}
 #: Where in its pixel each pass's eye ray starts (sppm): "independent" (a new uniform point every
 #: pass) or "sobol" (the pixel's Owen-scrambled Sobol (0,2)-sequence, point j - 1 at pass j: each
 #: point uniform, the passes stratified; cl/rng.h, pixel_sobol).
@@ -375,9 +379,9 @@ class RenderOptions:
         return self.replace(**kw) if kw else self
 
     def splittable(self) -> "RenderOptions":
-        """These options with what 'auto' would turn on and a cluster cannot split (each block
-        of the adaptive radius and of the edge rays depends on the merged blocks before it) off."""
-        kw = {k: v for k, v in (("adaptive_radius", False), ("edge_rays", 0)) if getattr(self, k) is None}
+        """These options with what 'auto' would turn on and a cluster cannot split off
+        (:data:`NOT_SPLITTABLE`)."""
+        kw = {k: v for k, v in NOT_SPLITTABLE.items() if getattr(self, k) is None}
         return self.replace(**kw) if kw else self
 
     @property

@@ -953,21 +953,19 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
             runs = [AdaptRun(*args, v, seed, sw, emission, passes) for v, sw in settings]
             T = compare_interleaved(runs, passes)
             off, on = runs[0].out, runs[1].out
-            bins = runs[2].out if mode == "guided" else None
             row = {"scene": name, "seed": seed, "reference": note, "passes": passes, "T": T,
                    "rmse_off": at_time(off, T), "rmse_on": at_time(on, T), "off": off, "on": on,
                    "passes_at_T": [int(np.searchsorted(q.out["time"], T)) + 1 for q in runs]}
             row["change"] = row["rmse_on"] / row["rmse_off"] - 1.0
             row["change_passes"] = on["rmse_n"] / off["rmse_n"] - 1.0
-            if bins:
-                row.update(bins=bins, rmse_bins=at_time(bins, T), guided_bins=a.guided_bins)
-                row["change_bins"] = row["rmse_bins"] / row["rmse_off"] - 1.0
-                row["change_bins_passes"] = bins["rmse_n"] / off["rmse_n"] - 1.0
+            # --guided: the third render (bins) and, with --guided-cost, the fourth and fifth
+            for key, run in zip(("bins", "cost", "bcost"), runs[2:]):
+                row.update({key: run.out, f"rmse_{key}": at_time(run.out, T)})
+                row[f"change_{key}"] = row[f"rmse_{key}"] / row["rmse_off"] - 1.0
+                row[f"change_{key}_passes"] = run.out["rmse_n"] / off["rmse_n"] - 1.0
+            if mode == "guided":
+                row["guided_bins"] = a.guided_bins
             if mode == "guided" and a.guided_cost:
-                for key, run in (("cost", runs[3].out), ("bcost", runs[4].out)):
-                    row[key] = run
-                    row[f"change_{key}"] = at_time(run, T) / row["rmse_off"] - 1.0
-                    row[f"change_{key}_passes"] = run["rmse_n"] / off["rmse_n"] - 1.0
                 print(f"  cost-aware: lights {100 * row['change_cost']:+.1f} % at equal time, "
                       f"{100 * row['change_cost_passes']:+.1f} % at equal passes; bins {100 * row['change_bcost']:+.1f} % "
                       f"/ {100 * row['change_bcost_passes']:+.1f} %", flush=True)
@@ -979,7 +977,7 @@ def main_adaptive(a, mode: str = "adaptive") -> int:
                   f"{row['rmse_off']:.5f} on {row['rmse_on']:.5f} ({100 * row['change']:+.1f} %); equal passes "
                   f"{100 * row['change_passes']:+.1f} %; "
                   + (f"bins {row['rmse_bins']:.5f} ({100 * row['change_bins']:+.1f} %), equal passes "
-                     f"{100 * row['change_bins_passes']:+.1f} %; " if bins else "")
+                     f"{100 * row['change_bins_passes']:+.1f} %; " if "bins" in row else "")
                   + f"90 % cover {off['bound90']:.3f}/{on['bound90']:.3f}; {what}; reference: {note} "
                   f"[{time.perf_counter() - t0:.0f} s]", flush=True)
             (a.out / f"{mode}.json").write_text(json.dumps(rows))
