@@ -34,6 +34,9 @@ from .progressive import ProgressiveState
 SENSOR_PREFIX = "sensor__"
 #: ... and those of guided emission's learnt selection (``GuidedEmission.arrays``) this one.
 GUIDED_PREFIX = "guided__"
+#: ... and the device's partial sums not yet added into the float64 ones (``Progressive.pending_arrays``;
+#: the state arrays are then ``Progressive.committed``'s) this one.
+PENDING_PREFIX = "pending__"
 
 
 class CheckpointError(PpmClError, ValueError):
@@ -114,7 +117,9 @@ def save(r, path: str | os.PathLike, compress: bool = True) -> Path:
             extra = {f"{SENSOR_PREFIX}{k}": v for k, v in sensors.arrays().items()} if sensors is not None else {}
             if getattr(r, "guided", None) is not None:     # guided emission's learnt selection (ppm_cl/guided.py)
                 extra.update({f"{GUIDED_PREFIX}{k}": v for k, v in r.guided.arrays().items()})
-            write_npz(f, {"__meta__": np.array(json.dumps(meta, default=list)), **r.state.arrays(), **extra},
+            prog = r.progressive                     # the float64 sums and, apart, the device's partial ones
+            extra.update({f"{PENDING_PREFIX}{k}": v for k, v in prog.pending_arrays().items()})
+            write_npz(f, {"__meta__": np.array(json.dumps(meta, default=list)), **prog.committed.arrays(), **extra},
                       compress)
             f.flush()
             os.fsync(f.fileno())
@@ -163,6 +168,15 @@ def read(path: str | os.PathLike) -> tuple[dict, ProgressiveState]:
         state = ProgressiveState.from_arrays(arrays)
         meta["sensor_state"] = {k[len(SENSOR_PREFIX):]: v for k, v in arrays.items() if k.startswith(SENSOR_PREFIX)}
         meta["guided_state"] = {k[len(GUIDED_PREFIX):]: v for k, v in arrays.items() if k.startswith(GUIDED_PREFIX)}
+        meta["pending_sums"] = {k[len(PENDING_PREFIX):]: v for k, v in arrays.items() if k.startswith(PENDING_PREFIX)}
+        if meta["pending_sums"]:
+            from .device_sums import add_into
+            if set(meta["pending_sums"]) != {"sums", "passes", "unit"}:
+                raise ValueError(f"partial sums {sorted(meta['pending_sums'])}: expected sums, passes and unit")
+            # every reader gets the sums so far; load resumes from the parts
+            meta["committed_state"] = state
+            state = ProgressiveState.from_arrays(state.arrays())
+            add_into(state, meta["pending_sums"]["sums"], float(meta["pending_sums"]["unit"]))
         meta["options"], meta["elapsed"], meta["scene"] = dict(meta["options"]), float(meta["elapsed"]), meta["scene"]
     except KeyError as err:
         what = str(err.args[0]).split(" is not a file in the archive")[0]
@@ -196,8 +210,11 @@ def load(path: str | os.PathLike, device=None, allow_changed_scene: bool = False
         device = ",".join(meta["devices"])      # the same device set: bit-identical continuation
     from .options import RenderOptions
     try:
+        if meta.get("pending_sums"):             # continue from the parts, bit for bit
+            state = meta["committed_state"]
         r = Renderer(meta["scene"], RenderOptions(**values), device, state=state,
-                     sensor_state=meta.get("sensor_state") or None, guided_state=meta.get("guided_state") or None)
+                     sensor_state=meta.get("sensor_state") or None, guided_state=meta.get("guided_state") or None,
+                     pending_sums=meta.get("pending_sums") or None)
     except (SceneError, ResourceError):
         raise                                           # they name the scene file / the numbers
     except ValueError as err:

@@ -330,7 +330,9 @@ def block_sums(r: Renderer, r1_sq: np.ndarray, rl1_sq: np.ndarray, j0: int, j1: 
     stored photons, the worker and its device). A non-finite pass raises :class:`NonFiniteError`."""
     st = ProgressiveState.new(r1_sq, rl1_sq)
     st.passes = j0 - 1
-    saved, r.progressive.state = r.progressive.state, st
+    prog = r.progressive
+    saved, pending = prog.committed, prog.pending_arrays()      # the renderer's own sums, left as they were
+    prog.state = st
     saved_sensors = r.sensors
     if saved_sensors is not None:
         r.sensors = saved_sensors.bind(r, saved_sensors.initial_arrays())
@@ -340,8 +342,11 @@ def block_sums(r: Renderer, r1_sq: np.ndarray, rl1_sq: np.ndarray, j0: int, j1: 
     try:
         for _ in range(j0, j1 + 1):
             r.run_pass()
+        r.progressive.flush()          # the device's partial sums of a block that ends between flushes
     finally:
-        r.progressive.state = saved
+        prog.state = saved
+        if pending:
+            prog.restore_pending(pending)
         s, r.sensors = r.sensors, saved_sensors
     sensors = None
     if saved_sensors is not None:

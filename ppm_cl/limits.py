@@ -46,6 +46,7 @@ from typing import Any, Mapping
 
 from .constants import (F4, POOL_CHUNK, POOL_COUNTER_STRIDE, POOL_INITIAL_PER_PATH, POOL_SPILL, POOL_STRIPES, RADIX_CHUNKS,
                         RADIX_MAX_BINS, next_pow2, plane_stride, pool_region, pool_region_max)
+from .device_sums import PLANES as DEVICE_SUMS
 from .layouts import MATERIAL
 
 U32 = 4
@@ -91,8 +92,10 @@ class Resources:
 
 
 def resources(width: int, height: int, photons_per_pass: int, photon_slots: int,
-              laplacian_every: int = 8, scene=None) -> Resources:
-    """The buffers of :class:`~ppm_cl.passes.PassKernels` (and of the scene, if given)."""
+              laplacian_every: int = 8, scene=None, device_sums: bool = True) -> Resources:
+    """The buffers of :class:`~ppm_cl.passes.PassKernels` (and of the scene, if given), with those
+    of the image's device sums (:class:`~ppm_cl.device_sums.DeviceSums`) unless ``device_sums``
+    is False."""
     P, N = int(width) * int(height), int(photons_per_pass)
     L = max(int(laplacian_every), 1)
     SL = -(-N // L) * int(photon_slots)
@@ -103,6 +106,10 @@ def resources(width: int, height: int, photons_per_pass: int, photon_slots: int,
     r.add("edge-ray pixel marks (uchar)", P, 1)
     r.add("per-pixel radius^2 (float)", P, 4, copies=2)
     r.add("gather output (float4)", P, F4, copies=2)
+    if device_sums:
+        for name, ch, _ in DEVICE_SUMS:
+            r.add(f"image sum {name} (float32 partial sum)", P, 4 * ch)
+        r.add("image direct term (3 floats)", P, 12)
     r.add("photon pool (3 float4)", E + POOL_SPILL, 3 * F4)
     r.add("photon pool keys (uint)", E + POOL_SPILL, U32)
     r.add("photon pool table (uint)", N * -(-int(photon_slots) // POOL_CHUNK), U32)

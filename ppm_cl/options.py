@@ -236,6 +236,12 @@ class RenderOptions:
     seed: int = option(1, "random seed (the kernels' counter-based RNG key)", kind="int",
                        check=lambda v: None if 0 <= v < 2**32 else
                        "must be an integer in [0, 2**32 - 1] (the kernels' RNG key is 32-bit)")
+    device_sums: bool | None = option(None, "add each pass into the image's per-pixel sums on the device, in "
+                                      "float32 partial sums that the host adds into its float64 sums every 8 "
+                                      "passes and at each block end (ppm_cl/device_sums.py: the same sums to "
+                                      "~1e-7, in a third of the host's time); auto: on wherever it applies (an "
+                                      "image, the global schedule; on several devices the sums stay on the "
+                                      "host)", kind="switch", shown_default=AUTO)
     photon_slots: int = option(12, "diffuse hits stored per photon path (6 lost 2 % of a Cornell box, 12 ~0.06 %)",
                                kind="int", unit="hits", check=_at_least(1))
     photon_depth: int = option(32, "bounces per photon path, specular included", kind="int", unit="bounces",
@@ -361,6 +367,16 @@ class RenderOptions:
             return "image = false: the rule scales the image's radii (the sensors' stay on the global schedule)"
         return None
 
+    @property
+    def device_sums_conflict(self) -> str | None:
+        """Why the image's sums cannot be added on the device here (None: they can; the renderer
+        also needs one device)."""
+        if self.no_image:
+            return "image = false: there are no image sums (the sensors' stay on the host)"
+        if self.radius_schedule != "global":
+            return "radius_schedule = 'per-pixel' updates each pixel's radius and flux on the host every pass"
+        return None
+
     def auto_names(self) -> tuple[str, ...]:
         """The options left 'auto' (None) here."""
         return tuple(n for n in AUTO_OPTIONS if getattr(self, n) is None)
@@ -376,6 +392,8 @@ class RenderOptions:
             kw["adaptive_radius"] = self.adaptive_radius_conflict is None
         if self.edge_rays is None:
             kw["edge_rays"] = EDGE_RAYS_AUTO if self.edge_rays_apply else 0
+        if self.device_sums is None:
+            kw["device_sums"] = self.device_sums_conflict is None
         return self.replace(**kw) if kw else self
 
     def splittable(self) -> "RenderOptions":
@@ -419,6 +437,8 @@ class RenderOptions:
         if self.adaptive_radius and (why := self.adaptive_radius_conflict) is not None:
             raise OptionError(f"{source} adaptive_radius = true: {why}; it scales the global schedule from the "
                               f"image's error estimate (leave it 'auto' to have it wherever it applies)")
+        if self.device_sums and (why := self.device_sums_conflict) is not None:
+            raise OptionError(f"{source} device_sums = true: {why} (leave it 'auto')")
         if self.guided_emission and (self.no_image or self.target == SENSOR_TARGET):
             raise OptionError(f"{source} guided_emission = true: it learns each light's share from the image's "
                               f"hitpoints, and this render's target is its sensors (image = false or target = "

@@ -98,7 +98,6 @@ def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
     """The log record of the pass just run: photons, time, radii, the bound's aggregates and its
     bias and noise parts, the flagged share, probe pixels, stage times."""
     o, st = r.options, r.state
-    valid = st.n_valid > 0
     base = {"pass": st.passes, "photons": st.emitted, "time": r.elapsed,
             "stage_seconds": {**r.group.stage_times(), "host": host}}
     if getattr(r, "guided", None) is not None:     # guided emission: the light probabilities of the next pass
@@ -107,6 +106,7 @@ def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
             base["emission"]["cell_q"] = r.guided.q_bins.tolist()
     if est is None:
         return base
+    valid = st.n_valid > 0           # (a short record reads no sum: none is added up for it)
     summ = est.summaries(("bound", "bias", "noise"), o.channel, o.relative)
     flags = est.flagged()            # unfiltered, cheap: the share the stop rule reads
     err = summ["bound"]

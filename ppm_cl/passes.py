@@ -408,6 +408,9 @@ class PassKernels:
                 *((self._bin_ids, self._bin_vals) if getattr(self, "_bin_stride", None) else ()))
         if getattr(self, "_count_ids", None):                     # guided_cost's stored counts per cell
             out["guided cost: stored photons per cell"] = (self._count_group, self._cell_count_buf)
+        if getattr(self, "sums", None) is not None:               # ppm_cl.device_sums: the image's partial sums
+            out["image sums: float32 partial sums, direct term (46 floats per pixel)"] = (*self.sums.bufs,
+                                                                                         self.sums.direct_buf)
         return out
 
     def buffer_bytes(self) -> dict[str, int]:

@@ -23,6 +23,12 @@ the lights' power by the photons emitted), so the classic ``tau / (R^2 N_e,total
 ``adaptive_radius`` each pixel's R_j is ``scale`` times the global one, frozen per block of passes;
 every sum above is at the radius actually used). Memory is fixed: nothing grows with the number of
 passes.
+
+With ``device_sums`` (the default for an image on the global schedule) the image's passes are not
+folded here but on the device (:meth:`Progressive.update_on_device`, ``ppm_cl/device_sums.py``):
+the same terms in float32 partial sums of at most 8 passes, added into these float64 sums at fixed
+pass numbers; :attr:`Progressive.state` shows both. The sensors and the per-pixel schedule use
+:meth:`Progressive.update`.
 """
 from __future__ import annotations
 
@@ -161,11 +167,35 @@ class ProgressiveState:
         return cls(**kw)
 
 
+class _WithPending(ProgressiveState):
+    """A state whose sums include the device's partial sums (:class:`Progressive`'s ``state`` with
+    device sums): every other field is the float64 state's own, and the sums are read from the
+    device and added up, into new arrays, the first time one of them is read (most reads between
+    flushes, of ``passes`` or the radii, need none)."""
+
+    def __init__(self, state: ProgressiveState, ds):
+        from .device_sums import FIELDS
+        self.__dict__.update({f.name: getattr(state, f.name) for f in fields(state) if f.name not in FIELDS})
+        self.__dict__["_fill"] = (state, ds, ds.version)
+
+    def __getattr__(self, name):               # only for what is not set yet: the sums, once
+        fill = self.__dict__.pop("_fill", None)
+        if fill is None:
+            raise AttributeError(name)
+        from .device_sums import add_into
+        state, ds, version = fill
+        if ds.version != version:
+            raise RuntimeError(f"a progressive state of pass {self.passes} read after the device's sums moved on: "
+                               "read Progressive.state again")
+        self.__dict__.update(add_into(state, ds.read(), ds.u, out={}))
+        return getattr(self, name)
+
+
 class Progressive:
     """Applies the radius schedules and accumulates the per-pass statistics."""
 
     def __init__(self, state: ProgressiveState, schedule: str = "global", alpha: float = 2 / 3,
-                 alpha_laplacian: float = 0.8, adapt=None):
+                 alpha_laplacian: float = 0.8, adapt=None, device_sums=None, pending: dict | None = None):
         schedule = SCHEDULE_ALIASES.get(schedule, schedule)
         if schedule not in SCHEDULES:
             raise ValueError(f"radius schedule {schedule!r}: choose one of {SCHEDULES}")
@@ -175,11 +205,78 @@ class Progressive:
             raise ValueError(f"alpha_laplacian = {alpha_laplacian}: must be in (0, 1]")
         if adapt is not None and schedule != "global":
             raise ValueError("the adaptive radius scales the global schedule's radii: radius_schedule = 'global'")
-        self.state, self.schedule, self.alpha, self.alpha_laplacian = state, schedule, alpha, alpha_laplacian
+        if device_sums is not None and schedule != "global":
+            raise ValueError("the device sums add the global schedule's passes: radius_schedule = 'global'")
+        self.schedule, self.alpha, self.alpha_laplacian = schedule, alpha, alpha_laplacian
+        #: ppm_cl.device_sums.DeviceSums, or None: each pass's sums are added on the device into
+        #: float32 partial sums, which :meth:`flush` adds into the float64 ``state`` at pass numbers
+        #: fixed in advance (device_sums.flush_due); :attr:`state` reads see both
+        self.device_sums = device_sums
+        self._view = None
+        self.state = state
+        if pending:                        # a checkpoint's partial sums (:meth:`pending_arrays`)
+            self.restore_pending(pending)
         #: ppm_cl.adaptive.RadiusAdaptation, or None: at the end of each block of passes it sets
         #: ``state.scale``, which multiplies the next block's radiance radii
         self.adapt = adapt
         self.luminance_only = False
+
+    # the device's partial sums ---------------------------------------------------------
+    @property
+    def state(self) -> ProgressiveState:
+        """The statistics after the last pass: the float64 sums, plus (with device sums) the
+        partial sums not yet flushed, added into a copy that is kept until the next pass. Reading
+        never flushes, so it never changes the sums' rounding."""
+        ds = self.device_sums
+        if ds is None or ds.pending == 0:
+            return self._state
+        if self._view is None or self._view[0] != self._state.passes:
+            self._view = (self._state.passes, _WithPending(self._state, ds))
+        return self._view[1]
+
+    @state.setter
+    def state(self, state: ProgressiveState) -> None:
+        """Replace the statistics (a resume, a cluster block's fresh sums): any partial sums on
+        the device are dropped (a state read from here already holds them)."""
+        self._state, self._view = state, None
+        if self.device_sums is not None and self.device_sums.pending:
+            self.device_sums.zero()
+
+    def flush(self) -> None:
+        """Add the device's partial sums into the float64 sums and zero them (at the pass numbers
+        of device_sums.flush_due, and where a cluster block ends)."""
+        ds = self.device_sums
+        if ds is not None and ds.pending:
+            from .device_sums import add_into
+            add_into(self._state, ds.read(), ds.u)
+            ds.zero()
+            self._view = None
+
+    def pending_arrays(self) -> dict:
+        """What a checkpoint stores besides :meth:`committed`'s arrays: the partial sums not yet
+        flushed (none without), so that a resume continues bit for bit."""
+        ds = self.device_sums
+        if ds is None or ds.pending == 0:
+            return {}
+        return {"sums": ds.read().copy(), "passes": np.int64(ds.pending), "unit": np.float64(ds.u)}
+
+    @property
+    def committed(self) -> ProgressiveState:
+        """The float64 sums without the partial sums still on the device (a checkpoint stores this
+        and :meth:`pending_arrays`; every other reader wants :attr:`state`)."""
+        return self._state
+
+    def restore_pending(self, pending: dict) -> None:
+        """A checkpoint's partial sums: back onto the device, or, without device sums (another
+        device set, or the option off), added into the float64 sums here."""
+        from .device_sums import add_into
+        sums, passes, u = np.asarray(pending["sums"]), int(pending["passes"]), float(pending["unit"])
+        ds = self.device_sums
+        if ds is not None and ds.u == u and sums.size == ds.host.size:
+            ds.upload(sums, passes)
+            self._view = None
+        else:
+            add_into(self._state, sums, u)
 
     def view(self, pixels=None, luminance_only: bool = False) -> "Progressive":
         """The same statistics restricted to some pixels and/or to the luminance channel (the
@@ -198,13 +295,31 @@ class Progressive:
 
     # radii for the next pass j = passes + 1
     def radii(self) -> tuple[np.ndarray, np.ndarray]:
-        s = self.state
+        s = self._state                  # no sum needed: no partial sums read from the device
         j = s.passes + 1
         if self.schedule == "global":
             r2 = s.r1_sq * schedule_factor(j, self.alpha) * (s.scale * s.scale)   # scale: 1 unless adaptive
         else:
             r2 = s.r_sq
         return r2, s.rl1_sq * schedule_factor(j, self.alpha_laplacian)
+
+    def update_on_device(self, direct, n_emitted: int, with_lap: bool = True) -> None:
+        """Fold one pass into the device's partial sums: the same terms as :meth:`update`, read
+        from the pass's device buffers (``ppm_cl.device_sums.DeviceSums.add``) with the host's
+        ``direct`` term; the float64 sums take them at the next flush (the pass numbers of
+        ``device_sums.flush_due``)."""
+        from .device_sums import flush_due
+        s, ds = self._state, self.device_sums
+        r2, _ = self.radii()
+        ds.add(direct, with_lap)
+        self._view = None
+        s.r_sq = r2
+        s.passes += 1
+        s.emitted += int(n_emitted)
+        if flush_due(s.passes, ds.block_passes):
+            self.flush()
+        if self.adapt is not None and self.adapt.block_end(s.passes):
+            s.scale = self.adapt.scales(self)
 
     def update(self, weight, valid, direct, flux, count, lap, n_emitted: int, lap_k=None, emission=None):
         """Fold one pass into the state. ``weight``/``direct``/``flux``/``lap`` are (P, 3) and
@@ -220,6 +335,7 @@ class Progressive:
         over full-image temporaries; every operation is elementwise (the luminance a row's dot
         product), so the sums are the same bit for bit as the whole-array form
         (tests/test_progressive.py)."""
+        self.flush()                  # the host adds this pass: nothing may stay on the device
         s = self.state
         r2, rl2 = self.radii()
         weight, valid, direct, flux, count = (np.asarray(x) for x in (weight, valid, direct, flux, count))

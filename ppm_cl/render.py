@@ -167,7 +167,8 @@ class Renderer:
 
     def __init__(self, scene: Scene | str | os.PathLike, options: RenderOptions | None = None,
                  device: Device | str | list | None = None, state: ProgressiveState | None = None,
-                 sensor_state: dict | None = None, guided_state: dict | None = None, **kw):
+                 sensor_state: dict | None = None, guided_state: dict | None = None, pending_sums: dict | None = None,
+                 **kw):
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
         if options is None:
             o = from_sources(self.scene.render_settings, self.scene.path, **kw)
@@ -214,7 +215,14 @@ class Renderer:
             # pass (run_pass): a render that ends sooner, the 1-pass first image, never traces it
             adapt = RadiusAdaptation(self.radiance_kernel.k2, o.block_passes, o.alpha, shape=(self.height, self.width),
                                      dilate=self.flag_dilation)
-        self.progressive = Progressive(state, o.radius_schedule, o.alpha, o.alpha_laplacian, adapt)
+        sums = None
+        if o.device_sums and len(self.devices) == 1:
+            from .device_sums import DeviceSums, unit
+            sums = DeviceSums(self.pass_kernels, unit(state.r1_sq), o.block_passes)
+        elif o.device_sums:         # the devices' gathers are added on the host: so are the sums
+            o = self.options = o.replace(device_sums=False)
+        self.progressive = Progressive(state, o.radius_schedule, o.alpha, o.alpha_laplacian, adapt,
+                                       device_sums=sums, pending=pending_sums)
         if o.edge_rays_on and state.edge.any():     # a resumed render: the current block's marks
             self.group.set_edge_pixels(state.edge > 0)
         self.guided = None
@@ -455,12 +463,16 @@ class Renderer:
                          width=self.sensor_set.n_points)
         t1 = time.perf_counter()
         # no lap_k: the two-radius check adds nothing to the image's flags (docs/error-framework.md)
-        self.progressive.update(eye.weight, eye.valid, direct, g.flux, g.count, g.lap if o.estimate_error else None,
-                                o.photons_per_pass, emission=eye.direct)
+        if self.progressive.device_sums is not None:      # the same sums, from this pass's device buffers
+            self.progressive.update_on_device(direct, o.photons_per_pass, with_lap=o.estimate_error)
+        else:
+            self.progressive.update(eye.weight, eye.valid, direct, g.flux, g.count,
+                                    g.lap if o.estimate_error else None, o.photons_per_pass, emission=eye.direct)
         if sg is not None:
             self.sensors.update(sg, j, o.photons_per_pass)
         if o.edge_rays_on and block_last_pass(j, o.block_passes) == j:     # the next block's edge-ray pixels
             from .footprint import edge_pixels
+            st = self.state                  # after this pass
             st.edge = edge_pixels(st).astype(np.float64)
             self.group.set_edge_pixels(st.edge > 0)
         if learn is not None:               # the next block's light selection, from this pass's photons

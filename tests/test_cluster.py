@@ -134,38 +134,49 @@ def test_bit_identical_to_the_same_blocks_run_serially_in_any_finishing_order(ba
     assert_same(one.state, ref)
     assert len(res.log) == 4 and res.passes == 12 and r.state.emitted == 12 * SMALL["photons_per_pass"]
 
-    # the check can fail: merging in another order (finishing order, say) changes the bits
-    keep, base.progressive.state = base.progressive.state, fresh(base)
-    try:
-        b = [cluster.block_sums(base, base.state.r1_sq, base.state.rl1_sq, j, j + 2) for j in (1, 4, 7)]
-    finally:
-        base.progressive.state = keep
-    in_order = (b[0]["sums"]["s_l"] + b[1]["sums"]["s_l"]) + b[2]["sums"]["s_l"]
-    other = (b[0]["sums"]["s_l"] + b[2]["sums"]["s_l"]) + b[1]["sums"]["s_l"]
-    assert not np.array_equal(in_order, other)
-    partial = serial(base, 9, 3)
-    assert np.array_equal(partial.s_l, in_order)
+    # the check can fail: merging in another order (finishing order, say) changes the bits. Blocks
+    # summed on the host in float64 show it; with the device's sums (the default) a block's sums
+    # are float32 partial sums, whose float64 total over a few blocks is exact in any order
+    hb = Renderer(SCENE, **SMALL, device_sums=False)
+    for r in (hb, base):
+        keep, r.progressive.state = r.progressive.state, fresh(r)
+        try:
+            b = [cluster.block_sums(r, r.state.r1_sq, r.state.rl1_sq, j, j + 2) for j in (1, 4, 7)]
+        finally:
+            r.progressive.state = keep
+        in_order = (b[0]["sums"]["s_l"] + b[1]["sums"]["s_l"]) + b[2]["sums"]["s_l"]
+        other = (b[0]["sums"]["s_l"] + b[2]["sums"]["s_l"]) + b[1]["sums"]["s_l"]
+        assert np.array_equal(in_order, other) == (r is base)
+        partial = serial(r, 9, 3)
+        assert np.array_equal(partial.s_l, in_order)
 
 
-def test_equal_to_a_single_process_render_up_to_rounding(base, conn):
-    """Each pass is the same on a worker (1 PoCL thread) as here; only the sums' grouping differs."""
-    r, res = on_cluster(base, conn, 12, 4)
-    keep, base.progressive.state = base.progressive.state, fresh(base)
+@pytest.mark.parametrize("device_sums", [False, True])
+def test_equal_to_a_single_process_render_up_to_rounding(base, conn, device_sums):
+    """Each pass is the same on a worker (1 PoCL thread) as here; only the sums' grouping differs:
+    blocks of 4 on the cluster, one run of 12 here (flushed at pass 8 with the device's sums).
+    Summed on the host that is float64 regrouping (1e-12); with the device's float32 partial sums
+    of 4 against 8 passes it is float32 rounding (2e-6 of a sum's largest value; measured
+    ~1e-7)."""
+    host = base if device_sums else Renderer(SCENE, **SMALL, device_sums=False)
+    r, res = on_cluster(host, conn, 12, 4)
+    keep, host.progressive.state = host.progressive.state, fresh(host)
     try:
         for _ in range(12):
-            base.run_pass()
-        single = base.state
-        est_single = base.estimate()
+            host.run_pass()
+        single = host.state
+        est_single = host.estimate()
     finally:
-        base.progressive.state = keep
+        host.progressive.state = keep
+    tol = 2e-6 if device_sums else 1e-12
     for name, x in r.state.arrays().items():
         y = single.arrays()[name]
         scale = np.max(np.abs(y)) if np.ndim(y) else abs(y)
-        assert np.allclose(x, y, rtol=1e-12, atol=1e-12 * scale), name
+        assert np.allclose(x, y, rtol=tol, atol=tol * scale), name
     assert not all(np.array_equal(x, single.arrays()[n]) for n, x in r.state.arrays().items())   # grouped sums
     est = res.estimate
-    assert np.allclose(est.radiance, est_single.radiance, rtol=1e-10, atol=1e-12)
-    assert np.allclose(est.bound, est_single.bound, rtol=1e-8, atol=1e-10)
+    assert np.allclose(est.radiance, est_single.radiance, rtol=1e-10 if not device_sums else 2e-6, atol=1e-12)
+    assert np.allclose(est.bound, est_single.bound, rtol=1e-8 if not device_sums else 1e-4, atol=1e-10)
 
 
 def test_auto_options_are_off_on_a_cluster(base, conn):
@@ -178,7 +189,7 @@ def test_auto_options_are_off_on_a_cluster(base, conn):
     auto = {k: v for k, v in SMALL.items() if k not in NOT_SPLIT}
     r_auto = Renderer(SCENE, **auto)
     assert r_auto.options.adaptive_radius is True and r_auto.progressive.adapt is not None
-    assert r_auto.options.edge_rays == 4 and set(r_auto.auto_options) == set(NOT_SPLIT)
+    assert r_auto.options.edge_rays == 4 and set(r_auto.auto_options) == set(NOT_SPLIT) | {"device_sums"}
     r, res = on_cluster(r_auto, conn, 6, 3)
     assert r.options.adaptive_radius is False and r.progressive.adapt is None and r.options.edge_rays == 0
     assert r_auto.options.adaptive_radius is True and r_auto.progressive.adapt is not None

@@ -92,7 +92,9 @@ def test_edge_rays_resume_bit_for_bit(lamp, tmp_path):
     for _ in range(6):
         b.step()
     assert b.state.edge.any()
-    c = Renderer(path, passes=12, state=ProgressiveState.from_arrays(b.state.arrays()), **kw)
+    # what a checkpoint holds: the float64 sums and the device's partial sums not yet added
+    c = Renderer(path, passes=12, state=ProgressiveState.from_arrays(b.progressive.committed.arrays()),
+                 pending_sums=b.progressive.pending_arrays(), **kw)
     for _ in range(6):
         c.step()
     np.testing.assert_array_equal(a.state.s_l, c.state.s_l)

@@ -97,11 +97,14 @@ def test_resources_match_passkernels_allocations(device, monkeypatch):
     monkeypatch.setattr(Device, "empty", lambda self, n: (empty.append(max(int(n), 4)), real_empty(self, n))[1])
     monkeypatch.setattr(Device, "to_device", lambda self, a: (upload.append(max(np.asarray(a).nbytes, 4)), real_up(self, a))[1])
     k = smoothing.get_kernel("biweight")
-    PassKernels(device=device, scene=scene, width=20, height=10, photons_per_pass=3001, radiance_kernel=k,
-                laplacian_kernel=smoothing.get_kernel("biweight", for_laplacian=True), photon_slots=5, eye_depth=16,
-                photon_depth=12, laplacian_every=7, laplacian=True)
-    est = resources(20, 10, 3001, 5, 7)
+    pk = PassKernels(device=device, scene=scene, width=20, height=10, photons_per_pass=3001, radiance_kernel=k,
+                     laplacian_kernel=smoothing.get_kernel("biweight", for_laplacian=True), photon_slots=5,
+                     eye_depth=16, photon_depth=12, laplacian_every=7, laplacian=True)
+    est = resources(20, 10, 3001, 5, 7, device_sums=False)
     assert sorted(empty) == sorted(b for _, _, b in est.buffers.values())
+    from ppm_cl.device_sums import DeviceSums                 # the image's sums on the device, as Renderer adds them
+    DeviceSums(pk, 1.0, 8)
+    assert sorted(empty) == sorted(b for _, _, b in resources(20, 10, 3001, 5, 7).buffers.values())
     with_scene = resources(20, 10, 3001, 5, 7, scene)
     assert sum(upload) <= with_scene.total - est.total          # BVH nodes are bounded by 2n - 1
 

@@ -1,0 +1,146 @@
+"""The image's per-pass statistics on the device, flushed into the host's float64 sums (issue 15).
+
+:meth:`ppm_cl.progressive.Progressive.update` folds each pass into ~43 float64 sums per pixel on
+the host: at 512x384 that is ~150 MB of memory traffic and 45 ms a pass on 2 cores, a fifth of a
+default pass. Here one kernel (``cl/sums.cl``, ``add_pass``) adds the same terms into float32
+*partial* sums on the device, straight from the pass's own buffers (eye weights, gather flux and
+Laplacian, the radii the gather used); the host adds those partial sums into its float64 state
+every :data:`FLUSH_PASSES` passes and at every block end, then zeroes them.
+
+**Why this is safe for 10^6 passes.** A float32 partial sum never holds more than
+:data:`FLUSH_PASSES` terms, so its relative rounding error is at most ~FLUSH_PASSES x 2^-24
+(5e-7) of that flush interval's sum, whatever the pass count; the running totals are float64, to
+which a flush adds with 2^-53 rounding, as the host update does each pass. A pure float32
+accumulator would instead lose the next pass entirely once the sum is 2^24 times a term
+(tests/test_device_sums.py shows both). Radii enter in units of a power of two near the first
+pass's radius^2, so R^4 and DL^2 stay far from float32's range at any scene scale; multiplying the
+sums back by powers of two is exact.
+
+**Determinism.** Flushes happen at pass numbers only (multiples of :data:`FLUSH_PASSES` and block
+ends), never because somebody read the state: a read *materialises* (float64 totals plus the
+pending partial sums, in new arrays, the first time a sum is read) and leaves the accumulation as
+it was. So a seed gives the same sums bit for bit whether or not records (``record_spacing``),
+previews, checkpoints or the final outputs read them, and a checkpoint
+written between flushes stores the pending partial sums as they are (``pending``), so a resumed
+render continues bit for bit.
+
+The terms differ from the host update's in float32 rounding only (the inputs are float32
+already): the sums agree to ~1e-6 relative (tests/test_device_sums.py).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+#: Passes a float32 partial sum may hold before it is added into the float64 totals (and at every
+#: block end, whichever comes first).
+FLUSH_PASSES = 8
+
+#: The sums this kernel keeps, in plane order: (ProgressiveState field, channels, power of u the
+#: device value carries: host value = device value * u**power).
+PLANES = (("s_l", 4, 0), ("s_ll", 4, 0), ("s_rl", 4, 1), ("s_d", 4, -2), ("s_dd", 4, -4), ("s_q", 4, -1),
+          ("s_qq", 4, -2), ("s_lq", 4, -1), ("s_wy", 1, 0), ("s_r2", 1, 1), ("s_r4", 1, 2), ("s_ir2", 1, -1),
+          ("s_count", 1, 0), ("n_valid", 1, 0), ("direct_sum", 3, 0), ("s_e", 1, 0), ("s_ee", 1, 0))
+N_PLANES = sum(c for _, c, _ in PLANES)
+#: The field names, for checkpoints and tests.
+FIELDS = tuple(n for n, _, _ in PLANES)
+
+
+#: Initial radii^2 (median) within 2^+-UNIT_FREE_LOG2 keep u = 1 (no scaling at the flush): R^4
+#: and DL^2 of such radii are far inside float32's range (R_lap^4 >= 2^-80 ~ 1e-24 with R_lap = 3 R).
+UNIT_FREE_LOG2 = 20
+
+
+def unit(r1_sq: np.ndarray) -> float:
+    """u: 1 where the median positive initial radius^2 lies within 2^+-:data:`UNIT_FREE_LOG2` (every
+    shipped scene), else the power of two nearest it (1 if there is none)."""
+    r = np.asarray(r1_sq, np.float64)
+    r = r[np.isfinite(r) & (r > 0)]
+    if not r.size:
+        return 1.0
+    e = float(np.round(np.log2(np.partition(r, r.size // 2)[r.size // 2])))   # not np.median: it imports numpy.ma
+    return 1.0 if abs(e) <= UNIT_FREE_LOG2 else float(2.0 ** e)
+
+
+def flush_due(j: int, block_passes: int) -> bool:
+    """Whether pass ``j``'s end adds the partial sums into the totals: every FLUSH_PASSES passes
+    and at every block end (pass numbers only, so reads never change the sums)."""
+    return j % FLUSH_PASSES == 0 or j % int(block_passes) == 0
+
+
+class DeviceSums:
+    """The partial sums of one device's image, one float32 buffer per sum, with their kernel."""
+
+    def __init__(self, pk, u: float, block_passes: int):
+        self.pk, self.u, self.block_passes = pk, float(u), int(block_passes)
+        d = pk.device
+        self.P = P = pk.n_pixels
+        self.kernel = d.kernel("sums.cl", "add_pass")
+        self.bufs = [d.empty(ch * P * 4) for _, ch, _ in PLANES]     # one per sum: none over 16 B a pixel
+        self.direct_buf = d.empty(3 * P * 4)
+        self.host = np.zeros(N_PLANES * P, np.float32)     # the read's staging array, its pages touched once
+        self.parts = []                                    # each sum's (P, c) part of it
+        k = 0
+        for _, ch, _ in PLANES:
+            self.parts.append(self.host[k * P:(k + ch) * P])
+            k += ch
+        pk.sums = self                   # its buffers are the pass's (PassKernels.buffers lists them)
+        self.zero()
+
+    def zero(self) -> None:
+        import pyopencl as cl
+        for b in self.bufs:
+            cl.enqueue_fill_buffer(self.pk.device.queue, b, np.float32(0), 0, b.size)
+        self.pending = 0                 # passes in the partial sums
+        self.version = getattr(self, "version", 0) + 1     # what they hold changed (a state read before is stale)
+
+    def add(self, direct: np.ndarray, with_lap: bool) -> None:
+        """Fold this pass (the device buffers as the eye pass and gather left them, and the host's
+        ``direct`` term) into the partial sums."""
+        import pyopencl as cl
+        pk, d = self.pk, self.pk.device
+        cl.enqueue_copy(d.queue, self.direct_buf, np.ascontiguousarray(direct, np.float32))
+        d.launch(self.kernel, self.P, pk.hp_wgt, pk.hp_nrm, pk.direct, pk.out_flux, pk.out_lap, pk.r2_buf,
+                 pk.rl2_buf, self.direct_buf, np.float32(1.0 / self.u), np.int32(bool(with_lap)), *self.bufs)
+        self.pending += 1
+        self.version += 1
+
+    def read(self) -> np.ndarray:
+        """The partial sums, (N_PLANES * P,) float32 (sum by sum, each in the host's (P, c) layout):
+        the staging array, overwritten by the next read (copy it to keep it)."""
+        import pyopencl as cl
+        q = self.pk.device.queue
+        for b, part in zip(self.bufs, self.parts):
+            cl.enqueue_copy(q, part, b, is_blocking=False)
+        q.finish()
+        return self.host
+
+    def upload(self, planes: np.ndarray, passes: int) -> None:
+        """Restore partial sums (a checkpoint's ``pending``) holding ``passes`` passes."""
+        import pyopencl as cl
+        a = np.ascontiguousarray(planes, np.float32)
+        if a.shape != (N_PLANES * self.P,):
+            raise ValueError(f"pending sums of shape {a.shape}: this render needs {(N_PLANES * self.P,)}")
+        k = 0
+        for b, (_, ch, _) in zip(self.bufs, PLANES):
+            cl.enqueue_copy(self.pk.device.queue, b, a[k * self.P:(k + ch) * self.P])
+            k += ch
+        self.pending = int(passes)
+        self.version += 1
+
+
+def add_into(state, planes: np.ndarray, u: float, out=None):
+    """Add partial sums ``planes`` (N_PLANES * P,) float32 into ``state``'s sums (in place), or into
+    copies of them in ``out`` (a dict, filled with the new arrays): float64, times u**power."""
+    k, P = 0, len(state.s_wy)
+    planes = planes.reshape(-1)
+    for name, ch, power in PLANES:
+        total = getattr(state, name)
+        part = planes[k * P:(k + ch) * P].reshape(total.shape)        # float32, the host's layout
+        if power and u != 1.0:
+            part = np.multiply(part, u ** power, dtype=np.float64)   # exact: a power of two
+        if out is None:
+            np.add(total, part, out=total)                           # float32 -> float64 in the loop
+        else:
+            out[name] = np.add(total, part)
+        k += ch
+    return out
