@@ -29,11 +29,19 @@ already): the sums agree to ~1e-6 relative (tests/test_device_sums.py).
 """
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 #: Passes a float32 partial sum may hold before it is added into the float64 totals (and at every
 #: block end, whichever comes first).
 FLUSH_PASSES = 8
+#: 'auto' turns the device sums on only for renders that may run this many passes: they save the
+#: host's update at the passes no record reads, and a shorter render records nearly every pass
+#: (``record_spacing``: 11 of the first 16), where reading the sums back costs about what the host's
+#: update does (29 against 34 ms at 512x384); a 1-pass first image took 0.96 s with them against
+#: 0.87 s without (docs/performance.md, "Round six").
+MIN_PASSES = 2 * FLUSH_PASSES
 
 #: The sums this kernel keeps, in plane order: (ProgressiveState field, channels, power of u the
 #: device value carries: host value = device value * u**power).
@@ -75,6 +83,7 @@ class DeviceSums:
         d = pk.device
         self.P = P = pk.n_pixels
         self.kernel = d.kernel("sums.cl", "add_pass")
+        self.lock = threading.Lock()     # the staging array: the final outputs read from two threads
         self.bufs = [d.empty(ch * P * 4) for _, ch, _ in PLANES]     # one per sum: none over 16 B a pixel
         self.direct_buf = d.empty(3 * P * 4)
         self.host = np.zeros(N_PLANES * P, np.float32)     # the read's staging array, its pages touched once
@@ -113,6 +122,22 @@ class DeviceSums:
             cl.enqueue_copy(q, part, b, is_blocking=False)
         q.finish()
         return self.host
+
+    def copy(self) -> np.ndarray:
+        """The partial sums, in a new array (what a checkpoint stores)."""
+        with self.lock:
+            return self.read().copy()
+
+    def added(self, state) -> dict:
+        """``state``'s sums plus the partial sums, in new arrays (:func:`add_into`)."""
+        with self.lock:
+            return add_into(state, self.read(), self.u, out={})
+
+    def flush_into(self, state) -> None:
+        """Add the partial sums into ``state``'s sums and zero them."""
+        with self.lock:
+            add_into(state, self.read(), self.u)
+        self.zero()
 
     def upload(self, planes: np.ndarray, passes: int) -> None:
         """Restore partial sums (a checkpoint's ``pending``) holding ``passes`` passes."""

@@ -241,7 +241,8 @@ class RenderOptions:
                                       "passes and at each block end (ppm_cl/device_sums.py: the same sums to "
                                       "~1e-7, in a third of the host's time); auto: on wherever it applies (an "
                                       "image, the global schedule; on several devices the sums stay on the "
-                                      "host)", kind="switch", shown_default=AUTO)
+                                      "host) and the render may run 16 passes or more", kind="switch",
+                                      shown_default=AUTO)
     photon_slots: int = option(12, "diffuse hits stored per photon path (6 lost 2 % of a Cornell box, 12 ~0.06 %)",
                                kind="int", unit="hits", check=_at_least(1))
     photon_depth: int = option(32, "bounces per photon path, specular included", kind="int", unit="bounces",
@@ -370,7 +371,7 @@ class RenderOptions:
     @property
     def device_sums_conflict(self) -> str | None:
         """Why the image's sums cannot be added on the device here (None: they can; the renderer
-        also needs one device)."""
+        also needs one device, and 'auto' a render of at least device_sums.MIN_PASSES passes)."""
         if self.no_image:
             return "image = false: there are no image sums (the sensors' stay on the host)"
         if self.radius_schedule != "global":
@@ -393,7 +394,8 @@ class RenderOptions:
         if self.edge_rays is None:
             kw["edge_rays"] = EDGE_RAYS_AUTO if self.edge_rays_apply else 0
         if self.device_sums is None:
-            kw["device_sums"] = self.device_sums_conflict is None
+            from .device_sums import MIN_PASSES
+            kw["device_sums"] = self.device_sums_conflict is None and self.pass_cap >= MIN_PASSES
         return self.replace(**kw) if kw else self
 
     def splittable(self) -> "RenderOptions":

@@ -182,12 +182,11 @@ class _WithPending(ProgressiveState):
         fill = self.__dict__.pop("_fill", None)
         if fill is None:
             raise AttributeError(name)
-        from .device_sums import add_into
         state, ds, version = fill
         if ds.version != version:
             raise RuntimeError(f"a progressive state of pass {self.passes} read after the device's sums moved on: "
                                "read Progressive.state again")
-        self.__dict__.update(add_into(state, ds.read(), ds.u, out={}))
+        self.__dict__.update(ds.added(state))
         return getattr(self, name)
 
 
@@ -247,9 +246,7 @@ class Progressive:
         of device_sums.flush_due, and where a cluster block ends)."""
         ds = self.device_sums
         if ds is not None and ds.pending:
-            from .device_sums import add_into
-            add_into(self._state, ds.read(), ds.u)
-            ds.zero()
+            ds.flush_into(self._state)
             self._view = None
 
     def pending_arrays(self) -> dict:
@@ -258,7 +255,7 @@ class Progressive:
         ds = self.device_sums
         if ds is None or ds.pending == 0:
             return {}
-        return {"sums": ds.read().copy(), "passes": np.int64(ds.pending), "unit": np.float64(ds.u)}
+        return {"sums": ds.copy(), "passes": np.int64(ds.pending), "unit": np.float64(ds.u)}
 
     @property
     def committed(self) -> ProgressiveState:

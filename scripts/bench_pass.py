@@ -12,7 +12,13 @@ pass, which compiles the kernels) and prints, per pass (the median over the time
   other    the rest of Renderer.step (radii, grid placement, the log record's image aggregates)
 
 Every timed pass computes its full record (``Renderer.step(record=True)``), as every pass did
-before ``record_spacing``; bench.py's ``estimate-skip`` variant times the passes it skips.
+before ``record_spacing``; bench.py's ``estimate-skip`` variant times the passes it skips. With
+``--schedule`` the passes compute it where a render would (``record_spacing``'s schedule: every
+pass up to 8, then fewer), and the A/B line also gives the mean pass, what a render of that many
+passes costs:
+
+    python scripts/bench_pass.py --scenes scenes/smallppm.toml --res 512x384 --photons 100k --passes 63 \
+        --schedule --baseline /tmp/base
 
 plus photon paths per second (end to end), ray segments per photon path, segments per second of
 the photon kernel, stored photons per path, and the process CPU seconds per pass (all threads:
@@ -154,7 +160,8 @@ class Runner:
         trace = sum(r["trace"] for r in recs)
         wall = sum(r["wall"] for r in recs)
         out = {"passes": len(recs), "photons_per_pass": n, "stage_seconds": {s: med[s] for s in STAGES},
-               "pass_seconds": med["wall"], "cpu_seconds": med["cpu"], "cores_busy": med["cpu"] / med["wall"],
+               "pass_seconds": med["wall"], "mean_pass_seconds": float(np.mean([r["wall"] for r in recs])),
+               "cpu_seconds": med["cpu"], "cores_busy": med["cpu"] / med["wall"],
                "paths_per_second": n / med["wall"], "paths_per_cpu_second": n / med["cpu"],
                "stored_per_path": stored / (n * len(recs)),
                "segments_per_path": segs / (n * len(recs)),
@@ -180,8 +187,8 @@ def parse_sets(items) -> dict:
     return out
 
 
-def run_config(scene, res, photons, passes, device=None, **options) -> dict:
-    run = Runner(scene, res, photons, device, **options)
+def run_config(scene, res, photons, passes, device=None, record=True, **options) -> dict:
+    run = Runner(scene, res, photons, device, record=record, **options)
     run.step(keep=False)                       # warm-up: kernel builds, first-touch of buffers
     for _ in range(passes):
         run.step()
@@ -205,11 +212,12 @@ def baseline_renderer(tree: str):
     return importlib.import_module("ppm_cl_base.render").Renderer
 
 
-def run_ab(scene, res, photons, passes, tree, device=None, **options) -> dict:
+def run_ab(scene, res, photons, passes, tree, device=None, record=True, **options) -> dict:
     """This tree's renderer and the baseline's (``tree``) in one process, their passes interleaved
     (the order alternating), so that both see the same machine load: {"this": row, "baseline": row}."""
-    runs = {"baseline": Runner(scene, res, photons, device, renderer=baseline_renderer(tree), **options),
-            "this": Runner(scene, res, photons, device, **options)}
+    runs = {"baseline": Runner(scene, res, photons, device, record=record, renderer=baseline_renderer(tree),
+                               **options),
+            "this": Runner(scene, res, photons, device, record=record, **options)}
     for run in runs.values():
         run.step(keep=False)
     for p in range(passes):
@@ -298,8 +306,8 @@ def run_sweep(kind: str, args) -> list[dict]:
     else:
         for wh in res:
             for n in photons:
-                row = run_config(scene, wh, n, passes, args.device, estimate_error=not args.no_estimate,
-                                 **parse_sets(args.set))
+                row = run_config(scene, wh, n, passes, args.device, record=record,
+                                 estimate_error=not args.no_estimate, **parse_sets(args.set))
                 row["x"] = n if kind == "photons" else wh[0] * wh[1]
                 rows.append(row)
                 print(f"  {wh[0]}x{wh[1]} {fmt_count(n)}: {1e3 * row['pass_seconds']:.0f} ms/pass, "
@@ -354,6 +362,8 @@ def main(argv=None):
     ap.add_argument("--passes", type=int, default=None, help="timed passes per setting (default 5)")
     ap.add_argument("--no-estimate", action="store_true", help="RenderOptions(estimate_error=False)")
     ap.add_argument("--device", default=None)
+    ap.add_argument("--schedule", action="store_true",
+                    help="full records where a render computes them (record_spacing), not at every pass")
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="a RenderOptions field, e.g. photon_slots=16")
     ap.add_argument("--scaling", choices=sorted(SWEEPS), default=None, help="run a scaling sweep on smallppm")
@@ -378,6 +388,7 @@ def main(argv=None):
     res = [parse_res(s) for s in (args.res or ("512x384" if args.quick else "512x384,1024x768")).split(",")]
     photons = [parse_count(s) for s in (args.photons or ("100k,200k" if args.quick else "100k,200k,500k,1M")).split(",")]
     passes = args.passes or (3 if args.quick else 5)
+    record = None if args.schedule else True
     scenes = [str(ROOT / s) if not Path(s).is_absolute() and (ROOT / s).exists() else s for s in args.scenes.split(",")]
     print(device_line(args.device), flush=True)
     rows = []
@@ -385,14 +396,16 @@ def main(argv=None):
         for scene in scenes:
             for wh in res:
                 for n in photons:
-                    ab = run_ab(scene, wh, n, passes, args.baseline, args.device, estimate_error=not args.no_estimate,
-                                **parse_sets(args.set))
+                    ab = run_ab(scene, wh, n, passes, args.baseline, args.device, record=record,
+                                estimate_error=not args.no_estimate, **parse_sets(args.set))
                     rows += [ab["baseline"], ab["this"]]
                     b, t = ab["baseline"], ab["this"]
                     ratio = {k: t["stage_seconds"][k] / b["stage_seconds"][k] if b["stage_seconds"][k] else float("nan")
                              for k in STAGES}
                     print(f"  {Path(scene).stem} {wh[0]}x{wh[1]} {fmt_count(n)}: this / baseline pass "
-                          f"{t['pass_seconds'] / b['pass_seconds']:.3f}, cpu {t['cpu_seconds'] / b['cpu_seconds']:.3f}; "
+                          f"{t['pass_seconds'] / b['pass_seconds']:.3f} (median), "
+                          f"{t['mean_pass_seconds'] / b['mean_pass_seconds']:.3f} (mean: {1e3 * t['mean_pass_seconds']:.0f} "
+                          f"/ {1e3 * b['mean_pass_seconds']:.0f} ms), cpu {t['cpu_seconds'] / b['cpu_seconds']:.3f}; "
                           + ", ".join(f"{k} {v:.2f}" for k, v in ratio.items()), flush=True)
         print()
         print_table(rows)
@@ -405,8 +418,8 @@ def main(argv=None):
     for scene in scenes:
         for wh in res:
             for n in photons:
-                row = run_config(scene, wh, n, passes, args.device, estimate_error=not args.no_estimate,
-                                 **parse_sets(args.set))
+                row = run_config(scene, wh, n, passes, args.device, record=record,
+                                 estimate_error=not args.no_estimate, **parse_sets(args.set))
                 rows.append(row)
                 print(f"  {row['scene']} {wh[0]}x{wh[1]} {fmt_count(n)}: {1e3 * row['pass_seconds']:.0f} ms/pass, "
                       f"{row['paths_per_second'] / 1e3:.0f}k paths/s", flush=True)

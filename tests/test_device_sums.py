@@ -146,5 +146,9 @@ def test_device_sums_option_resolution():
     assert RenderOptions().resolved().device_sums is True
     assert RenderOptions(radius_schedule="per-pixel").resolved().device_sums is False
     assert RenderOptions(device_sums=False).resolved().device_sums is False
+    # 'auto' leaves short renders, which record nearly every pass, on the host
+    assert RenderOptions(passes=15).resolved().device_sums is False
+    assert RenderOptions(passes=16).resolved().device_sums is True
+    assert RenderOptions(passes=1, device_sums=True).resolved().device_sums is True
     with pytest.raises(OptionError, match="device_sums = true: radius_schedule = 'per-pixel'"):
         RenderOptions(device_sums=True, radius_schedule="per-pixel")

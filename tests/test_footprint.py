@@ -44,8 +44,10 @@ def lamp(tmp_path_factory):
 def per_pass_emission(path, passes, **kw):
     """(passes, P) the per-pass emission term (luminance) of each pixel."""
     from ppm_cl.render import Renderer
+    # device_sums pinned: 'auto' keeps renders under 16 passes on the host's sums, whose last bits
+    # (and so the marks at a borderline pixel) differ from the device's of the longer renders
     r = Renderer(path, passes=passes, photons_per_pass=1000,
-                 seed=5, block_passes=4, **kw)
+                 seed=5, block_passes=4, **{"device_sums": True, **kw})
     out, prev = [], 0.0
     for _ in range(passes):
         r.step()
