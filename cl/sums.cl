@@ -15,8 +15,8 @@
  *
  * Inputs are this pass's own device buffers: the eye pass's weights (hp_wgt.xyz), validity
  * (hp_nrm.w > 0) and emission seen (eye_direct.xyz); the gather's flux (out_flux.xyz, count in .w)
- * and Laplacian sum (out_lap.xyz); the radii the gather used (r2_buf, rl2_buf); and the host's
- * direct term (direct, 3 floats a pixel: the emission plus the shadow rays' direct light).
+ * and Laplacian sum (out_lap.xyz); the radii the gather used (r2_buf, rl2_buf); and the direct
+ * term (pass_direct: the emission seen plus the shadow rays' direct light).
  */
 
 inline float ppm_luma(float3 c) { return PPM_LUMA_R * c.x + PPM_LUMA_G * c.y + PPM_LUMA_B * c.z; }
@@ -27,11 +27,41 @@ inline float ppm_luma(float3 c) { return PPM_LUMA_R * c.x + PPM_LUMA_G * c.y + P
  * hitpoints' (a device's largest allocation may be a quarter of its memory). */
 #define ACC4(buf, v3, vy) buf[i] += (float4)((v3), (vy))
 
+/* The pass's direct term: the host's (DIRECT_HOST: uploaded into `direct`), or composed here as
+ * the host composes it (Renderer.direct_term), the emission the eye rays saw plus W E, E the shadow
+ * rays' irradiance that the direct kernels wrote into `direct` (DIRECT_LIGHT), or the emission
+ * alone (DIRECT_EMISSION). */
+#define DIRECT_HOST 0
+#define DIRECT_LIGHT 1
+#define DIRECT_EMISSION 2
+
+inline float3 pass_direct(int i, int mode, float3 w, __global const float4 *eye_direct,
+                          __global const float4 *direct)
+{
+    if (mode == DIRECT_HOST) return direct[i].xyz;
+    float3 e = eye_direct[i].xyz;
+    return mode == DIRECT_LIGHT ? e + w * direct[i].xyz : e;
+}
+
+/* flag[0] = 1 where any input of the pass is not finite (the host then names it: render.check_finite);
+ * every work-item that finds one stores the same 1, so the result does not depend on the order */
+__kernel void check_pass(int P, __global const float4 *hp_wgt, __global const float4 *eye_direct,
+                         __global const float4 *out_flux, __global const float4 *out_lap,
+                         __global const float4 *direct, int mode, __global int *flag)
+{
+    int i = get_global_id(0);
+    if (i >= P) return;
+    float3 w = hp_wgt[i].xyz;
+    float3 d = pass_direct(i, mode, w, eye_direct, direct);
+    if (any(!isfinite(w)) || any(!isfinite(d)) || any(!isfinite(out_flux[i])) || any(!isfinite(out_lap[i].xyz)))
+        flag[0] = 1;
+}
+
 __kernel void add_pass(int P, __global const float4 *hp_wgt, __global const float4 *hp_nrm,
                        __global const float4 *eye_direct, __global const float4 *out_flux,
                        __global const float4 *out_lap, __global const float *r2_buf,
-                       __global const float *rl2_buf, __global const float *direct, float inv_u,
-                       int with_lap,
+                       __global const float *rl2_buf, __global const float4 *direct, int mode,
+                       float inv_u, int with_lap,
                        __global float4 *s_l, __global float4 *s_ll, __global float4 *s_rl, __global float4 *s_d,
                        __global float4 *s_dd, __global float4 *s_q, __global float4 *s_qq, __global float4 *s_lq,
                        __global float *s_wy, __global float *s_r2, __global float *s_r4, __global float *s_ir2,
@@ -44,7 +74,7 @@ __kernel void add_pass(int P, __global const float4 *hp_wgt, __global const floa
     float4 fc = out_flux[i];
     float R2 = r2_buf[i];
     float r2 = R2 * inv_u;
-    float3 d = vload3(i, direct);
+    float3 d = pass_direct(i, mode, w, eye_direct, direct);
     float3 L = w * fc.xyz / R2 + d;
     float Ly = ppm_luma(L);
     ACC4(s_l, L, Ly);

@@ -29,6 +29,7 @@ already): the sums agree to ~1e-6 relative (tests/test_device_sums.py).
 """
 from __future__ import annotations
 
+import sys
 import threading
 
 import numpy as np
@@ -69,6 +70,10 @@ def unit(r1_sq: np.ndarray) -> float:
     return 1.0 if abs(e) <= UNIT_FREE_LOG2 else float(2.0 ** e)
 
 
+#: cl/sums.cl's direct-term modes (DeviceSums.set_direct)
+DIRECT_HOST, DIRECT_LIGHT, DIRECT_EMISSION = 0, 1, 2
+
+
 def flush_due(j: int, block_passes: int) -> bool:
     """Whether pass ``j``'s end adds the partial sums into the totals: every FLUSH_PASSES passes
     and at every block end (pass numbers only, so reads never change the sums)."""
@@ -78,14 +83,21 @@ def flush_due(j: int, block_passes: int) -> bool:
 class DeviceSums:
     """The partial sums of one device's image, one float32 buffer per sum, with their kernel."""
 
-    def __init__(self, pk, u: float, block_passes: int):
+    def __init__(self, pk, u: float, block_passes: int, light: bool = False):
         self.pk, self.u, self.block_passes = pk, float(u), int(block_passes)
+        #: whether the image has shadow-ray direct light (DIRECT_LIGHT when the host sends no term)
+        self.light = bool(light)
         d = pk.device
         self.P = P = pk.n_pixels
         self.kernel = d.kernel("sums.cl", "add_pass")
+        self.check_kernel = d.kernel("sums.cl", "check_pass")
+        self.flag = d.empty(4)
         self.lock = threading.Lock()     # the staging array: the final outputs read from two threads
+        self.spare: dict = {}            # arrays for the next added() (recycle)
         self.bufs = [d.empty(ch * P * 4) for _, ch, _ in PLANES]     # one per sum: none over 16 B a pixel
-        self.direct_buf = d.empty(3 * P * 4)
+        #: the pass's direct term, or the shadow rays' irradiance the direct kernels write here
+        #: (float4 a pixel: ``DirectLight.kernel_irradiance(out=)``)
+        self.direct_buf = d.empty(16 * P)
         self.host = np.zeros(N_PLANES * P, np.float32)     # the read's staging array, its pages touched once
         self.parts = []                                    # each sum's (P, c) part of it
         k = 0
@@ -102,14 +114,36 @@ class DeviceSums:
         self.pending = 0                 # passes in the partial sums
         self.version = getattr(self, "version", 0) + 1     # what they hold changed (a state read before is stale)
 
-    def add(self, direct: np.ndarray, with_lap: bool) -> None:
-        """Fold this pass (the device buffers as the eye pass and gather left them, and the host's
-        ``direct`` term) into the partial sums."""
+    def set_direct(self, direct: np.ndarray | None) -> int:
+        """The pass's direct term: ``direct`` (P, 3), the host's, uploaded (mode DIRECT_HOST), or
+        None: the emission seen plus, with ``light`` True, W times the irradiance the direct
+        kernels wrote into :attr:`direct_buf` (DIRECT_LIGHT; else DIRECT_EMISSION). Returns the
+        kernels' mode."""
+        import pyopencl as cl
+        if direct is None:
+            return DIRECT_LIGHT if self.light else DIRECT_EMISSION
+        a = np.zeros((self.P, 4), np.float32)
+        a[:, :3] = direct
+        cl.enqueue_copy(self.pk.device.queue, self.direct_buf, a)
+        return DIRECT_HOST
+
+    def finite(self, mode: int) -> bool:
+        """Whether every input of this pass is finite (``check_pass``; render.check_finite names
+        what is not, from the host's copies)."""
         import pyopencl as cl
         pk, d = self.pk, self.pk.device
-        cl.enqueue_copy(d.queue, self.direct_buf, np.ascontiguousarray(direct, np.float32))
+        cl.enqueue_fill_buffer(d.queue, self.flag, np.int32(0), 0, 4)
+        d.launch(self.check_kernel, self.P, pk.hp_wgt, pk.direct, pk.out_flux, pk.out_lap, self.direct_buf,
+                 np.int32(mode), self.flag)
+        return int(d.read(self.flag, 1, np.int32)[0]) == 0
+
+    def add(self, mode: int, with_lap: bool) -> None:
+        """Fold this pass (the device buffers as the eye pass, the direct kernels and the gather
+        left them, and the direct term of :meth:`set_direct`'s ``mode``) into the partial sums."""
+        pk, d = self.pk, self.pk.device
         d.launch(self.kernel, self.P, pk.hp_wgt, pk.hp_nrm, pk.direct, pk.out_flux, pk.out_lap, pk.r2_buf,
-                 pk.rl2_buf, self.direct_buf, np.float32(1.0 / self.u), np.int32(bool(with_lap)), *self.bufs)
+                 pk.rl2_buf, self.direct_buf, np.int32(mode), np.float32(1.0 / self.u), np.int32(bool(with_lap)),
+                 *self.bufs)
         self.pending += 1
         self.version += 1
 
@@ -129,9 +163,17 @@ class DeviceSums:
             return self.read().copy()
 
     def added(self, state) -> dict:
-        """``state``'s sums plus the partial sums, in new arrays (:func:`add_into`)."""
+        """``state``'s sums plus the partial sums, in new arrays (:func:`add_into`; or in those
+        :meth:`recycle` found free)."""
         with self.lock:
-            return add_into(state, self.read(), self.u, out={})
+            spare, self.spare = self.spare, {}
+            return add_into(state, self.read(), self.u, out=spare)
+
+    def recycle(self, arrays: dict) -> None:
+        """Keep the sums of a state nobody reads any more for the next :meth:`added`: each array
+        only if nothing but ``arrays`` refers to it (no view of it, no reader holding it)."""
+        self.spare = {n: a for n in FIELDS if (a := arrays.get(n)) is not None
+                      and sys.getrefcount(a) == 3}         # `arrays`, `a` and the call's argument
 
     def flush_into(self, state) -> None:
         """Add the partial sums into ``state``'s sums and zero them."""
@@ -155,7 +197,8 @@ class DeviceSums:
 
 def add_into(state, planes: np.ndarray, u: float, out=None):
     """Add partial sums ``planes`` (N_PLANES * P,) float32 into ``state``'s sums (in place), or into
-    copies of them in ``out`` (a dict, filled with the new arrays): float64, times u**power."""
+    new arrays in ``out`` (a dict, filled with them; an array already there under a sum's name
+    that fits is written instead): float64, times u**power."""
     k, P = 0, len(state.s_wy)
     planes = planes.reshape(-1)
     for name, ch, power in PLANES:
@@ -166,6 +209,8 @@ def add_into(state, planes: np.ndarray, u: float, out=None):
         if out is None:
             np.add(total, part, out=total)                           # float32 -> float64 in the loop
         else:
-            out[name] = np.add(total, part)
+            buf = out.get(name)
+            fits = buf is not None and buf.shape == total.shape and buf.dtype == total.dtype
+            out[name] = np.add(total, part, out=buf) if fits else np.add(total, part)
         k += ch
     return out

@@ -276,15 +276,21 @@ class DirectLight:
         return visible_from_point(self.dscene, *device_points, n, target, self.eps, buf)
 
     def kernel_irradiance(self, device_points: tuple, n: int, seed: int = 0, pass_index: int = 0,
-                          stream: int = IMAGE_STREAM, points: bool = True, area: bool = True) -> np.ndarray:
+                          stream: int = IMAGE_STREAM, points: bool = True, area: bool = True,
+                          out=None) -> np.ndarray | None:
         """(n, 3) float64: ``direct_point`` and ``direct_area`` (cl/trace.cl), one launch per light,
         at the ``n`` points of ``device_points`` (as for :meth:`exact_at`): the point, spot and
         luminaire lights exactly (``points``) plus pass ``pass_index``'s sample of the area lights
         (``area``; Philox keyed by (seed, pass), counted by (point, ``stream``)). 0 where ``nrm.w``
-        is not positive."""
+        is not positive. With ``out`` (a device buffer of ``n`` float4) the irradiance stays there,
+        unread, and None is returned (the image's device sums read it: ppm_cl/device_sums.py)."""
         launches = ([("p", k) for k in range(len(self._point_args))] if points else []) + \
                    ([("a", a) for a in self._area_args] if area else [])
         n = int(n)
+        if out is not None and n and not launches:
+            import pyopencl as cl
+            cl.enqueue_fill_buffer(self.dscene.device.queue, out, np.float32(0), 0, 16 * n)
+            return None
         if not n or not launches:
             return np.zeros((n, 3))
         dev, ds = self.dscene.device, self.dscene
@@ -292,9 +298,11 @@ class DirectLight:
             tri = dev.to_device(self._triangle_table)
             self._device = (dev, tri, {}, [tri if t is None else dev.to_device(t) for t in self._point_tables])
         _, tri, outs, tables = self._device                 # (a point light's table: any buffer, unread)
-        out = outs.get(n)
-        if out is None:
-            out = outs[n] = dev.empty(16 * n)
+        keep = out is not None
+        if not keep:
+            out = outs.get(n)
+            if out is None:
+                out = outs[n] = dev.empty(16 * n)
         eps = np.float32(self.eps)
         for k, (kind, a) in enumerate(launches):
             add = np.int32(k > 0)
@@ -305,6 +313,8 @@ class DirectLight:
                 dev.launch(dev.kernel("trace.cl", "direct_area"), n, *ds.scene_args, *device_points, *a, tri,
                            np.int32(self.area_samples), eps, np.uint32(seed), np.uint32(pass_index),
                            np.uint32(stream), add, out)
+        if keep:
+            return None
         return dev.read(out, (n, 4), np.float32)[:, :3].astype(np.float64)
 
     def image(self, device_points: tuple, n: int, seed: int, pass_index: int, points: bool = True,

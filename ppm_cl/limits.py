@@ -109,7 +109,8 @@ def resources(width: int, height: int, photons_per_pass: int, photon_slots: int,
     if device_sums:
         for name, ch, _ in DEVICE_SUMS:
             r.add(f"image sum {name} (float32 partial sum)", P, 4 * ch)
-        r.add("image direct term (3 floats)", P, 12)
+        r.add("image direct term (float4)", P, 16)
+        r.add("image sums' non-finite flag (int)", 1, 4)
     r.add("photon pool (3 float4)", E + POOL_SPILL, 3 * F4)
     r.add("photon pool keys (uint)", E + POOL_SPILL, U32)
     r.add("photon pool table (uint)", N * -(-int(photon_slots) // POOL_CHUNK), U32)

@@ -409,8 +409,8 @@ class PassKernels:
         if getattr(self, "_count_ids", None):                     # guided_cost's stored counts per cell
             out["guided cost: stored photons per cell"] = (self._count_group, self._cell_count_buf)
         if getattr(self, "sums", None) is not None:               # ppm_cl.device_sums: the image's partial sums
-            out["image sums: float32 partial sums, direct term (46 floats per pixel)"] = (*self.sums.bufs,
-                                                                                         self.sums.direct_buf)
+            out["image sums: float32 partial sums, direct term (47 floats per pixel), flag"] = (
+                *self.sums.bufs, self.sums.direct_buf, self.sums.flag)
         return out
 
     def buffer_bytes(self) -> dict[str, int]:
@@ -698,7 +698,9 @@ class PassKernels:
         return out * top * phi0 ** 2
 
     # --- gather ------------------------------------------------------------------------
-    def gather(self, r2: np.ndarray, rl2: np.ndarray) -> GatherResult:
+    def gather(self, r2: np.ndarray, rl2: np.ndarray, read: bool = True) -> GatherResult | None:
+        """Both gathers at this pass's hitpoints for these radii; ``read`` False leaves the result in
+        ``out_flux``/``out_lap`` (:meth:`read_gather`) and returns None."""
         t0 = clock()
         d = self.device
         cl.enqueue_copy(d.queue, self.r2_buf, np.ascontiguousarray(r2, np.float32))
@@ -706,8 +708,17 @@ class PassKernels:
         d.launch(self.k_gather, self.gather_items, self.hp_pos, self.hp_nrm, self.r2_buf, self.rl2_buf,
                  *self.grid.args, *self.lgrid.args, np.float32(self.laplacian_every if self.laplacian else 0), self.mask,
                  self.out_flux, self.out_lap, local=64)
-        P = self.n_pixels
+        if not read:
+            d.queue.finish()                       # the stage's time is the kernel's, as when it is read
+            self.times.add("gather", t0)
+            return None
+        out = self.read_gather()
+        self.times.add("gather", t0)
+        return out
+
+    def read_gather(self) -> GatherResult:
+        """The last gather's result, read back."""
+        d, P = self.device, self.n_pixels
         flux = d.read(self.out_flux, (P, 4), np.float32)
         lap = d.read(self.out_lap, (P, 4), np.float32)
-        self.times.add("gather", t0)
         return GatherResult(flux[:, :3], flux[:, 3], lap[:, :3], lap[:, 3])

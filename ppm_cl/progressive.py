@@ -32,6 +32,7 @@ pass numbers; :attr:`Progressive.state` shows both. The sensors and the per-pixe
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -211,7 +212,7 @@ class Progressive:
         #: float32 partial sums, which :meth:`flush` adds into the float64 ``state`` at pass numbers
         #: fixed in advance (device_sums.flush_due); :attr:`state` reads see both
         self.device_sums = device_sums
-        self._view = None
+        self._view = None        # (passes, the state read last): Progressive.state with device sums
         self.state = state
         if pending:                        # a checkpoint's partial sums (:meth:`pending_arrays`)
             self.restore_pending(pending)
@@ -230,14 +231,27 @@ class Progressive:
         if ds is None or ds.pending == 0:
             return self._state
         if self._view is None or self._view[0] != self._state.passes:
+            self._drop_view()
             self._view = (self._state.passes, _WithPending(self._state, ds))
         return self._view[1]
+
+    def _drop_view(self) -> None:
+        """Forget the state read last; if nothing else holds it, its sums' arrays are the next
+        read's (DeviceSums.recycle: new arrays of ~70 MB at 512x384 cost page faults every time)."""
+        v, self._view = self._view, None
+        if v is None or self.device_sums is None:
+            return
+        view = v[1]
+        del v
+        if sys.getrefcount(view) == 2 and "_fill" not in view.__dict__:     # `view` and the call's argument
+            self.device_sums.recycle(view.__dict__)
 
     @state.setter
     def state(self, state: ProgressiveState) -> None:
         """Replace the statistics (a resume, a cluster block's fresh sums): any partial sums on
         the device are dropped (a state read from here already holds them)."""
-        self._state, self._view = state, None
+        self._drop_view()
+        self._state = state
         if self.device_sums is not None and self.device_sums.pending:
             self.device_sums.zero()
 
@@ -246,8 +260,8 @@ class Progressive:
         of device_sums.flush_due, and where a cluster block ends)."""
         ds = self.device_sums
         if ds is not None and ds.pending:
+            self._drop_view()
             ds.flush_into(self._state)
-            self._view = None
 
     def pending_arrays(self) -> dict:
         """What a checkpoint stores besides :meth:`committed`'s arrays: the partial sums not yet
@@ -270,8 +284,8 @@ class Progressive:
         sums, passes, u = np.asarray(pending["sums"]), int(pending["passes"]), float(pending["unit"])
         ds = self.device_sums
         if ds is not None and ds.u == u and sums.size == ds.host.size:
+            self._drop_view()
             ds.upload(sums, passes)
-            self._view = None
         else:
             add_into(self._state, sums, u)
 
@@ -300,16 +314,16 @@ class Progressive:
             r2 = s.r_sq
         return r2, s.rl1_sq * schedule_factor(j, self.alpha_laplacian)
 
-    def update_on_device(self, direct, n_emitted: int, with_lap: bool = True) -> None:
+    def update_on_device(self, mode: int, n_emitted: int, with_lap: bool = True) -> None:
         """Fold one pass into the device's partial sums: the same terms as :meth:`update`, read
-        from the pass's device buffers (``ppm_cl.device_sums.DeviceSums.add``) with the host's
-        ``direct`` term; the float64 sums take them at the next flush (the pass numbers of
-        ``device_sums.flush_due``)."""
+        from the pass's device buffers (``ppm_cl.device_sums.DeviceSums.add``; its direct term
+        as ``DeviceSums.set_direct`` gave ``mode``); the float64 sums take them at the next flush
+        (the pass numbers of ``device_sums.flush_due``)."""
         from .device_sums import flush_due
         s, ds = self._state, self.device_sums
         r2, _ = self.radii()
-        ds.add(direct, with_lap)
-        self._view = None
+        self._drop_view()
+        ds.add(mode, with_lap)
         s.r_sq = r2
         s.passes += 1
         s.emitted += int(n_emitted)

@@ -141,8 +141,12 @@ class PassGroup:
         for k in self.kernels:
             k.set_grid(r2, rl2, valid)
 
-    def gather(self, r2, rl2) -> GatherResult:
-        g = self.each(lambda i, k: k.gather(r2, rl2))
+    def gather(self, r2, rl2, read: bool = True) -> GatherResult | None:
+        """The gather on every device, summed; ``read`` False (one device, whose buffers the device
+        sums read): nothing is read back, and None is returned."""
+        g = self.each(lambda i, k: k.gather(r2, rl2, read=read))
+        if not read:
+            return None
         return g[0] if len(g) == 1 else GatherResult(*(sum(getattr(x, f.name) for x in g) for f in fields(GatherResult)))
 
     def stage_times(self) -> dict:
@@ -216,9 +220,14 @@ class Renderer:
             adapt = RadiusAdaptation(self.radiance_kernel.k2, o.block_passes, o.alpha, shape=(self.height, self.width),
                                      dilate=self.flag_dilation)
         sums = None
+        #: whether the device sums compose the pass's direct term themselves (sppm, no light the host
+        #: evaluates): no image-sized array leaves the device for them then
+        self._device_direct = False
         if o.device_sums and len(self.devices) == 1:
             from .device_sums import DeviceSums, unit
-            sums = DeviceSums(self.pass_kernels, unit(state.r1_sq), o.block_passes)
+            dl = self.direct_light
+            self._device_direct = o.mode == "sppm" and (dl is None or not dl.host_sources)
+            sums = DeviceSums(self.pass_kernels, unit(state.r1_sq), o.block_passes, light=dl is not None)
         elif o.device_sums:         # the devices' gathers are added on the host: so are the sums
             o = self.options = o.replace(device_sums=False)
         self.progressive = Progressive(state, o.radius_schedule, o.alpha, o.alpha_laplacian, adapt,
@@ -442,7 +451,16 @@ class Renderer:
         else:
             new_eye = False
         eye = self._eye
-        direct = self.direct_term(eye, j, new_eye)
+        ds = self.progressive.device_sums
+        if ds is not None and self._device_direct:       # composed on the device (cl/sums.cl)
+            direct = None
+            if self.direct_light is not None:
+                from .passes import clock
+                t0, pk = clock(), self.pass_kernels
+                self.direct_light.kernel_irradiance((pk.hp_pos, pk.hp_nrm), len(eye.weight), o.seed, j, out=ds.direct_buf)
+                pk.times.add("direct", t0)
+        else:
+            direct = self.direct_term(eye, j, new_eye)
         r2, rl2 = self.progressive.radii()
         if not o.no_image:
             self.group.place_grids(r2, rl2, eye.valid)
@@ -453,9 +471,17 @@ class Renderer:
         if o.no_image:
             z = np.zeros_like(eye.weight)
             g = GatherResult(z, np.zeros(len(z), np.float32), z, np.zeros(len(z), np.float32))
+        elif ds is not None:
+            g = self.group.gather(r2, rl2, read=False)          # the sums read it on the device
+            mode = ds.set_direct(direct)
+            if not ds.finite(mode):                              # name what is not: the host's copies
+                g = self.group.kernels[0].read_gather()
+                check_finite(j, eye.weight, self.direct_term(eye, j, new_eye) if direct is None else direct,
+                             g.flux, g.count, g.lap, width=self.width)
         else:
             g = self.group.gather(r2, rl2)
-        check_finite(j, eye.weight, direct, g.flux, g.count, g.lap, width=self.width)
+        if ds is None:
+            check_finite(j, eye.weight, direct, g.flux, g.count, g.lap, width=self.width)
         sg = None
         if self.sensors is not None:
             sg = self.sensors.gather()
@@ -463,8 +489,8 @@ class Renderer:
                          width=self.sensor_set.n_points)
         t1 = time.perf_counter()
         # no lap_k: the two-radius check adds nothing to the image's flags (docs/error-framework.md)
-        if self.progressive.device_sums is not None:      # the same sums, from this pass's device buffers
-            self.progressive.update_on_device(direct, o.photons_per_pass, with_lap=o.estimate_error)
+        if ds is not None:                               # the same sums, from this pass's device buffers
+            self.progressive.update_on_device(mode, o.photons_per_pass, with_lap=o.estimate_error)
         else:
             self.progressive.update(eye.weight, eye.valid, direct, g.flux, g.count,
                                     g.lap if o.estimate_error else None, o.photons_per_pass, emission=eye.direct)

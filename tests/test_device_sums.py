@@ -29,18 +29,23 @@ def _rel(a, b) -> float:
 
 @pytest.mark.parametrize("scene, kw", [("cornell-caustics.toml", {}), ("smallppm.toml", {}),
                                        ("fail-caustic.toml", {"estimate_error": False}),
-                                       ("cornell-diffuse.toml", {"radius": 5e-4, "photons_per_pass": 40000})])
+                                       ("cornell-diffuse.toml", {"radius": 5e-4, "photons_per_pass": 40000}),
+                                       ("cornell-caustics.toml", {"mode": "ppm"}),
+                                       ("smallppm.toml", {"direct_light": "photons"})])
 def test_device_sums_equal_the_host_update(device, scene, kw):
     """19 passes (two flushes and 3 passes pending) on the device against the host's float64
     update of the same passes: every sum within 2e-6 of its largest value (measured 1e-7 to
     1.2e-7: the terms are float32 on the device, and a partial sum holds at most 8 of them; the
-    inputs are the same float32 buffers). A sum in the wrong plane, a missing power of the radius
+    inputs are the same float32 buffers). The direct term three ways: composed on the device from
+    the shadow rays' irradiance (area and point lights), the host's uploaded (ppm mode's fixed
+    hitpoints keep it on the host), and the emission alone (photons for all light). A sum in the wrong plane, a missing power of the radius
     unit or the luminance of the wrong term is off by O(1). With the tiny radius (R^2 = 2.5e-7) the unit
     is 2^-22, the sums are scaled at the flush, and that path is checked too."""
     host = _render(scene, 19, device, device_sums=False, **kw)
     dev = _render(scene, 19, device, device_sums=True, **kw)
     assert host.progressive.device_sums is None and dev.progressive.device_sums.pending == 3
     assert (dev.progressive.device_sums.u == 1.0) == ("radius" not in kw)
+    assert dev._device_direct == ("mode" not in kw)
     a, b = host.state, dev.state
     for name in device_sums.FIELDS:
         x, y = getattr(a, name), getattr(b, name)

@@ -7,6 +7,7 @@ import numpy as np
 
 from conftest import PHOTON_DIRECT
 
+from ppm_cl.passes import PassKernels
 from ppm_cl.render import Renderer
 from ppm_cl.run import loop, verdict
 
@@ -68,23 +69,32 @@ def test_a_non_finite_pass_is_named_dropped_and_the_rest_written(tmp_path, monke
     message naming the quantity and the pixel; passes 1-2 are kept and every output is finite."""
     from ppm_cl import run
     from ppm_cl.film import read_exr
-    from ppm_cl.render import PassGroup
-    real = PassGroup.gather
-    calls = {"n": 0}
+    for sums in (False, True):           # the host's update, and the device's sums (their own check)
+        monkeypatch.setattr(PassKernels, "gather", nan_in_gather(3, pixel=5, channel=1))
+        res = run.render("scenes/point-plane.toml", tmp_path / f"x{sums}.exr", passes=6, photons_per_pass=2000,
+                         resolution=(8, 8), radius=0.1, device_sums=sums)
+        assert res.stop_reason == "non_finite" and res.passes == 2
+        assert "gathered flux is not finite at 1 pixel(s), first at (x, y) = (5, 0)" in res.verdict
+        layers, _ = read_exr(tmp_path / f"x{sums}.exr")
+        assert all(np.isfinite(a).all() for a in layers.values())
+        monkeypatch.undo()
 
-    def gather(self, r2, rl2):
-        g = real(self, r2, rl2)
+
+def nan_in_gather(at_call: int, pixel: int, channel: int):
+    """A ``PassKernels.gather`` that writes a NaN into the device's gather output (``out_flux``) at
+    its ``at_call``-th call, as a kernel's 0/0 would: both the host's check and the device sums'
+    see it."""
+    import pyopencl as cl
+    real, calls = PassKernels.gather, {"n": 0}
+
+    def gather(self, r2, rl2, read=True):
+        real(self, r2, rl2, read=False)
         calls["n"] += 1
-        if calls["n"] == 3:
-            g.flux[5, 1] = np.nan
-        return g
-    monkeypatch.setattr(PassGroup, "gather", gather)
-    res = run.render("scenes/point-plane.toml", tmp_path / "x.exr", passes=6, photons_per_pass=2000,
-                     resolution=(8, 8), radius=0.1)
-    assert res.stop_reason == "non_finite" and res.passes == 2
-    assert "gathered flux is not finite at 1 pixel(s), first at (x, y) = (5, 0)" in res.verdict
-    layers, _ = read_exr(tmp_path / "x.exr")
-    assert all(np.isfinite(a).all() for a in layers.values())
+        if calls["n"] == at_call:
+            cl.enqueue_copy(self.device.queue, self.out_flux, np.array([np.nan], np.float32),
+                            dst_offset=16 * pixel + 4 * channel)
+        return self.read_gather() if read else None
+    return gather
 
 
 def test_a_radius_too_small_for_any_photon_is_not_darkness(device):
@@ -158,7 +168,6 @@ def test_the_last_pass_is_always_recorded(tmp_path):
 
     from ppm_cl import run
     from ppm_cl.film import read_jsonl
-    from ppm_cl.render import PassGroup
 
     def check(r, seen, reason, want, last_pass):
         assert reason == want and r.state.passes == last_pass, (reason, r.state.passes)
@@ -195,19 +204,12 @@ def test_the_last_pass_is_always_recorded(tmp_path):
         want = "max_time" if how == "max_time" else "interrupted:SIGINT"
         check(r, seen, loop(r, on_pass=on_pass, handle_signals=True), want, last)
     # a non-finite pass 10 after the skipped pass 9: through run.render, the log file ends full
-    real, calls = PassGroup.gather, {"n": 0}
-
-    def gather(self, r2, rl2):
-        g = real(self, r2, rl2)
-        calls["n"] += 1
-        if calls["n"] == 10:
-            g.flux[3, 0] = np.nan
-        return g
+    real = PassKernels.gather
     try:
-        PassGroup.gather = gather
+        PassKernels.gather = nan_in_gather(10, pixel=3, channel=0)
         res = run.render("scenes/cornell-diffuse.toml", tmp_path / "nf.exr", passes=40, radius=0.05, **kw)   # no pilot
     finally:
-        PassGroup.gather = real
+        PassKernels.gather = real
     assert res.stop_reason == "non_finite" and res.passes == 9
     lines = read_jsonl(tmp_path / "nf.jsonl")[1:]
     assert [x["pass"] for x in lines] == list(range(1, 11))
