@@ -55,9 +55,10 @@ def test_device_sums_equal_the_host_update(device, scene, kw):
     assert np.array_equal(a.r_sq, b.r_sq) and a.passes == b.passes and a.emitted == b.emitted
     if kw.get("estimate_error", True):
         ea, eb = host.estimate(), dev.estimate()
-        # the bound to float32 rounding of the pixel's own sums: at a lamp seen in every pass
-        # (L = 50, noise 0.057) the variance's cancellation makes it 3e-6 of L (measured, ppm mode)
-        scale = np.maximum(np.abs(ea.radiance), 1e-3 * np.abs(ea.radiance).max())
+        # the bound to float32 rounding of the pixel's own numbers: at a lamp seen in every pass
+        # (L = 50, noise 0.057) the variance's cancellation makes it 3e-6 of L (ppm mode); 2e-7 of
+        # the larger of L and the bound elsewhere (a dark pixel's Poisson bound, 68 at L = 0.12)
+        scale = np.maximum(np.maximum(np.abs(ea.radiance), ea.bound), 1e-3 * np.abs(ea.radiance).max())
         assert np.max(np.abs(ea.bound - eb.bound) / scale) <= 2e-5 and _rel(ea.radiance, eb.radiance) <= 2e-6
 
 
