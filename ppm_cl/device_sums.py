@@ -1,31 +1,40 @@
 """The image's per-pass statistics on the device, flushed into the host's float64 sums (issue 15).
 
 :meth:`ppm_cl.progressive.Progressive.update` folds each pass into ~43 float64 sums per pixel on
-the host: at 512x384 that is ~150 MB of memory traffic and 45 ms a pass on 2 cores, a fifth of a
-default pass. Here one kernel (``cl/sums.cl``, ``add_pass``) adds the same terms into float32
-*partial* sums on the device, straight from the pass's own buffers (eye weights, gather flux and
-Laplacian, the radii the gather used); the host adds those partial sums into its float64 state
-every :data:`FLUSH_PASSES` passes and at every block end, then zeroes them.
+the host: at 512x384 that is ~150 MB of memory traffic and 31-45 ms of a 165-230 ms default pass
+on 2 cores, plus the eye weights, the direct term and the gather read back to feed it. Here one
+kernel (``cl/sums.cl``, ``add_pass``) adds the same terms into float32 *partial* sums on the
+device, straight from the pass's own buffers (eye weights, gather flux and Laplacian, the radii the
+gather used, and the direct term, composed there as ``Renderer.direct_term`` composes it unless the
+host must: ppm mode's cached direct light, lights the host evaluates); ``check_pass`` first checks
+that every input is finite (the host reads them back only then, to name the pixel). The host adds
+the partial sums into its float64 state every :data:`FLUSH_PASSES` passes and at every block end,
+then zeroes them. Measured side by side at 512x384, 100k photons: a pass 16 % shorter on
+smallppm (230 -> 193 ms, the mean over 63 passes with their records) and 17 % on cornell-caustics
+(docs/performance.md, "Round six"), for 47 floats a pixel of device memory.
 
 **Why this is safe for 10^6 passes.** A float32 partial sum never holds more than
 :data:`FLUSH_PASSES` terms, so its relative rounding error is at most ~FLUSH_PASSES x 2^-24
 (5e-7) of that flush interval's sum, whatever the pass count; the running totals are float64, to
 which a flush adds with 2^-53 rounding, as the host update does each pass. A pure float32
-accumulator would instead lose the next pass entirely once the sum is 2^24 times a term
-(tests/test_device_sums.py shows both). Radii enter in units of a power of two near the first
-pass's radius^2, so R^4 and DL^2 stay far from float32's range at any scene scale; multiplying the
-sums back by powers of two is exact.
+accumulator would be off by 0.26 % (median) adding 8 passes to a million passes' sums, and would
+lose a pass entirely once its sum is 2^24 times a term (tests/test_device_sums.py). Radii enter in
+units of a power of two near the first pass's radius^2 where that is outside 2^+-20 (:func:`unit`),
+so R^4 and DL^2 stay far from float32's range at any scene scale; multiplying the sums back by
+powers of two is exact.
 
 **Determinism.** Flushes happen at pass numbers only (multiples of :data:`FLUSH_PASSES` and block
 ends), never because somebody read the state: a read *materialises* (float64 totals plus the
 pending partial sums, in new arrays, the first time a sum is read) and leaves the accumulation as
 it was. So a seed gives the same sums bit for bit whether or not records (``record_spacing``),
-previews, checkpoints or the final outputs read them, and a checkpoint
-written between flushes stores the pending partial sums as they are (``pending``), so a resumed
-render continues bit for bit.
+previews, checkpoints or the final outputs read them, and a checkpoint written between flushes
+stores the partial sums apart (``checkpoint.PENDING_PREFIX``), so a resumed render continues bit
+for bit.
 
 The terms differ from the host update's in float32 rounding only (the inputs are float32
-already): the sums agree to ~1e-6 relative (tests/test_device_sums.py).
+already): the sums agree to 1e-7 of their largest value, the bound to 2e-7 of a pixel's own numbers
+(3e-6 at a lamp seen in every pass of ppm mode, where the variance's cancellation is largest;
+tests/test_device_sums.py).
 """
 from __future__ import annotations
 

@@ -70,7 +70,7 @@ def test_device_bytes_at_one_million_photons():
     """smallppm at 512x384 and 1M photons per pass: the device buffers (PassKernels.device_bytes)
     stay under 0.5 GiB (1339 MiB with 12 fixed slots per path) and do not change from pass to pass;
     at 200k under 160 MiB (285 MiB before the photon pool; 109 MiB before the image's device sums,
-    which hold 46 floats a pixel, 36 MiB here, to spare the host ~30 ms a pass: ppm_cl/device_sums.py)."""
+    which hold 47 floats a pixel, 37 MiB here, to spare the host ~30 ms a pass: ppm_cl/device_sums.py)."""
     for n, limit in ((1_000_000, 512 << 20), (200_000, 160 << 20)):
         r = Renderer(SMALLPPM, resolution=(512, 384), photons_per_pass=n, radius=1.0, passes=2)
         k = r.pass_kernels
