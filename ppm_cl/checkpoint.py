@@ -72,7 +72,8 @@ def _deflates(a: np.ndarray) -> bool:
 
 def write_npz(f, arrays: dict, compress: bool) -> None:
     """``arrays`` as an ``.npz`` archive (what ``np.savez`` writes, readable by ``np.load``) on the
-    open binary file ``f``. With ``compress`` each member that :func:`_deflates` is zip-deflated
+    open binary file ``f`` (a value may be a callable that returns the array: it is called when
+    that member is written, so such arrays need not all be in memory at once). With ``compress`` each member that :func:`_deflates` is zip-deflated
     (at :data:`DEFLATE_LEVEL`; ``np.savez_compressed`` uses zlib's default, 6) and the others are
     stored: at 512x384 the nine per-pass sums of noisy float64 shrink by 6 % for 2.1 s of
     compression (docs/performance.md), while the zeros and constants, most of the gain, take
@@ -81,7 +82,7 @@ def write_npz(f, arrays: dict, compress: bool) -> None:
     stamp = time.localtime(time.time())[:6]
     with zipfile.ZipFile(f, mode="w", allowZip64=True) as zf:
         for name, value in arrays.items():
-            a = np.asanyarray(value)
+            a = np.asanyarray(value() if callable(value) else value)     # a callable: read when written
             info = zipfile.ZipInfo(name + ".npy", date_time=stamp)
             if compress and _deflates(a):
                 info.compress_type = zipfile.ZIP_DEFLATED
@@ -118,7 +119,7 @@ def save(r, path: str | os.PathLike, compress: bool = True) -> Path:
             if getattr(r, "guided", None) is not None:     # guided emission's learnt selection (ppm_cl/guided.py)
                 extra.update({f"{GUIDED_PREFIX}{k}": v for k, v in r.guided.arrays().items()})
             prog = r.progressive                     # the float64 sums and, apart, the device's partial ones
-            extra.update({f"{PENDING_PREFIX}{k}": v for k, v in prog.pending_arrays().items()})
+            extra.update({f"{PENDING_PREFIX}{k}": v for k, v in prog.pending_arrays(lazy=True).items()})
             write_npz(f, {"__meta__": np.array(json.dumps(meta, default=list)), **prog.committed.arrays(), **extra},
                       compress)
             f.flush()
@@ -171,12 +172,14 @@ def read(path: str | os.PathLike) -> tuple[dict, ProgressiveState]:
         meta["pending_sums"] = {k[len(PENDING_PREFIX):]: v for k, v in arrays.items() if k.startswith(PENDING_PREFIX)}
         if meta["pending_sums"]:
             from .device_sums import add_into
-            if set(meta["pending_sums"]) != {"sums", "passes", "unit"}:
-                raise ValueError(f"partial sums {sorted(meta['pending_sums'])}: expected sums, passes and unit")
+            from .device_sums import FIELDS
+            want = {"passes", "unit", *FIELDS}
+            if set(meta["pending_sums"]) != want:
+                raise ValueError(f"partial sums {sorted(meta['pending_sums'])}: expected {sorted(want)}")
             # every reader gets the sums so far; load resumes from the parts
             meta["committed_state"] = state
             state = ProgressiveState.from_arrays(state.arrays())
-            add_into(state, meta["pending_sums"]["sums"], float(meta["pending_sums"]["unit"]))
+            add_into(state, meta["pending_sums"], float(meta["pending_sums"]["unit"]))
         meta["options"], meta["elapsed"], meta["scene"] = dict(meta["options"]), float(meta["elapsed"]), meta["scene"]
     except KeyError as err:
         what = str(err.args[0]).split(" is not a file in the archive")[0]

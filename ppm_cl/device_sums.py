@@ -58,7 +58,7 @@ MIN_PASSES = 2 * FLUSH_PASSES
 PLANES = (("s_l", 4, 0), ("s_ll", 4, 0), ("s_rl", 4, 1), ("s_d", 4, -2), ("s_dd", 4, -4), ("s_q", 4, -1),
           ("s_qq", 4, -2), ("s_lq", 4, -1), ("s_wy", 1, 0), ("s_r2", 1, 1), ("s_r4", 1, 2), ("s_ir2", 1, -1),
           ("s_count", 1, 0), ("n_valid", 1, 0), ("direct_sum", 3, 0), ("s_e", 1, 0), ("s_ee", 1, 0))
-N_PLANES = sum(c for _, c, _ in PLANES)
+N_PLANES = sum(c for _, c, _ in PLANES)       # floats a pixel
 #: The field names, for checkpoints and tests.
 FIELDS = tuple(n for n, _, _ in PLANES)
 
@@ -107,12 +107,9 @@ class DeviceSums:
         #: the pass's direct term, or the shadow rays' irradiance the direct kernels write here
         #: (float4 a pixel: ``DirectLight.kernel_irradiance(out=)``)
         self.direct_buf = d.empty(16 * P)
-        self.host = np.zeros(N_PLANES * P, np.float32)     # the read's staging array, its pages touched once
-        self.parts = []                                    # each sum's (P, c) part of it
-        k = 0
-        for _, ch, _ in PLANES:
-            self.parts.append(self.host[k * P:(k + ch) * P])
-            k += ch
+        #: one sum's staging array (the largest's size, 16 B a pixel), its pages touched once: reads
+        #: go a sum at a time, so the host never holds a second copy of all of them
+        self.stage = np.zeros(4 * P, np.float32)
         pk.sums = self                   # its buffers are the pass's (PassKernels.buffers lists them)
         self.zero()
 
@@ -156,27 +153,50 @@ class DeviceSums:
         self.pending += 1
         self.version += 1
 
-    def read(self) -> np.ndarray:
-        """The partial sums, (N_PLANES * P,) float32 (sum by sum, each in the host's (P, c) layout):
-        the staging array, overwritten by the next read (copy it to keep it)."""
+    def read_sum(self, k: int, out: np.ndarray | None = None) -> np.ndarray:
+        """Sum ``k``'s partial sums (PLANES order), (P, c) float32: into ``out`` (a new array if
+        None)."""
         import pyopencl as cl
-        q = self.pk.device.queue
-        for b, part in zip(self.bufs, self.parts):
-            cl.enqueue_copy(q, part, b, is_blocking=False)
-        q.finish()
-        return self.host
+        ch = PLANES[k][1]
+        a = np.empty(ch * self.P, np.float32) if out is None else out[:ch * self.P]
+        cl.enqueue_copy(self.pk.device.queue, a, self.bufs[k])
+        return a.reshape((self.P, ch) if ch > 1 else (self.P,))
 
-    def copy(self) -> np.ndarray:
-        """The partial sums, in a new array (what a checkpoint stores)."""
-        with self.lock:
-            return self.read().copy()
+    def _staged(self):
+        """(name, partial sums) of every sum, each read into the one staging array in turn."""
+        for k, (name, _, _) in enumerate(PLANES):
+            yield name, self.read_sum(k, self.stage)
+
+    def copy(self) -> dict:
+        """The partial sums, sum by sum, in new arrays (what a checkpoint stores, with ``passes``
+        and ``unit``)."""
+        return {name: self.read_sum(k) for k, (name, _, _) in enumerate(PLANES)}
+
+    def lazy_copy(self) -> dict:
+        """As :meth:`copy`, each sum read when its entry is called (a checkpoint writes them one
+        at a time)."""
+        return {name: (lambda k=k: self.read_sum(k)) for k, (name, _, _) in enumerate(PLANES)}
 
     def added(self, state) -> dict:
         """``state``'s sums plus the partial sums, in new arrays (:func:`add_into`; or in those
         :meth:`recycle` found free)."""
         with self.lock:
             spare, self.spare = self.spare, {}
-            return add_into(state, self.read(), self.u, out=spare)
+            return add_into(state, self._staged(), self.u, out=spare)
+
+    def selected(self, state, pick) -> dict:
+        """``state``'s sums plus the partial sums, each as ``pick`` selects it from both (rows,
+        columns) before they are added: new arrays of the selection's size."""
+        power = {name: pw for name, _, pw in PLANES}
+        out = {}
+        with self.lock:
+            for name, part in self._staged():
+                total = getattr(state, name)
+                p = pick(part.reshape(total.shape))
+                if power[name] and self.u != 1.0:
+                    p = np.multiply(p, self.u ** power[name], dtype=np.float64)
+                out[name] = np.add(pick(total), p)
+        return out
 
     def recycle(self, arrays: dict) -> None:
         """Keep the sums of a state nobody reads any more for the next :meth:`added`: each array
@@ -187,39 +207,37 @@ class DeviceSums:
     def flush_into(self, state) -> None:
         """Add the partial sums into ``state``'s sums and zero them."""
         with self.lock:
-            add_into(state, self.read(), self.u)
+            add_into(state, self._staged(), self.u)
         self.zero()
 
-    def upload(self, planes: np.ndarray, passes: int) -> None:
-        """Restore partial sums (a checkpoint's ``pending``) holding ``passes`` passes."""
+    def upload(self, parts: dict, passes: int) -> None:
+        """Restore partial sums (a checkpoint's: :meth:`copy`'s arrays) holding ``passes`` passes."""
         import pyopencl as cl
-        a = np.ascontiguousarray(planes, np.float32)
-        if a.shape != (N_PLANES * self.P,):
-            raise ValueError(f"pending sums of shape {a.shape}: this render needs {(N_PLANES * self.P,)}")
-        k = 0
-        for b, (_, ch, _) in zip(self.bufs, PLANES):
-            cl.enqueue_copy(self.pk.device.queue, b, a[k * self.P:(k + ch) * self.P])
-            k += ch
+        for k, (name, ch, _) in enumerate(PLANES):
+            a = np.ascontiguousarray(parts[name], np.float32).reshape(-1)
+            if a.size != ch * self.P:
+                raise ValueError(f"pending sum {name} of {a.size} values: this render needs {ch * self.P}")
+            cl.enqueue_copy(self.pk.device.queue, self.bufs[k], a)
         self.pending = int(passes)
         self.version += 1
 
 
-def add_into(state, planes: np.ndarray, u: float, out=None):
-    """Add partial sums ``planes`` (N_PLANES * P,) float32 into ``state``'s sums (in place), or into
-    new arrays in ``out`` (a dict, filled with them; an array already there under a sum's name
-    that fits is written instead): float64, times u**power."""
-    k, P = 0, len(state.s_wy)
-    planes = planes.reshape(-1)
-    for name, ch, power in PLANES:
+def add_into(state, parts, u: float, out=None):
+    """Add partial sums ``parts`` ((name, (P, c) float32) pairs, or a dict by name) into
+    ``state``'s sums (in place), or into new arrays in ``out`` (a dict, filled with them; an array
+    already there under a sum's name that fits is written instead): float64, times u**power."""
+    power = {name: pw for name, _, pw in PLANES}
+    for name, part in (parts.items() if isinstance(parts, dict) else parts):
+        if name not in power:
+            continue
         total = getattr(state, name)
-        part = planes[k * P:(k + ch) * P].reshape(total.shape)        # float32, the host's layout
-        if power and u != 1.0:
-            part = np.multiply(part, u ** power, dtype=np.float64)   # exact: a power of two
+        part = np.asarray(part).reshape(total.shape)                  # float32, the host's layout
+        if power[name] and u != 1.0:
+            part = np.multiply(part, u ** power[name], dtype=np.float64)   # exact: a power of two
         if out is None:
             np.add(total, part, out=total)                           # float32 -> float64 in the loop
         else:
             buf = out.get(name)
             fits = buf is not None and buf.shape == total.shape and buf.dtype == total.dtype
             out[name] = np.add(total, part, out=buf) if fits else np.add(total, part)
-        k += ch
     return out

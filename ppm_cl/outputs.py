@@ -97,7 +97,7 @@ class OutputSet:
 def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
     """The log record of the pass just run: photons, time, radii, the bound's aggregates and its
     bias and noise parts, the flagged share, probe pixels, stage times."""
-    o, st = r.options, r.state
+    o, st = r.options, r.state       # (its sums are not read here: with device sums none is added up)
     base = {"pass": st.passes, "photons": st.emitted, "time": r.elapsed,
             "stage_seconds": {**r.group.stage_times(), "host": host}}
     if getattr(r, "guided", None) is not None:     # guided emission: the light probabilities of the next pass
@@ -106,7 +106,7 @@ def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
             base["emission"]["cell_q"] = r.guided.q_bins.tolist()
     if est is None:
         return base
-    valid = st.n_valid > 0           # (a short record reads no sum: none is added up for it)
+    valid = est.covered              # n_valid > 0 (from the estimate: no sum is added up again for it)
     summ = est.summaries(("bound", "bias", "noise"), o.channel, o.relative)
     flags = est.flagged()            # unfiltered, cheap: the share the stop rule reads
     err = summ["bound"]
@@ -117,7 +117,8 @@ def pass_record(r, est: ErrorEstimate | None, r2, rl2, host: float) -> dict:
         "laplacian_radius": float(np.sqrt(rl2[valid]).mean()) if valid.any() else None,
         "stored_photons": r.group.stored,
         "error": err, "bias": summ["bias"], "noise": summ["noise"],
-        "mean_error": mean_error_estimate(est, o.channel, o.relative, o.confidence, blind=blind_pixels(r),
+        "mean_error": mean_error_estimate(est, o.channel, o.relative, o.confidence,
+                                          blind=est.dark if est.dark is not None else blind_pixels(r),
                                           flagged=flags).as_dict(),
         "flagged": float(flags[valid].mean()) if valid.any() else 0.0,
         "probes": probes(r),

@@ -190,6 +190,33 @@ class _WithPending(ProgressiveState):
         self.__dict__.update(ds.added(state))
         return getattr(self, name)
 
+    def selected(self, sel, luminance_only: bool) -> dict | None:
+        """The fields of :meth:`Progressive.view` (rows ``sel``, the luminance column of the (P, 4)
+        sums), the sums added up for those alone, without adding up the whole state (None once
+        it is: then the plain view is as cheap). A record's luminance view holds a quarter of
+        the sums' bytes, the probes a few pixels."""
+        fill = self.__dict__.get("_fill")
+        if fill is None:
+            return None
+        from .device_sums import FIELDS
+        state, ds, version = fill
+        if ds.version != version:
+            raise RuntimeError(f"a progressive state of pass {self.passes} read after the device's sums moved on: "
+                               "read Progressive.state again")
+        out = {}
+        for f in fields(state):
+            if f.name not in FIELDS:
+                a = getattr(state, f.name)
+                out[f.name] = _select(a, sel, luminance_only) if isinstance(a, np.ndarray) else a
+        out.update(ds.selected(state, lambda a: _select(a, sel, luminance_only)))
+        return out
+
+
+def _select(a: np.ndarray, sel, luminance_only: bool) -> np.ndarray:
+    """``a``'s rows ``sel`` and, with ``luminance_only``, the last column of a (P, 4) array."""
+    a = a[sel]
+    return a[:, 3:] if luminance_only and a.ndim == 2 and a.shape[1] == 4 else a
+
 
 class Progressive:
     """Applies the radius schedules and accumulates the per-pass statistics."""
@@ -263,13 +290,26 @@ class Progressive:
             self._drop_view()
             ds.flush_into(self._state)
 
-    def pending_arrays(self) -> dict:
+    def any_nonzero(self, name: str) -> bool:
+        """Whether sum ``name`` is nonzero at any pixel (the float64 sums, then the device's
+        partial sums of that one sum: no whole state is added up for it)."""
+        if np.any(getattr(self._state, name)):
+            return True
+        ds = self.device_sums
+        if ds is None or not ds.pending:
+            return False
+        from .device_sums import FIELDS
+        return bool(np.any(ds.read_sum(FIELDS.index(name)))) if name in FIELDS else False
+
+    def pending_arrays(self, lazy: bool = False) -> dict:
         """What a checkpoint stores besides :meth:`committed`'s arrays: the partial sums not yet
-        flushed (none without), so that a resume continues bit for bit."""
+        flushed, by sum name, with ``passes`` and ``unit`` (none without), so that a resume
+        continues bit for bit; ``lazy``: each sum a callable that reads it (checkpoint.write_npz
+        writes them one at a time)."""
         ds = self.device_sums
         if ds is None or ds.pending == 0:
             return {}
-        return {"sums": ds.copy(), "passes": np.int64(ds.pending), "unit": np.float64(ds.u)}
+        return {**(ds.lazy_copy() if lazy else ds.copy()), "passes": np.int64(ds.pending), "unit": np.float64(ds.u)}
 
     @property
     def committed(self) -> ProgressiveState:
@@ -281,25 +321,23 @@ class Progressive:
         """A checkpoint's partial sums: back onto the device, or, without device sums (another
         device set, or the option off), added into the float64 sums here."""
         from .device_sums import add_into
-        sums, passes, u = np.asarray(pending["sums"]), int(pending["passes"]), float(pending["unit"])
+        passes, u = int(pending["passes"]), float(pending["unit"])
         ds = self.device_sums
-        if ds is not None and ds.u == u and sums.size == ds.host.size:
+        if ds is not None and ds.u == u:
             self._drop_view()
-            ds.upload(sums, passes)
+            ds.upload(pending, passes)
         else:
-            add_into(self._state, sums, u)
+            add_into(self._state, pending, u)
 
     def view(self, pixels=None, luminance_only: bool = False) -> "Progressive":
         """The same statistics restricted to some pixels and/or to the luminance channel (the
         (P, 4) sums become (P, 1)), for cheap per-pass summaries and probe pixels."""
         sel = slice(None) if pixels is None else np.asarray(pixels)
-        kw = {}
-        for name, a in self.state.arrays().items():
-            if isinstance(a, np.ndarray):
-                a = a[sel]
-                if luminance_only and a.ndim == 2 and a.shape[1] == 4:
-                    a = a[:, 3:]
-            kw[name] = a
+        st = self.state
+        kw = st.selected(sel, luminance_only) if isinstance(st, _WithPending) else None
+        if kw is None:
+            kw = {name: _select(a, sel, luminance_only) if isinstance(a, np.ndarray) else a
+                  for name, a in st.arrays().items()}
         out = Progressive(ProgressiveState(**kw), self.schedule, self.alpha, self.alpha_laplacian)
         out.luminance_only = luminance_only
         return out

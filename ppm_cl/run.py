@@ -22,7 +22,7 @@ import math
 import os
 import signal
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -156,8 +156,8 @@ def no_light(r: Renderer) -> bool:
     target would never be met, so the loop stops with ``no_light`` instead of running forever."""
     if r.options.no_image:                     # sensors only: no light reaches any sensor point
         return r.sensors.dark
-    st = r.state
-    return not st.s_count.any() and not st.direct_sum.any() and r.pilot_dark
+    prog = r.progressive               # two sums, not the whole state (device sums: ppm_cl/progressive.py)
+    return not prog.any_nonzero("s_count") and not prog.any_nonzero("direct_sum") and r.pilot_dark
 
 
 def verdict(r: Renderer, reason: str) -> str:
@@ -313,14 +313,29 @@ def write_outputs(r: Renderer, files: OutputSet, reason: str) -> tuple[dict, dic
     the file writes release the GIL: 0.45 -> 0.25 s at 512x384 on 2 cores, docs/performance.md);
     each still succeeds or fails on its own, and the result lists them in the same order. The
     checkpoint, the longest (0.23 s at 512x384) and the one that needs no image layers, starts
-    first, while this thread computes the layers (0.05-0.1 s)."""
+    first, while this thread computes the layers (0.05-0.1 s). With the device's partial sums
+    pending (``device_sums``) the checkpoint is written first, on its own, and the partial sums are
+    then added into the float64 ones (what a read-back would add), so that the layers do not need a
+    copy of every sum (~65 MB at 512x384: the peak RSS of a render)."""
     meta = {**outputs.metadata(r), "stop_reason": reason}
     if r.sensors is not None:
         meta["sensor_summaries"] = {s.name: r.sensors.summary(k) for k, s in enumerate(r.sensor_set.sensors)}
     written, failed = {}, {}
     w2, f2 = {}, {}
+    prog = r.progressive
     with ThreadPoolExecutor(2 if r.options.no_image else 3) as pool:
-        checkpoint = pool.submit(ckpt.save, r, files.checkpoint)
+        if prog.device_sums is not None and prog.device_sums.pending:
+            # the checkpoint first, with the device's partial sums apart (a resume continues bit for
+            # bit); then they are added into the float64 sums, so the outputs read those and no
+            # copy of all the sums is made (the same values: a flush adds what a read-back adds)
+            checkpoint = Future()
+            try:
+                checkpoint.set_result(ckpt.save(r, files.checkpoint))
+            except (FilmError, OSError, ValueError, OverflowError) as err:
+                checkpoint.set_exception(err)
+            prog.flush()
+        else:
+            checkpoint = pool.submit(ckpt.save, r, files.checkpoint)
         if r.options.no_image:
             from .film import _write_text_atomic, _dumps
             futures = {"json": pool.submit(_write_text_atomic, files.json, _dumps(meta, indent=2) + "\n"),

@@ -161,3 +161,28 @@ def test_device_sums_option_resolution():
     assert RenderOptions(passes=1, device_sums=True).resolved().device_sums is True
     with pytest.raises(OptionError, match="device_sums = true: radius_schedule = 'per-pixel'"):
         RenderOptions(device_sums=True, radius_schedule="per-pixel")
+
+
+def test_the_final_outputs_read_the_sums_once_flushed(device, tmp_path):
+    """A render that ends between flushes (pass 13) writes its checkpoint with the 5 passes still
+    on the device apart, then flushes them, and writes the image and the bound from the float64
+    sums: the same bits as the same passes read back without a flush (in process), and its
+    checkpoint resumes as before. Seen failing with the partial sums dropped instead of flushed (the
+    EXR's rgb then missed passes 9-13) and with the flush before the checkpoint (no pending arrays:
+    a resume would continue from other sums)."""
+    from ppm_cl import run
+    from ppm_cl.film import read_exr
+    res = run.render(ROOT / "scenes" / "cornell-caustics.toml", tmp_path / "x.exr", device=device, passes=13,
+                     device_sums=True, **PLAIN)           # (13 passes: 'auto' would keep the host's update)
+    assert res.passes == 13
+    layers, _ = read_exr(tmp_path / "x.exr")
+    meta, _ = checkpoint.read(tmp_path / "x.ckpt.npz")
+    assert int(meta["pending_sums"]["passes"]) == 5
+    r = Renderer(ROOT / "scenes" / "cornell-caustics.toml", device=device, passes=13, device_sums=True, **PLAIN)
+    for _ in range(13):
+        r.step()
+    assert r.progressive.device_sums.pending == 5          # read back, not flushed
+    est = r.estimate()
+    assert np.array_equal(layers["rgb"], r.image(est))
+    assert np.array_equal(layers["error_Y"][..., 0] if layers["error_Y"].ndim == 3 else layers["error_Y"],
+                          est.bound[:, 3].reshape(r.height, r.width).astype(np.float32))
