@@ -179,15 +179,24 @@ class _WithPending(ProgressiveState):
         self.__dict__.update({f.name: getattr(state, f.name) for f in fields(state) if f.name not in FIELDS})
         self.__dict__["_fill"] = (state, ds, ds.version)
 
-    def __getattr__(self, name):               # only for what is not set yet: the sums, once
-        fill = self.__dict__.pop("_fill", None)
+    def _source(self):
+        """(float64 state, DeviceSums) that the sums still to be added up come from; None once
+        they are. A state read before the device took more passes refuses: it would mix two."""
+        fill = self.__dict__.get("_fill")
         if fill is None:
-            raise AttributeError(name)
+            return None
         state, ds, version = fill
         if ds.version != version:
             raise RuntimeError(f"a progressive state of pass {self.passes} read after the device's sums moved on: "
                                "read Progressive.state again")
-        self.__dict__.update(ds.added(state))
+        return state, ds
+
+    def __getattr__(self, name):               # only for what is not set yet: the sums, once
+        src = self._source()
+        if src is None:
+            raise AttributeError(name)
+        del self.__dict__["_fill"]
+        self.__dict__.update(src[1].added(src[0]))
         return getattr(self, name)
 
     def selected(self, sel, luminance_only: bool) -> dict | None:
@@ -195,14 +204,11 @@ class _WithPending(ProgressiveState):
         sums), the sums added up for those alone, without adding up the whole state (None once
         it is: then the plain view is as cheap). A record's luminance view holds a quarter of
         the sums' bytes, the probes a few pixels."""
-        fill = self.__dict__.get("_fill")
-        if fill is None:
+        src = self._source()
+        if src is None:
             return None
         from .device_sums import FIELDS
-        state, ds, version = fill
-        if ds.version != version:
-            raise RuntimeError(f"a progressive state of pass {self.passes} read after the device's sums moved on: "
-                               "read Progressive.state again")
+        state, ds = src
         out = {}
         for f in fields(state):
             if f.name not in FIELDS:
