@@ -79,6 +79,8 @@ def unit(r1_sq: np.ndarray) -> float:
     return 1.0 if abs(e) <= UNIT_FREE_LOG2 else float(2.0 ** e)
 
 
+#: Selections of at most this many pixels (the probes) are read from the device pixel by pixel.
+FEW_ROWS = 64
 #: cl/sums.cl's direct-term modes (DeviceSums.set_direct)
 DIRECT_HOST, DIRECT_LIGHT, DIRECT_EMISSION = 0, 1, 2
 
@@ -184,19 +186,33 @@ class DeviceSums:
             spare, self.spare = self.spare, {}
             return add_into(state, self._staged(), self.u, out=spare)
 
-    def selected(self, state, pick) -> dict:
-        """``state``'s sums plus the partial sums, each as ``pick`` selects it from both (rows,
-        columns) before they are added: new arrays of the selection's size."""
-        power = {name: pw for name, _, pw in PLANES}
+    def selected(self, state, sel, luminance_only: bool) -> dict:
+        """``state``'s sums plus the partial sums at rows ``sel`` (a slice or indices; with
+        ``luminance_only`` the last column of the (P, 4) sums): new arrays of the selection's size.
+        A few rows (the probes: at most :data:`FEW_ROWS`) are read from the device alone."""
+        rows = None if isinstance(sel, slice) else np.asarray(sel).reshape(-1)
+        few = rows is not None and rows.size <= FEW_ROWS
         out = {}
         with self.lock:
-            for name, part in self._staged():
+            for k, (name, ch, power) in enumerate(PLANES):
                 total = getattr(state, name)
-                p = pick(part.reshape(total.shape))
-                if power[name] and self.u != 1.0:
-                    p = np.multiply(p, self.u ** power[name], dtype=np.float64)
-                out[name] = np.add(pick(total), p)
+                part = self.read_rows(k, rows) if few else self.read_sum(k, self.stage)[sel]
+                pick = (lambda a: a[:, 3:]) if luminance_only and total.ndim == 2 and total.shape[1] == 4 else (lambda a: a)
+                p = pick(part)
+                if power and self.u != 1.0:
+                    p = np.multiply(p, self.u ** power, dtype=np.float64)
+                out[name] = np.add(pick(total[sel]), p)
         return out
+
+    def read_rows(self, k: int, rows: np.ndarray) -> np.ndarray:
+        """Sum ``k``'s partial sums at pixels ``rows`` only, (n, c) or (n,) float32."""
+        import pyopencl as cl
+        ch, q = PLANES[k][1], self.pk.device.queue
+        out = np.empty((len(rows), ch), np.float32)
+        for i, r in enumerate(rows):
+            cl.enqueue_copy(q, out[i], self.bufs[k], src_offset=int(r) * ch * 4, is_blocking=False)
+        q.finish()
+        return out if ch > 1 else out[:, 0]
 
     def recycle(self, arrays: dict) -> None:
         """Keep the sums of a state nobody reads any more for the next :meth:`added`: each array

@@ -214,7 +214,7 @@ class _WithPending(ProgressiveState):
             if f.name not in FIELDS:
                 a = getattr(state, f.name)
                 out[f.name] = _select(a, sel, luminance_only) if isinstance(a, np.ndarray) else a
-        out.update(ds.selected(state, lambda a: _select(a, sel, luminance_only)))
+        out.update(ds.selected(state, sel, luminance_only))
         return out
 
 

@@ -186,3 +186,18 @@ def test_the_final_outputs_read_the_sums_once_flushed(device, tmp_path):
     assert np.array_equal(layers["rgb"], r.image(est))
     assert np.array_equal(layers["error_Y"][..., 0] if layers["error_Y"].ndim == 3 else layers["error_Y"],
                           est.bound[:, 3].reshape(r.height, r.width).astype(np.float32))
+
+
+def test_selected_reads_equal_the_whole_state(device):
+    """Between flushes a record's luminance view and the probes add up only what they select (a
+    few pixels are read from the device one by one): the same bits as the whole state read back.
+    Seen failing with the row read's offset in floats instead of bytes."""
+    r = _render("cornell-caustics.toml", 11, device)
+    assert r.progressive.device_sums.pending == 3
+    px = [5, 700, 1199]
+    probes, lum = r.estimate(pixels=px), r.estimate(luminance_only=True)
+    _ = r.state.s_l                                     # now the whole state is added up
+    whole = r.estimate()
+    for name in ("radiance", "bound", "noise", "bias"):
+        assert np.array_equal(getattr(probes, name), getattr(whole, name)[px]), name
+        assert np.array_equal(getattr(lum, name)[:, 0], getattr(whole, name)[:, 3]), name
