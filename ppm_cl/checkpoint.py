@@ -73,11 +73,11 @@ def _deflates(a: np.ndarray) -> bool:
 def write_npz(f, arrays: dict, compress: bool) -> None:
     """``arrays`` as an ``.npz`` archive (what ``np.savez`` writes, readable by ``np.load``) on the
     open binary file ``f`` (a value may be a callable that returns the array: it is called when
-    that member is written, so such arrays need not all be in memory at once). With ``compress`` each member that :func:`_deflates` is zip-deflated
-    (at :data:`DEFLATE_LEVEL`; ``np.savez_compressed`` uses zlib's default, 6) and the others are
-    stored: at 512x384 the nine per-pass sums of noisy float64 shrink by 6 % for 2.1 s of
-    compression (docs/performance.md), while the zeros and constants, most of the gain, take
-    milliseconds."""
+    that member is written, so such arrays need not all be in memory at once). With ``compress``
+    each member that :func:`_deflates` is zip-deflated (at :data:`DEFLATE_LEVEL`;
+    ``np.savez_compressed`` uses zlib's default, 6) and the others are stored: at 512x384 the nine
+    per-pass sums of noisy float64 shrink by 6 % for 2.1 s of compression (docs/performance.md),
+    while the zeros and constants, most of the gain, take milliseconds."""
     import time
     stamp = time.localtime(time.time())[:6]
     with zipfile.ZipFile(f, mode="w", allowZip64=True) as zf:
@@ -171,8 +171,7 @@ def read(path: str | os.PathLike) -> tuple[dict, ProgressiveState]:
         meta["guided_state"] = {k[len(GUIDED_PREFIX):]: v for k, v in arrays.items() if k.startswith(GUIDED_PREFIX)}
         meta["pending_sums"] = {k[len(PENDING_PREFIX):]: v for k, v in arrays.items() if k.startswith(PENDING_PREFIX)}
         if meta["pending_sums"]:
-            from .device_sums import add_into
-            from .device_sums import FIELDS
+            from .device_sums import FIELDS, add_into
             want = {"passes", "unit", *FIELDS}
             if set(meta["pending_sums"]) != want:
                 raise ValueError(f"partial sums {sorted(meta['pending_sums'])}: expected {sorted(want)}")

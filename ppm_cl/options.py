@@ -239,9 +239,9 @@ class RenderOptions:
     device_sums: bool | None = option(None, "add each pass into the image's per-pixel sums on the device, in "
                                       "float32 partial sums that the host adds into its float64 sums every 8 "
                                       "passes and at each block end (ppm_cl/device_sums.py: the same sums to "
-                                      "~1e-7, in a third of the host's time); auto: on wherever it applies (an "
-                                      "image, the global schedule; on several devices the sums stay on the "
-                                      "host) and the render may run 16 passes or more", kind="switch",
+                                      "~1e-7; a default pass 15-17 % shorter at 512x384); auto: on wherever it "
+                                      "applies (an image, the global schedule; on several devices the sums stay "
+                                      "on the host) and the render may run 16 passes or more", kind="switch",
                                       shown_default=AUTO)
     photon_slots: int = option(12, "diffuse hits stored per photon path (6 lost 2 % of a Cornell box, 12 ~0.06 %)",
                                kind="int", unit="hits", check=_at_least(1))
