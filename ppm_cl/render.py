@@ -458,6 +458,7 @@ class Renderer:
                 from .passes import clock
                 t0, pk = clock(), self.pass_kernels
                 self.direct_light.kernel_irradiance((pk.hp_pos, pk.hp_nrm), len(eye.weight), o.seed, j, out=ds.direct_buf)
+                pk.device.queue.finish()                # the stage's time is its kernels', as when read
                 pk.times.add("direct", t0)
         else:
             direct = self.direct_term(eye, j, new_eye)
