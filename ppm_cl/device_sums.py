@@ -38,7 +38,6 @@ tests/test_device_sums.py).
 """
 from __future__ import annotations
 
-import sys
 import threading
 
 import numpy as np
@@ -58,7 +57,6 @@ MIN_PASSES = 2 * FLUSH_PASSES
 PLANES = (("s_l", 4, 0), ("s_ll", 4, 0), ("s_rl", 4, 1), ("s_d", 4, -2), ("s_dd", 4, -4), ("s_q", 4, -1),
           ("s_qq", 4, -2), ("s_lq", 4, -1), ("s_wy", 1, 0), ("s_r2", 1, 1), ("s_r4", 1, 2), ("s_ir2", 1, -1),
           ("s_count", 1, 0), ("n_valid", 1, 0), ("direct_sum", 3, 0), ("s_e", 1, 0), ("s_ee", 1, 0))
-N_PLANES = sum(c for _, c, _ in PLANES)       # floats a pixel
 #: The field names, for checkpoints and tests.
 FIELDS = tuple(n for n, _, _ in PLANES)
 
@@ -104,7 +102,6 @@ class DeviceSums:
         self.check_kernel = d.kernel("sums.cl", "check_pass")
         self.flag = d.empty(4)
         self.lock = threading.Lock()     # the staging array: the final outputs read from two threads
-        self.spare: dict = {}            # arrays for the next added() (recycle)
         self.bufs = [d.empty(ch * P * 4) for _, ch, _ in PLANES]     # one per sum: none over 16 B a pixel
         #: the pass's direct term, or the shadow rays' irradiance the direct kernels write here
         #: (float4 a pixel: ``DirectLight.kernel_irradiance(out=)``)
@@ -180,11 +177,9 @@ class DeviceSums:
         return {name: (lambda k=k: self.read_sum(k)) for k, (name, _, _) in enumerate(PLANES)}
 
     def added(self, state) -> dict:
-        """``state``'s sums plus the partial sums, in new arrays (:func:`add_into`; or in those
-        :meth:`recycle` found free)."""
+        """``state``'s sums plus the partial sums, in new arrays (:func:`add_into`)."""
         with self.lock:
-            spare, self.spare = self.spare, {}
-            return add_into(state, self._staged(), self.u, out=spare)
+            return add_into(state, self._staged(), self.u, out={})
 
     def selected(self, state, sel, luminance_only: bool) -> dict:
         """``state``'s sums plus the partial sums at rows ``sel`` (a slice or indices; with
@@ -192,17 +187,15 @@ class DeviceSums:
         A few rows (the probes: at most :data:`FEW_ROWS`) are read from the device alone."""
         rows = None if isinstance(sel, slice) else np.asarray(sel).reshape(-1)
         few = rows is not None and rows.size <= FEW_ROWS
-        out = {}
+
+        def column(a):
+            return a[:, 3:] if luminance_only and a.ndim == 2 and a.shape[1] == 4 else a
+
+        def parts():
+            for k, (name, _, _) in enumerate(PLANES):
+                yield name, column(self.read_rows(k, rows) if few else self.read_sum(k, self.stage)[sel])
         with self.lock:
-            for k, (name, ch, power) in enumerate(PLANES):
-                total = getattr(state, name)
-                part = self.read_rows(k, rows) if few else self.read_sum(k, self.stage)[sel]
-                pick = (lambda a: a[:, 3:]) if luminance_only and total.ndim == 2 and total.shape[1] == 4 else (lambda a: a)
-                p = pick(part)
-                if power and self.u != 1.0:
-                    p = np.multiply(p, self.u ** power, dtype=np.float64)
-                out[name] = np.add(pick(total[sel]), p)
-        return out
+            return add_into(state, parts(), self.u, out={}, pick=lambda total: column(total[sel]))
 
     def read_rows(self, k: int, rows: np.ndarray) -> np.ndarray:
         """Sum ``k``'s partial sums at pixels ``rows`` only, (n, c) or (n,) float32."""
@@ -213,12 +206,6 @@ class DeviceSums:
             cl.enqueue_copy(q, out[i], self.bufs[k], src_offset=int(r) * ch * 4, is_blocking=False)
         q.finish()
         return out if ch > 1 else out[:, 0]
-
-    def recycle(self, arrays: dict) -> None:
-        """Keep the sums of a state nobody reads any more for the next :meth:`added`: each array
-        only if nothing but ``arrays`` refers to it (no view of it, no reader holding it)."""
-        self.spare = {n: a for n in FIELDS if (a := arrays.get(n)) is not None
-                      and sys.getrefcount(a) == 3}         # `arrays`, `a` and the call's argument
 
     def flush_into(self, state) -> None:
         """Add the partial sums into ``state``'s sums and zero them."""
@@ -238,22 +225,22 @@ class DeviceSums:
         self.version += 1
 
 
-def add_into(state, parts, u: float, out=None):
-    """Add partial sums ``parts`` ((name, (P, c) float32) pairs, or a dict by name) into
-    ``state``'s sums (in place), or into new arrays in ``out`` (a dict, filled with them; an array
-    already there under a sum's name that fits is written instead): float64, times u**power."""
+def add_into(state, parts, u: float, out=None, pick=None):
+    """Add partial sums ``parts`` ((name, float32 array) pairs, or a dict by name) into ``state``'s
+    sums (in place), or into new arrays in ``out`` (a dict, filled with them): float64, times
+    u**power. ``pick`` (with ``out``): the part of each sum the parts are (rows, a column)."""
     power = {name: pw for name, _, pw in PLANES}
     for name, part in (parts.items() if isinstance(parts, dict) else parts):
         if name not in power:
             continue
         total = getattr(state, name)
+        if pick is not None:
+            total = pick(total)
         part = np.asarray(part).reshape(total.shape)                  # float32, the host's layout
         if power[name] and u != 1.0:
             part = np.multiply(part, u ** power[name], dtype=np.float64)   # exact: a power of two
         if out is None:
             np.add(total, part, out=total)                           # float32 -> float64 in the loop
         else:
-            buf = out.get(name)
-            fits = buf is not None and buf.shape == total.shape and buf.dtype == total.dtype
-            out[name] = np.add(total, part, out=buf) if fits else np.add(total, part)
+            out[name] = np.add(total, part)
     return out

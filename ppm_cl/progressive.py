@@ -32,7 +32,6 @@ pass numbers; :attr:`Progressive.state` shows both. The sensors and the per-pixe
 """
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -264,26 +263,14 @@ class Progressive:
         if ds is None or ds.pending == 0:
             return self._state
         if self._view is None or self._view[0] != self._state.passes:
-            self._drop_view()
             self._view = (self._state.passes, _WithPending(self._state, ds))
         return self._view[1]
-
-    def _drop_view(self) -> None:
-        """Forget the state read last; if nothing else holds it, its sums' arrays are the next
-        read's (DeviceSums.recycle: new arrays of ~70 MB at 512x384 cost page faults every time)."""
-        v, self._view = self._view, None
-        if v is None or self.device_sums is None:
-            return
-        view = v[1]
-        del v
-        if sys.getrefcount(view) == 2 and "_fill" not in view.__dict__:     # `view` and the call's argument
-            self.device_sums.recycle(view.__dict__)
 
     @state.setter
     def state(self, state: ProgressiveState) -> None:
         """Replace the statistics (a resume, a cluster block's fresh sums): any partial sums on
         the device are dropped (a state read from here already holds them)."""
-        self._drop_view()
+        self._view = None
         self._state = state
         if self.device_sums is not None and self.device_sums.pending:
             self.device_sums.zero()
@@ -293,7 +280,7 @@ class Progressive:
         of device_sums.flush_due, and where a cluster block ends)."""
         ds = self.device_sums
         if ds is not None and ds.pending:
-            self._drop_view()
+            self._view = None
             ds.flush_into(self._state)
 
     def any_nonzero(self, name: str) -> bool:
@@ -330,7 +317,7 @@ class Progressive:
         passes, u = int(pending["passes"]), float(pending["unit"])
         ds = self.device_sums
         if ds is not None and ds.u == u:
-            self._drop_view()
+            self._view = None
             ds.upload(pending, passes)
         else:
             add_into(self._state, pending, u)
@@ -366,7 +353,7 @@ class Progressive:
         from .device_sums import flush_due
         s, ds = self._state, self.device_sums
         r2, _ = self.radii()
-        self._drop_view()
+        self._view = None
         ds.add(mode, with_lap)
         s.r_sq = r2
         s.passes += 1

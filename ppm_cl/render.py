@@ -458,7 +458,8 @@ class Renderer:
                 from .passes import clock
                 t0, pk = clock(), self.pass_kernels
                 self.direct_light.kernel_irradiance((pk.hp_pos, pk.hp_nrm), len(eye.weight), o.seed, j, out=ds.direct_buf)
-                pk.device.queue.finish()                # the stage's time is its kernels', as when read
+                # no wait here: the kernels overlap the host's grid placement (a wait cost 4-9 % of a
+                # pass); their time shows in the next stage that waits, the photon trace's
                 pk.times.add("direct", t0)
         else:
             direct = self.direct_term(eye, j, new_eye)
